@@ -1,0 +1,108 @@
+"""Adaptive TSUKF: the paper's literal eq. (45)–(52) and the robust default.
+
+Both adapt Q^γ through an adaptive factor δ (eq. (50)): P^γ_{k+1|k} = P^γ_k + δ_k Q^γ.
+
+Timing interpretation (both variants). Eq. (50) makes δ_k depend on H_{k+1|k} and P̄^yy_{k+1|k}, which
+themselves depend on P^γ_{k+1|k} and so on δ_k. We resolve the circle with a one-step lag: δ is
+computed at the end of each update from that step's residual window, H and P̄^yy, and scales Q^γ in the
+next prediction. At 100 Hz the lag is 10 ms.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from scipy.optimize import nnls
+from scipy.stats import chi2
+
+from ..model import Measurement, ModelParams
+from .base import FilterConfig
+from .linalg import tri_solve_lower
+from .tsukf import TwoStageUKF
+
+
+class PaperATSUKF(TwoStageUKF):
+    """The paper's ATSUKF, read literally.
+
+    * Divergence criterion eq. (45): adapt only when εᵀε > K·tr(E[εεᵀ]), with E[εεᵀ] the bias filter's
+      innovation covariance of eq. (46), S = P̄^yy + H P^γ Hᵀ, and ε the residual of eq. (48).
+    * Covariance matching eq. (47), (52): δ₀ = tr(C_M − P̄^yy − H P^γ_k Hᵀ) / tr(H Q^γ Hᵀ), where
+      C_M = Σ εεᵀ / (M − 1) over the last M residuals (fewer at the start), δ = max(δ₀, 1), eq. (51).
+    * The only guard: where the denominator is exactly 0 (H = 0, as at the first steps from β₀ = 0)
+      eq. (52) is undefined and δ = 1. Nothing bounds δ otherwise: with Euler discretisation H is tiny
+      whenever β is, and δ runs away (this variant exists to reproduce that, not to be used).
+    """
+
+    name = "atsukf-paper"
+
+    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0):
+        super().__init__(model, meas, config, x0)
+        self._sq = deque(maxlen=config.window)  # εᵀε of the window; only traces are needed
+
+    def _adapt(self, e, w, Ls, S, Pyy, H, P_loe_prev, q_scale):
+        ee = float(e @ e)
+        self._sq.append(ee)
+        if ee <= self.cfg.div_k * float(np.trace(S)) or len(self._sq) < 2:
+            return np.ones(self.n_motors)
+        trace_c = sum(self._sq) / (len(self._sq) - 1)
+        num = trace_c - float(np.trace(Pyy)) - float(np.trace(H @ P_loe_prev @ H.T))
+        den = float(np.trace(H @ (self._q_loe * q_scale) @ H.T))
+        if den <= 0.0:
+            return np.ones(self.n_motors)
+        return np.full(self.n_motors, max(num / den, 1.0))
+
+
+class RobustATSUKF(TwoStageUKF):
+    """The default ``atsukf``: the paper's idea (detect divergence, then match covariances to scale
+    Q^γ) made robust. Each change answers a failure of the literal filter measured by
+    ``bench/paper_scenarios.py``:
+
+    1. **Divergence test on the whitened innovation.** ν = L_S⁻¹ e is standard normal for a consistent
+       filter, so Σ ‖ν‖² over the last W = ``gate_window`` steps is χ²(W·m). The test fires when it
+       exceeds the 1 − ``p_false`` quantile, a false-trigger rate that is chosen, instead of eq. (45) with
+       K = 1, which fires on ~40 % of noise-only steps.
+    2. **Covariance matching in the whitened LOE directions, per motor.** With G = L_S⁻¹ H, a Q^γ that
+       is δᵢ times too small on motor i adds Σᵢ (δᵢ − 1)·q·gᵢgᵢᵀ to E[ννᵀ] = I. The δᵢ are the
+       non-negative least-squares fit of the windowed excess C_ν − I, seen along each gᵢ:
+       Σⱼ q (gᵢᵀgⱼ)² (δⱼ − 1) = gᵢᵀ(C_ν − I)gᵢ. This is eq. (50) restricted to the directions the LOE can
+       explain (the trace of eq. (52) is dominated by outputs the LOE does not touch), solved jointly
+       per motor, so a fault on one motor does not loosen the others.
+    3. **Guarded and bounded.** Motors whose direction is unobservable now (‖gᵢ‖² below 1e-9 of the
+       largest) keep δ = 1; δ ≤ ``adapt_max``.
+    4. **Decay.** Without a divergence the factor decays geometrically back to 1
+       (δ ← max(1, ``adapt_decay``·δ)), so the filter returns to its low-noise tuning after a fault.
+    """
+
+    name = "atsukf"
+
+    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0):
+        super().__init__(model, meas, config, x0)
+        W = config.gate_window
+        self._nu = deque(maxlen=W)
+        self._nis = deque(maxlen=W)
+        self._gate = float(chi2.ppf(1.0 - config.p_false, W * meas.dim))
+        self.diverging = False
+
+    def _adapt(self, e, w, Ls, S, Pyy, H, P_loe_prev, q_scale):
+        nu = tri_solve_lower(Ls, e)
+        self._nu.append(nu)
+        self._nis.append(float(nu @ nu))
+        W = self._nu.maxlen
+        decayed = np.maximum(1.0, self._delta * self.cfg.adapt_decay)
+        self.diverging = len(self._nis) == W and sum(self._nis) > self._gate
+        if not self.diverging:
+            return decayed
+        G = tri_solve_lower(Ls, H)  # m×n
+        V = np.asarray(self._nu)  # W×m
+        C_excess = V.T @ V / len(V) - np.eye(G.shape[0])  # C_ν − I
+        q = self.cfg.q_loe * q_scale
+        gram = (G.T @ G) ** 2 * q  # (gᵢᵀgⱼ)²·q: how a δⱼ shows in motor i's direction
+        b = np.einsum("ji,jk,ki->i", G, C_excess, G)  # gᵢᵀ(C_ν − I)gᵢ
+        ok = np.diag(gram) > 1e-9 * max(np.diag(gram).max(), 1e-300)
+        delta = np.ones(self.n_motors)
+        if ok.any():
+            sol, _ = nnls(gram[np.ix_(ok, ok)], b[ok])
+            delta[ok] = 1.0 + sol
+        delta = np.minimum(delta, self.cfg.adapt_max)
+        return np.maximum(delta, decayed)

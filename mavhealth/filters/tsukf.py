@@ -1,0 +1,114 @@
+"""Two-stage UKF (TSUKF), paper eq. (20)–(44).
+
+The filter keeps the full state estimate x̂ = x̄ + βγ̂ (eq. (20)), the bias-free covariance P̄, the
+coupling β (12×n) and the LOE estimate γ̂ with its covariance P^γ. Interpretations of the paper, each a
+deliberate choice:
+
+* **Sigma points are centred at x̂ = x̄ + βγ̂ and propagated with the LOE applied exactly**,
+  ``f_d(χ) + F(χ)·γ̂``, instead of eq. (22) read literally (points at the bias-free x̄ plus r·γ̂). The
+  literal form is only first order in β and, with Table 2's Q_x, puts a steady LOE error of ~0.04 on
+  healthy motors; this form makes TSUKF agree with the augmented UKF (to ~1e-6 on the paper's model,
+  which the tests check). The bias-free mean then is x̄_{k+1|k} = x̂_{k+1|k} − β_{k+1|k}γ̂_k, exactly the
+  "− βγ" term of eq. (22).
+* Eq. (24)'s spread of the points is that of P̄ (the LOE part enters through r P^γ rᵀ), and
+  ``r P^γ rᵀ − β P^γ_{k+1|k} βᵀ`` is computed as ``r (P^γ − P^γ (P^γ_{k+1|k})⁻¹ P^γ) rᵀ``, the same
+  quantity in a form that cannot lose positive semi-definiteness to rounding.
+* F^x and H^x (eq. (41)–(42)) are the statistical Jacobians built with the same Cholesky factor that drew
+  the points (``D·L⁻¹``, computed as a triangular solve, never an inverse); F^r is eq. (8) at x̂_k.
+* The residual of eq. (35) is ``y − h(x̂_{k+1|k})`` taken through the unscented transform: to first order
+  it is the paper's ``y − H^x x̄ − H γ̂``; eq. (30)'s bias-free residual is then ``e + H γ̂``.
+* Eq. (36) is read with the bias filter's innovation covariance S = P̄^yy + H P^γ Hᵀ (the inverse of
+  which appears in eq. (34)); with P̄^yy alone the update would not be the Kalman one.
+* The measurement update redraws sigma points from (x̂_{k+1|k}, P̄_{k+1|k}), as the augmented UKF does.
+* Angle states and outputs are averaged and differenced wrapped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..model import Measurement, ModelParams, f_d, loe_jacobian
+from ..model import S as SI
+from .base import FilterConfig, LoeFilter
+from .linalg import chol_lower, chol_solve, symmetrise, tri_solve_lower
+from .sigma import SigmaPoints, unscented_transform, wrap
+
+
+class TwoStageUKF(LoeFilter):
+    """TSUKF with a fixed Q^γ. Subclasses adapt Q^γ through :meth:`_adapt`."""
+
+    name = "tsukf"
+
+    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0):
+        super().__init__(model, meas, config, x0)
+        n = self.n_motors
+        self.x = np.asarray(x0, dtype=float).copy()
+        self.P_bar = np.diag(np.asarray(config.p0_x, dtype=float))
+        self.beta = np.zeros((12, n))  # Table 2: β0 = 0
+        self.loe = np.full(n, config.loe0)
+        self.P_loe = np.eye(n) * config.p0_loe
+        self.sp = SigmaPoints(12, config.alpha, config.beta, config.kappa)
+        self._angles = SI.ANGLES
+        self._delta = np.ones(n)  # adaptive factor applied to the next prediction (per motor)
+        # quantities of the last step, read by adaptive subclasses and diagnostics
+        self.innovation = np.zeros(meas.dim)
+        self.S = np.eye(meas.dim)
+        self.H = np.zeros((meas.dim, n))
+
+    @property
+    def P_x(self) -> np.ndarray:
+        """Full state covariance, eq. (21): P̄ + β P^γ βᵀ."""
+        return self.P_bar + self.beta @ self.P_loe @ self.beta.T
+
+    def step(self, u, dt_s, y) -> None:
+        u, y, q_scale = self._check_inputs(u, dt_s, y)
+        sp, model = self.sp, self.model
+        P_loe_prev = self.P_loe
+
+        # ---- prediction: bias-free filter eq. (22)–(24), coupling eq. (37), (39), bias eq. (32)–(33)
+        L = chol_lower(self.P_bar, "P̄ (bias-free covariance)")
+        pts = f_d(sp.points(self.x, L), u, self.loe, dt_s, model)
+        x_pred, cov, dev = unscented_transform(sp, pts, self._angles)
+        Fx_beta = sp.central_diff(dev) @ tri_solve_lower(L, self.beta)  # F^x β, eq. (41)
+        r = Fx_beta + dt_s * loe_jacobian(self.x, u, model)  # eq. (37), F^r = dt·∂f/∂γ
+        Q_loe = self._q_loe * (q_scale * self._delta)  # column scaling = diag(δ)·Q for diagonal Q
+        P_loe_pred = P_loe_prev + Q_loe  # eq. (33), δ·Q^γ for the adaptive filter (eq. (50))
+        Lg = chol_lower(P_loe_pred, "P^γ (predicted)")
+        beta_pred = chol_solve(Lg, (r @ P_loe_prev).T).T  # eq. (39)
+        shrink = P_loe_prev - P_loe_prev @ chol_solve(Lg, P_loe_prev)
+        P_bar_pred = symmetrise(cov + q_scale * self._q_x + r @ shrink @ r.T)  # eq. (24)
+
+        # ---- update: bias-free filter eq. (25)–(31), bias filter eq. (34)–(36), coupling (38), (40)
+        Lb = chol_lower(P_bar_pred, "P̄ (predicted)")
+        pts = sp.points(x_pred, Lb)
+        y_mean, Pyy, ydev = unscented_transform(sp, self.meas.h(pts), self.meas.angles)
+        Pyy += self._r  # eq. (27)
+        Dy = sp.central_diff(ydev)  # H^x L̄, eq. (42)
+        Pxy = Lb @ Dy.T  # eq. (28) for symmetric points: Σ wᶜ (χ − x̃)(y − ỹ)ᵀ = L̄ D_yᵀ
+        H = Dy @ tri_solve_lower(Lb, beta_pred)  # eq. (38): H^x β_{k+1|k}
+        e = y - y_mean
+        e[self.meas.angles] = wrap(e[self.meas.angles])
+        Lyy = chol_lower(Pyy, "P̄^yy")
+        Kx = chol_solve(Lyy, Pxy.T).T  # eq. (29)
+        HP = H @ P_loe_pred
+        S = symmetrise(Pyy + HP @ H.T)
+        Ls = chol_lower(S, "S = P̄^yy + H P^γ Hᵀ")
+        Kg = chol_solve(Ls, HP).T  # eq. (34)
+        Kg_e = Kg @ e
+        self.loe = self.loe + Kg_e  # eq. (35)
+        self.P_loe = symmetrise(P_loe_pred - Kg @ HP)  # eq. (36)
+        self.beta = beta_pred - Kx @ H  # eq. (40)
+        self.P_bar = symmetrise(P_bar_pred - Kx @ Pxy.T)  # eq. (31)
+        x_new = x_pred + Kx @ e + self.beta @ Kg_e  # eq. (20) with eq. (30), (35)
+        x_new[self._angles] = wrap(x_new[self._angles])
+        self.x = x_new
+        self.innovation, self.S, self.H = e, S, H
+        w = chol_solve(Ls, e)
+        self.nis = float(e @ w)
+        self.steps += 1
+        self._delta = self._adapt(e, w, Ls, S, Pyy, H, P_loe_prev, q_scale)
+        self.adapt = float(self._delta.max())
+
+    def _adapt(self, e, w, Ls, S, Pyy, H, P_loe_prev, q_scale) -> np.ndarray:
+        """Adaptive factor for the next prediction; TSUKF keeps Q^γ fixed."""
+        return self._delta

@@ -1,0 +1,114 @@
+"""PWM (µs) → normalised command → thrust fraction → thrust (N), and the inverse.
+
+Three curves share one form, an expo curve over a spin range:
+
+* ``a = (pwm − pwm_min) / (pwm_max − pwm_min)``  (the normalised actuator output)
+* ``y = (a − spin_min) / (spin_max − spin_min)`` clipped to [0, 1]
+* ``fraction = (1 − e)·y + e·y²``  and  ``thrust_n = K · fraction``
+
+``linear``      the paper's ``T = K·u`` with ``u = (pwm − pwm_min)/(pwm_max − pwm_min)`` (e = 0, spin 0..1).
+``ardupilot``   ArduCopter's MOT_THST_EXPO / MOT_SPIN_MIN / MOT_SPIN_MAX / MOT_PWM_MIN / MOT_PWM_MAX
+                (AP_MotorsMulticopter::thrust_to_actuator and its inverse). With battery compensation
+                (MOT_BAT_VOLT_MAX > 0 and a voltage given) ArduPilot divides the demanded thrust by
+                ``lift_max = v·(1 − e) + e·v²``, ``v = volts / MOT_BAT_VOLT_MAX`` clipped to
+                [MOT_BAT_VOLT_MIN, MOT_BAT_VOLT_MAX] / MOT_BAT_VOLT_MAX; the thrust the motor really makes,
+                as a fraction of what it makes at full voltage, is therefore ``curve(y) · lift_max``.
+``px4``         PX4's THR_MDL_FAC (thrust = f·u² + (1 − f)·u) with PWM_MAIN_MIN / PWM_MAIN_MAX and no
+                spin range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+
+KINDS = ("linear", "ardupilot", "px4")
+
+
+@dataclass(frozen=True)
+class ThrustCurve:
+    """An expo thrust curve over a spin range; see the module docstring for the formulas."""
+
+    kind: str = "linear"
+    pwm_min_us: float = 1000.0
+    pwm_max_us: float = 2000.0
+    spin_min: float = 0.0
+    spin_max: float = 1.0
+    expo: float = 0.0
+    batt_volt_max: float = 0.0  # 0: no battery compensation
+    batt_volt_min: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ConfigError("thrust.kind", f"one of {KINDS}", self.kind)
+        for name in ("pwm_min_us", "pwm_max_us", "spin_min", "spin_max", "expo",
+                     "batt_volt_max", "batt_volt_min"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(f"thrust.{name}", "a finite number", value)
+        if not self.pwm_max_us > self.pwm_min_us:
+            raise ConfigError("thrust.pwm_max_us", f"> pwm_min_us ({self.pwm_min_us})", self.pwm_max_us)
+        if not 0.0 <= self.spin_min < self.spin_max <= 1.0:
+            raise ConfigError("thrust.spin_min/spin_max", "0 <= spin_min < spin_max <= 1",
+                              (self.spin_min, self.spin_max))
+        if not -1.0 < self.expo <= 1.0:
+            raise ConfigError("thrust.expo", "a value in (-1, 1]", self.expo)
+        if self.batt_volt_max < 0 or self.batt_volt_min < 0:
+            raise ConfigError("thrust.batt_volt_max/min", "non-negative volts",
+                              (self.batt_volt_max, self.batt_volt_min))
+
+    # -- constructors -------------------------------------------------------------------------------
+    @classmethod
+    def linear(cls, pwm_min_us: float = 1000.0, pwm_max_us: float = 2000.0) -> ThrustCurve:
+        return cls("linear", pwm_min_us, pwm_max_us, 0.0, 1.0, 0.0)
+
+    @classmethod
+    def ardupilot(cls, expo: float = 0.65, spin_min: float = 0.15, spin_max: float = 0.95,
+                  pwm_min_us: float = 1000.0, pwm_max_us: float = 2000.0,
+                  batt_volt_max: float = 0.0, batt_volt_min: float = 0.0) -> ThrustCurve:
+        return cls("ardupilot", pwm_min_us, pwm_max_us, spin_min, spin_max, expo,
+                   batt_volt_max, batt_volt_min)
+
+    @classmethod
+    def px4(cls, thr_mdl_fac: float = 0.0, pwm_min_us: float = 1000.0,
+            pwm_max_us: float = 2000.0) -> ThrustCurve:
+        return cls("px4", pwm_min_us, pwm_max_us, 0.0, 1.0, thr_mdl_fac)
+
+    # -- forward ------------------------------------------------------------------------------------
+    def command(self, pwm_us):
+        """PWM → normalised command y in [0, 1] (after the spin range); arrays welcome."""
+        a = (np.asarray(pwm_us, dtype=float) - self.pwm_min_us) / (self.pwm_max_us - self.pwm_min_us)
+        return np.clip((a - self.spin_min) / (self.spin_max - self.spin_min), 0.0, 1.0)
+
+    def lift_max(self, batt_volts: float | None) -> float:
+        """ArduPilot's battery-sag factor (1.0 without compensation or without a voltage)."""
+        if batt_volts is None or self.batt_volt_max <= 0 or not math.isfinite(batt_volts):
+            return 1.0
+        lo = self.batt_volt_min if self.batt_volt_min > 0 else 0.0
+        v = min(max(batt_volts, lo), self.batt_volt_max) / self.batt_volt_max
+        return v * (1.0 - self.expo) + self.expo * v * v
+
+    def fraction(self, pwm_us, batt_volts: float | None = None):
+        """PWM → thrust as a fraction of the motor's maximum thrust K."""
+        y = self.command(pwm_us)
+        return ((1.0 - self.expo) * y + self.expo * y * y) * self.lift_max(batt_volts)
+
+    def thrust_n(self, pwm_us, max_thrust_n: float, batt_volts: float | None = None):
+        return max_thrust_n * self.fraction(pwm_us, batt_volts)
+
+    # -- inverse ------------------------------------------------------------------------------------
+    def pwm_us(self, fraction, batt_volts: float | None = None):
+        """Thrust fraction → PWM (µs, float); the inverse of :meth:`fraction` on [0, 1]."""
+        f = np.clip(np.asarray(fraction, dtype=float) / self.lift_max(batt_volts), 0.0, 1.0)
+        e = self.expo
+        if abs(e) < 1e-12:
+            y = f
+        else:
+            # e·y² + (1 − e)·y − f = 0, the root in [0, 1]; written to avoid cancellation near y = 0
+            y = 2.0 * f / ((1.0 - e) + np.sqrt((1.0 - e) ** 2 + 4.0 * e * f))
+        a = self.spin_min + y * (self.spin_max - self.spin_min)
+        return self.pwm_min_us + a * (self.pwm_max_us - self.pwm_min_us)

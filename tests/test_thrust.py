@@ -1,0 +1,71 @@
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from mavhealth.errors import ConfigError
+from mavhealth.thrust import ThrustCurve
+
+CURVES = [
+    ThrustCurve.linear(),
+    ThrustCurve.ardupilot(),
+    ThrustCurve.ardupilot(expo=0.3, spin_min=0.1, spin_max=0.9, pwm_min_us=1100, pwm_max_us=1900),
+    ThrustCurve.px4(thr_mdl_fac=0.4),
+    ThrustCurve.ardupilot(expo=-0.2),
+]
+
+
+@pytest.mark.parametrize("curve", CURVES, ids=lambda c: f"{c.kind}-{c.expo}")
+@given(frac=st.floats(0.0, 1.0))
+def test_fraction_pwm_round_trip(curve, frac):
+    pwm = curve.pwm_us(frac)
+    assert curve.pwm_min_us <= pwm <= curve.pwm_max_us
+    assert curve.fraction(pwm) == pytest.approx(frac, abs=1e-9)
+
+
+@pytest.mark.parametrize("curve", CURVES, ids=lambda c: f"{c.kind}-{c.expo}")
+def test_pwm_fraction_round_trip_inside_spin_range(curve):
+    lo = curve.pwm_min_us + curve.spin_min * (curve.pwm_max_us - curve.pwm_min_us)
+    hi = curve.pwm_min_us + curve.spin_max * (curve.pwm_max_us - curve.pwm_min_us)
+    pwm = np.linspace(lo, hi, 101)
+    np.testing.assert_allclose(curve.pwm_us(curve.fraction(pwm)), pwm, atol=1e-6)
+
+
+def test_ardupilot_curve_values():
+    c = ThrustCurve.ardupilot()  # e 0.65, spin 0.15..0.95, PWM 1000..2000
+    assert c.fraction(1150) == 0.0  # bottom of the spin range
+    assert c.fraction(1000) == 0.0  # below it: clipped
+    assert c.fraction(1950) == pytest.approx(1.0)
+    # a = 0.55 → y = 0.5 → 0.35·0.5 + 0.65·0.25
+    assert c.fraction(1550) == pytest.approx(0.35 * 0.5 + 0.65 * 0.25)
+    assert c.thrust_n(1550, 10.0) == pytest.approx(10.0 * (0.35 * 0.5 + 0.65 * 0.25))
+
+
+def test_linear_is_the_paper_model():
+    c = ThrustCurve.linear()
+    assert c.fraction(1300) == pytest.approx(0.3)
+    assert c.thrust_n(1300, 11.18) == pytest.approx(0.3 * 11.18)
+
+
+def test_battery_compensation_scales_thrust():
+    c = ThrustCurve.ardupilot(batt_volt_max=16.8, batt_volt_min=13.2)
+    full = c.fraction(1600, batt_volts=16.8)
+    sag = c.fraction(1600, batt_volts=14.8)
+    v = 14.8 / 16.8
+    assert sag == pytest.approx(full * (v * 0.35 + 0.65 * v * v))
+    assert c.pwm_us(sag, batt_volts=14.8) == pytest.approx(1600)
+    assert c.fraction(1600) == full  # no voltage known: no scaling
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"kind": "magic"}, "thrust.kind"),
+    ({"pwm_min_us": 2000, "pwm_max_us": 1000}, "thrust.pwm_max_us"),
+    ({"spin_min": 0.9, "spin_max": 0.5}, "thrust.spin_min/spin_max"),
+    ({"expo": 1.5}, "thrust.expo"),
+    ({"expo": float("nan")}, "thrust.expo"),
+])
+def test_bad_curves_name_the_field(kwargs, field):
+    with pytest.raises(ConfigError) as err:
+        ThrustCurve(**kwargs)
+    assert err.value.field == field
+    assert field in str(err.value)
