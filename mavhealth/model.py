@@ -137,13 +137,18 @@ def loe_jacobian(x, u, p: ModelParams):
     return out
 
 
-def f_d(x, u, loe, dt_s: float, p: ModelParams):
-    """Euler discretisation, eq. (10): x_{k+1} = x_k + dt · f(x_k, u_k, γ_k); yaw stays wrapped."""
+def f_d(x, u, loe, dt_s: float, p: ModelParams, wrap_yaw: bool = True):
+    """Euler discretisation, eq. (10): x_{k+1} = x_k + dt · f(x_k, u_k, γ_k).
+
+    Yaw is wrapped unless ``wrap_yaw`` is False: the filters propagate sigma points unwrapped so that
+    their spread stays continuous, and wrap the mean.
+    """
     x = np.asarray(x, dtype=float)
     out = f(x, u, loe, p)
     out *= dt_s
     out += x
-    out[..., 5] = wrap_angle(out[..., 5])
+    if wrap_yaw:
+        out[..., 5] = wrap_angle(out[..., 5])
     return out
 
 

@@ -109,6 +109,34 @@ class ThrustCurve:
             y = f
         else:
             # e·y² + (1 − e)·y − f = 0, the root in [0, 1]; written to avoid cancellation near y = 0
-            y = 2.0 * f / ((1.0 - e) + np.sqrt((1.0 - e) ** 2 + 4.0 * e * f))
+            den = (1.0 - e) + np.sqrt((1.0 - e) ** 2 + 4.0 * e * f)
+            y = np.divide(2.0 * f, den, out=np.zeros_like(den), where=den > 0)  # den = 0: e = 1, f = 0
         a = self.spin_min + y * (self.spin_max - self.spin_min)
         return self.pwm_min_us + a * (self.pwm_max_us - self.pwm_min_us)
+
+
+class MotorLag:
+    """First-order lag between a motor's command and its thrust (time constant ``tau_s``).
+
+    :meth:`advance` holds the command over one step (zero-order hold, as the autopilot does between
+    outputs) and returns the *mean* thrust fraction over that step, the quantity an Euler step of the
+    dynamics integrates, then moves the lag state to the end of the step. With ``tau_s = 0`` it returns
+    the command unchanged (the paper's T = K·u).
+    """
+
+    def __init__(self, tau_s: float, initial):
+        if not (math.isfinite(tau_s) and tau_s >= 0):
+            raise ConfigError("motor_tau_s", "a finite number >= 0", tau_s)
+        self.tau_s = tau_s
+        self.state = np.array(initial, dtype=float)
+
+    def advance(self, command, dt_s: float) -> np.ndarray:
+        command = np.asarray(command, dtype=float)
+        if self.tau_s <= 0.0:
+            self.state = command.copy()
+            return command
+        decay = math.exp(-dt_s / self.tau_s)
+        mean_gain = 1.0 - self.tau_s / dt_s * (1.0 - decay)  # ∫ of (1 − e^{−t/τ}) over the step / dt
+        mean = self.state + (command - self.state) * mean_gain
+        self.state = command + (self.state - command) * decay
+        return mean

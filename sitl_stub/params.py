@@ -135,7 +135,7 @@ class ThrustCurve:
         e = self.expo
         b = 1.0 - e
         den = b + math.sqrt(b * b + 4.0 * e * f)
-        y = 2.0 * f / den if den > 0.0 else 1.0
+        y = 2.0 * f / den if den > 0.0 else 0.0  # den = 0 only for e = 1 and f = 0
         a = self.spin_min + y * (self.spin_max - self.spin_min)
         return self.pwm_min_us + a * (self.pwm_max_us - self.pwm_min_us)
 

@@ -12,6 +12,7 @@ CURVES = [
     ThrustCurve.ardupilot(expo=0.3, spin_min=0.1, spin_max=0.9, pwm_min_us=1100, pwm_max_us=1900),
     ThrustCurve.px4(thr_mdl_fac=0.4),
     ThrustCurve.ardupilot(expo=-0.2),
+    ThrustCurve.ardupilot(expo=1.0),
 ]
 
 

@@ -39,11 +39,13 @@ class PaperATSUKF(TwoStageUKF):
     def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0):
         super().__init__(model, meas, config, x0)
         self._sq = deque(maxlen=config.window)  # εᵀε of the window; only traces are needed
+        self.diverging = False
 
-    def _adapt(self, e, w, Ls, S, Pyy, H, P_loe_prev, q_scale):
+    def _adapt(self, e, nu, Ls, S, Pyy, H, P_loe_prev, q_scale):
         ee = float(e @ e)
         self._sq.append(ee)
-        if ee <= self.cfg.div_k * float(np.trace(S)) or len(self._sq) < 2:
+        self.diverging = ee > self.cfg.div_k * float(np.trace(S))
+        if not self.diverging or len(self._sq) < 2:
             return np.ones(self.n_motors)
         trace_c = sum(self._sq) / (len(self._sq) - 1)
         num = trace_c - float(np.trace(Pyy)) - float(np.trace(H @ P_loe_prev @ H.T))
@@ -68,10 +70,21 @@ class RobustATSUKF(TwoStageUKF):
        Σⱼ q (gᵢᵀgⱼ)² (δⱼ − 1) = gᵢᵀ(C_ν − I)gᵢ. This is eq. (50) restricted to the directions the LOE can
        explain (the trace of eq. (52) is dominated by outputs the LOE does not touch), solved jointly
        per motor, so a fault on one motor does not loosen the others.
-    3. **Guarded and bounded.** Motors whose direction is unobservable now (‖gᵢ‖² below 1e-9 of the
+    3. **Guarded and bounded.** Motors whose direction is unobservable now (q·‖gᵢ‖⁴ below 1e-9 of the
        largest) keep δ = 1; δ ≤ ``adapt_max``.
-    4. **Decay.** Without a divergence the factor decays geometrically back to 1
-       (δ ← max(1, ``adapt_decay``·δ)), so the filter returns to its low-noise tuning after a fault.
+    4. **One shot, then back to 1.** The factor scales Q^γ for the next prediction only
+       (``adapt_decay`` = 0; a value in (0, 1) decays it geometrically instead) and the residual window
+       restarts (``gate_reset``): the residuals that the inflated step has explained must not inflate
+       it again, which with the literal window of M = 150 keeps Q^γ huge for 1.5 s after a fault and
+       lets every motor's estimate wander.
+    5. **LOE kept in [0, 1]** (``constrain_loe``): after each update γ̂ is projected onto the box in
+       the metric of P^γ and the state follows through β (:meth:`TwoStageUKF._project_loe`). A loss on
+       motor 1 and a gain on its diagonal partner (motor 2 of a QUAD X) roll and pitch the vehicle the
+       same way and differ only in yaw and climb, weak signals; without the physical bound the filter
+       splits a fault between them (cross-talk of −0.15 on the partner), with it the split is resolved
+       towards the only physical explanation.
+       The price: a vehicle whose motors are stronger than its profile says shows LOE 0, not a negative
+       number; calibrating the profile (or a healthy baseline) is the remedy, not the bound.
     """
 
     name = "atsukf"
@@ -83,14 +96,21 @@ class RobustATSUKF(TwoStageUKF):
         self._nis = deque(maxlen=W)
         self._gate = float(chi2.ppf(1.0 - config.p_false, W * meas.dim))
         self.diverging = False
+        self._nis_sum = 0.0
+        self.constrain_loe = config.constrain_loe
 
-    def _adapt(self, e, w, Ls, S, Pyy, H, P_loe_prev, q_scale):
-        nu = tri_solve_lower(Ls, e)
-        self._nu.append(nu)
-        self._nis.append(float(nu @ nu))
+    def _adapt(self, e, nu, Ls, S, Pyy, H, P_loe_prev, q_scale):
         W = self._nu.maxlen
-        decayed = np.maximum(1.0, self._delta * self.cfg.adapt_decay)
-        self.diverging = len(self._nis) == W and sum(self._nis) > self._gate
+        if len(self._nu) == W:
+            self._nis_sum -= self._nis[0]
+        self._nu.append(nu)
+        self._nis.append(self.nis)
+        self._nis_sum += self.nis
+        if self.adapt > 1.0:
+            decayed = np.maximum(1.0, self._delta * self.cfg.adapt_decay)
+        else:
+            decayed = self._delta
+        self.diverging = len(self._nis) == W and self._nis_sum > self._gate
         if not self.diverging:
             return decayed
         G = tri_solve_lower(Ls, H)  # m×n
@@ -105,4 +125,8 @@ class RobustATSUKF(TwoStageUKF):
             sol, _ = nnls(gram[np.ix_(ok, ok)], b[ok])
             delta[ok] = 1.0 + sol
         delta = np.minimum(delta, self.cfg.adapt_max)
+        if self.cfg.gate_reset:
+            self._nu.clear()
+            self._nis.clear()
+            self._nis_sum = 0.0
         return np.maximum(delta, decayed)

@@ -51,11 +51,13 @@ class FilterConfig:
     kappa: float | None = None  # None: the paper's 3 − n
     window: int = 150
     div_k: float = 1.0
-    # robust atsukf
+    # robust atsukf (mavhealth.filters.atsukf.RobustATSUKF); the last three exist for ablations
     p_false: float = 1e-4
     gate_window: int = 10
     adapt_max: float = 1e6
-    adapt_decay: float = 0.9
+    adapt_decay: float = 0.0
+    gate_reset: bool = True
+    constrain_loe: bool = True
 
     def __post_init__(self) -> None:
         for name in ("q_x", "r", "p0_x"):

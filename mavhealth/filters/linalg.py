@@ -24,7 +24,8 @@ _trtrs = lapack.dtrtrs
 def chol_lower(a: np.ndarray, what: str) -> np.ndarray:
     """Lower Cholesky factor L (a = L Lᵀ); FilterDivergence naming ``what`` if a is not SPD."""
     c, info = _potrf(a, lower=1, clean=1, overwrite_a=0)
-    if info != 0 or not math.isfinite(c.trace()):  # potrf passes NaN through with info = 0
+    # potrf passes NaN through with info = 0; any NaN in the lower triangle reaches the last pivot
+    if info != 0 or not math.isfinite(c[-1, -1]):
         if not np.all(np.isfinite(a)):
             raise FilterDivergence(f"{what} is not finite")
         raise FilterDivergence(f"{what} is not positive definite (Cholesky failed at column {info})")

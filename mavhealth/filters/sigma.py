@@ -51,6 +51,11 @@ class SigmaPoints:
         wc[0] = wm[0] + (1.0 - self.alpha**2 + self.beta)
         wm.setflags(write=False)
         wc.setflags(write=False)
+        # point i = x + (c·[0; I; −I] Lᵀ)ᵢ: one product instead of three slice assignments
+        unit = np.concatenate([np.zeros((1, self.n)), np.eye(self.n), -np.eye(self.n)])
+        unit *= math.sqrt(self.n + lam)
+        unit.setflags(write=False)
+        object.__setattr__(self, "_unit", unit)
         object.__setattr__(self, "lam", lam)
         object.__setattr__(self, "c", math.sqrt(self.n + lam))
         object.__setattr__(self, "wm", wm)
@@ -62,30 +67,29 @@ class SigmaPoints:
 
     def points(self, x: np.ndarray, chol: np.ndarray) -> np.ndarray:
         """(2n+1)×n points from mean x and lower factor L of P (P = L Lᵀ)."""
-        d = self.c * chol.T  # row i = c · column i of L
-        out = np.empty((2 * self.n + 1, self.n))
-        out[0] = x
-        out[1:self.n + 1] = x + d
-        out[self.n + 1:] = x - d
+        out = self._unit @ chol.T
+        out += x
         return out
 
-    def mean(self, pts: np.ndarray, angles: slice | None = None) -> np.ndarray:
-        """Weighted mean; angle components averaged as wrapped offsets from the central point."""
-        return self.transform(pts, angles)[0]
+    def mean(self, pts: np.ndarray, wrapped: slice | None = None) -> np.ndarray:
+        """Weighted mean; see :meth:`transform`."""
+        return self.transform(pts, wrapped)[0]
 
-    def transform(self, pts: np.ndarray, angles: slice | None = None):
-        """Mean and deviations of points; angles are taken as wrapped offsets from the central point,
-        so a spread across ±π averages correctly."""
+    def transform(self, pts: np.ndarray, wrapped: slice | None = None):
+        """Mean and deviations of points.
+
+        Points from a continuous function of the drawn points need no wrapping: their angles are
+        continuous and the mean is wrapped by the caller when it stores it. ``wrapped`` names components
+        that the function itself wrapped (they may jump by 2π between points); those are taken as
+        wrapped offsets from the central point, so a spread across ±π averages correctly.
+        """
         ref = pts[0]
         d0 = pts - ref
-        if angles is not None:
-            d0[:, angles] = wrap(d0[:, angles])
+        if wrapped is not None:
+            d0[:, wrapped] = wrap(d0[:, wrapped])
         off = self.wm @ d0
-        m = ref + off
-        if angles is not None:
-            m[angles] = wrap(m[angles])
         d0 -= off
-        return m, d0
+        return ref + off, d0
 
     def central_diff(self, dev: np.ndarray) -> np.ndarray:
         """Columns (χ'ⁱ − χ'ⁱ⁺ⁿ)/(2√(n+λ)), i = 1..n: eq. (41)–(42) before the (√P)⁻¹ factor."""
@@ -93,8 +97,9 @@ class SigmaPoints:
         return (dev[1:n + 1] - dev[n + 1:]).T / (2.0 * self.c)
 
 
-def unscented_transform(sp: SigmaPoints, pts: np.ndarray, angles: slice | None = None):
-    """Mean, covariance and deviations of transformed points (no noise added)."""
-    m, dev = sp.transform(pts, angles)
+def unscented_transform(sp: SigmaPoints, pts: np.ndarray, wrapped: slice | None = None):
+    """Mean, covariance and deviations of transformed points (no noise added); see
+    :meth:`SigmaPoints.transform` for ``wrapped``."""
+    m, dev = sp.transform(pts, wrapped)
     cov = (dev.T * sp.wc) @ dev
     return m, cov, dev

@@ -20,7 +20,8 @@ deliberate choice:
 * Eq. (36) is read with the bias filter's innovation covariance S = P̄^yy + H P^γ Hᵀ (the inverse of
   which appears in eq. (34)); with P̄^yy alone the update would not be the Kalman one.
 * The measurement update redraws sigma points from (x̂_{k+1|k}, P̄_{k+1|k}), as the augmented UKF does.
-* Angle states and outputs are averaged and differenced wrapped.
+* Sigma points are propagated and measured without wrapping yaw, so their spread stays continuous;
+  the innovation and the stored state are wrapped.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ class TwoStageUKF(LoeFilter):
     """TSUKF with a fixed Q^γ. Subclasses adapt Q^γ through :meth:`_adapt`."""
 
     name = "tsukf"
+    constrain_loe = False  # project γ̂ onto [0, 1] after each update (the robust filter does)
 
     def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0):
         super().__init__(model, meas, config, x0)
@@ -67,8 +69,8 @@ class TwoStageUKF(LoeFilter):
 
         # ---- prediction: bias-free filter eq. (22)–(24), coupling eq. (37), (39), bias eq. (32)–(33)
         L = chol_lower(self.P_bar, "P̄ (bias-free covariance)")
-        pts = f_d(sp.points(self.x, L), u, self.loe, dt_s, model)
-        x_pred, cov, dev = unscented_transform(sp, pts, self._angles)
+        pts = f_d(sp.points(self.x, L), u, self.loe, dt_s, model, wrap_yaw=False)
+        x_pred, cov, dev = unscented_transform(sp, pts)
         Fx_beta = sp.central_diff(dev) @ tri_solve_lower(L, self.beta)  # F^x β, eq. (41)
         r = Fx_beta + dt_s * loe_jacobian(self.x, u, model)  # eq. (37), F^r = dt·∂f/∂γ
         Q_loe = self._q_loe * (q_scale * self._delta)  # column scaling = diag(δ)·Q for diagonal Q
@@ -76,12 +78,12 @@ class TwoStageUKF(LoeFilter):
         Lg = chol_lower(P_loe_pred, "P^γ (predicted)")
         beta_pred = chol_solve(Lg, (r @ P_loe_prev).T).T  # eq. (39)
         shrink = P_loe_prev - P_loe_prev @ chol_solve(Lg, P_loe_prev)
-        P_bar_pred = symmetrise(cov + q_scale * self._q_x + r @ shrink @ r.T)  # eq. (24)
+        P_bar_pred = cov + q_scale * self._q_x + r @ shrink @ r.T  # eq. (24); potrf reads one triangle
 
         # ---- update: bias-free filter eq. (25)–(31), bias filter eq. (34)–(36), coupling (38), (40)
         Lb = chol_lower(P_bar_pred, "P̄ (predicted)")
         pts = sp.points(x_pred, Lb)
-        y_mean, Pyy, ydev = unscented_transform(sp, self.meas.h(pts), self.meas.angles)
+        y_mean, Pyy, ydev = unscented_transform(sp, self.meas.h(pts))
         Pyy += self._r  # eq. (27)
         Dy = sp.central_diff(ydev)  # H^x L̄, eq. (42)
         Pxy = Lb @ Dy.T  # eq. (28) for symmetric points: Σ wᶜ (χ − x̃)(y − ỹ)ᵀ = L̄ D_yᵀ
@@ -91,7 +93,7 @@ class TwoStageUKF(LoeFilter):
         Lyy = chol_lower(Pyy, "P̄^yy")
         Kx = chol_solve(Lyy, Pxy.T).T  # eq. (29)
         HP = H @ P_loe_pred
-        S = symmetrise(Pyy + HP @ H.T)
+        S = Pyy + HP @ H.T
         Ls = chol_lower(S, "S = P̄^yy + H P^γ Hᵀ")
         Kg = chol_solve(Ls, HP).T  # eq. (34)
         Kg_e = Kg @ e
@@ -102,13 +104,42 @@ class TwoStageUKF(LoeFilter):
         x_new = x_pred + Kx @ e + self.beta @ Kg_e  # eq. (20) with eq. (30), (35)
         x_new[self._angles] = wrap(x_new[self._angles])
         self.x = x_new
+        if self.constrain_loe and (self.loe.min() < 0.0 or self.loe.max() > 1.0):
+            self._project_loe()
         self.innovation, self.S, self.H = e, S, H
-        w = chol_solve(Ls, e)
-        self.nis = float(e @ w)
+        nu = tri_solve_lower(Ls, e)  # whitened innovation: N(0, I) for a consistent filter
+        self.nis = float(nu @ nu)
         self.steps += 1
-        self._delta = self._adapt(e, w, Ls, S, Pyy, H, P_loe_prev, q_scale)
+        self._delta = self._adapt(e, nu, Ls, S, Pyy, H, P_loe_prev, q_scale)
         self.adapt = float(self._delta.max())
 
-    def _adapt(self, e, w, Ls, S, Pyy, H, P_loe_prev, q_scale) -> np.ndarray:
+    def _project_loe(self, lo: float = 0.0, hi: float = 1.0) -> None:
+        """Project γ̂ onto [lo, hi]ⁿ in the metric of P^γ (estimate projection, Simon & Simon 2010).
+
+        Only the violated components are pinned; the others move along their correlation with them:
+        Δγ = P^γ[:, A] (P^γ[A, A])⁻¹ (bound_A − γ̂_A), and the state follows as Δx = β Δγ, which is the
+        projection of the augmented estimate [x; γ] since its cross-covariance is β P^γ. Repeated while
+        the move pushes another component out (at most n times). Covariances are left as they are.
+        """
+        P = self.P_loe
+        g = self.loe
+        active: list[int] = []
+        for _ in range(self.n_motors):
+            viol = [i for i in np.flatnonzero((g < lo) | (g > hi)) if i not in active]
+            if not viol:
+                break
+            active += viol
+            target = np.clip(g[active], lo, hi)
+            if len(active) == 1:  # the common case: one scalar division, no solve
+                a = active[0]
+                step = P[:, a] * ((target[0] - g[a]) / P[a, a])
+            else:
+                step = P[:, active] @ np.linalg.solve(P[np.ix_(active, active)], target - g[active])
+            g = g + step
+            g[active] = target
+            self.x = self.x + self.beta @ step
+        self.loe = np.clip(g, lo, hi)
+
+    def _adapt(self, e, nu, Ls, S, Pyy, H, P_loe_prev, q_scale) -> np.ndarray:
         """Adaptive factor for the next prediction; TSUKF keeps Q^γ fixed."""
         return self._delta

@@ -23,7 +23,11 @@ from .sigma import SigmaPoints, unscented_transform, wrap
 
 
 class UnscentedKF:
-    """Additive-noise UKF: predict(dt) then update(y)."""
+    """Additive-noise UKF: predict(dt) then update(y).
+
+    ``fx`` and ``hx`` must be continuous in the points (do not wrap angles inside them); the
+    components named by ``x_angles`` / ``y_angles`` are wrapped in the stored state and the innovation.
+    """
 
     def __init__(self, x0, P0, Q, R, fx: Callable, hx: Callable, sp: SigmaPoints,
                  x_angles: slice | None = None, y_angles: slice | None = None):
@@ -40,14 +44,14 @@ class UnscentedKF:
     def predict(self, q_scale: float = 1.0, **fx_args) -> None:
         L = chol_lower(self.P, "P (before prediction)")
         pts = self.fx(self.sp.points(self.x, L), **fx_args)
-        self.x, cov, _ = unscented_transform(self.sp, pts, self.x_angles)
+        self.x, cov, _ = unscented_transform(self.sp, pts)
         self.P = symmetrise(cov + q_scale * self.Q)
 
     def update(self, y) -> None:
         L = chol_lower(self.P, "P (predicted)")
         pts = self.sp.points(self.x, L)
         ypts = self.hx(pts)
-        y_mean, Pyy, ydev = unscented_transform(self.sp, ypts, self.y_angles)
+        y_mean, Pyy, ydev = unscented_transform(self.sp, ypts)
         S = Pyy + self.R
         xdev = pts - self.x  # exact: the points were drawn around self.x
         Pxy = (xdev.T * self.sp.wc) @ ydev
@@ -81,7 +85,7 @@ class AugmentedUKF(LoeFilter):
 
         def fx(pts, u, dt_s):
             out = pts.copy()
-            out[:, :12] = f_d(pts[:, :12], u, pts[:, 12:], dt_s, model)
+            out[:, :12] = f_d(pts[:, :12], u, pts[:, 12:], dt_s, model, wrap_yaw=False)
             return out
 
         def hx(pts):
