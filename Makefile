@@ -22,6 +22,9 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
+demo: $(STAMP)
+	$(BIN)/mavhealth demo
+
 bench: $(STAMP)
 	$(BIN)/python bench/paper_scenarios.py
 	$(BIN)/python bench/speed.py

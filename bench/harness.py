@@ -6,7 +6,8 @@ Metric definitions (times in seconds of the run; the fault starts at ``t_fault``
 ``ss_err``          mean |γ̂ − γ| over all motors in the last 5 s
 ``detect_delay_s``  per faulted motor: from the first time the true γ reaches 0.1 until γ̂ of that motor
                     reaches 0.1 and stays there to the end; the worst faulted motor; NaN if it never stays
-``t90_s``           step faults: from the step until γ̂ first reaches 90 % of the step; worst faulted motor
+``t90_s``           step faults: from the step until γ̂ first reaches 90 % of the step; worst motor with a
+                    step (ramps are left out)
 ``false_alarm``     max |γ̂| over every motor before the fault, after the first ``settle_s`` (5 s) in which
                     the filter converges from x0 = first measurement and P0 = I (reported apart as
                     ``startup_max``)
@@ -64,7 +65,7 @@ def run_filter(name: str, model: ModelParams, meas: Measurement, cfg: FilterConf
     return FilterRun(loe, adapt, us, diverged, diverging)
 
 
-def metrics(t_s: np.ndarray, est: np.ndarray, truth: np.ndarray, t_fault: float, step: bool,
+def metrics(t_s: np.ndarray, est: np.ndarray, truth: np.ndarray, t_fault: float,
             settle_s: float = 5.0) -> dict[str, float]:
     faulted = truth.max(axis=0) > 0
     after = t_s >= t_fault
@@ -79,12 +80,12 @@ def metrics(t_s: np.ndarray, est: np.ndarray, truth: np.ndarray, t_fault: float,
         below = np.flatnonzero(~(est[:, m] >= 0.1))  # NaN (diverged) counts as below
         stays_from = below[-1] + 1 if len(below) else 0
         delays.append(t_s[stays_from] - t_true if stays_from < len(t_s) else math.nan)
-        if step:
+        if truth[reach[0], m] >= truth[-1, m] - 1e-12:  # a step: its first faulty value is its last
             level = 0.9 * truth[-1, m]
             hit = np.flatnonzero(after & (est[:, m] >= level))
             t90s.append(t_s[hit[0]] - t_fault if len(hit) else math.nan)
     out["detect_delay_s"] = _worst(delays)
-    out["t90_s"] = _worst(t90s) if step else math.nan
+    out["t90_s"] = _worst(t90s)
     pre = (t_s >= settle_s) & (t_s < t_fault)
     out["false_alarm"] = float(np.max(np.abs(est[pre])))
     out["crosstalk"] = float(np.max(np.abs(est[after][:, ~faulted]))) if (~faulted).any() else math.nan

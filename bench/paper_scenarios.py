@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
                     q_used = fixed_q if fixed_q is not None else q
                     cfg = replace(base, q_loe=q_used, **overrides)
                     fr = run_filter(name, model, meas, cfg, t_s, u, y)
-                    m = metrics(t_s, fr.loe, loe, T_FAULT, step=(fault == "F2"))
+                    m = metrics(t_s, fr.loe, loe, T_FAULT)
                     row = {"scenario": scenario, "fault": fault, "q_gamma": q_used, "filter": label,
                            "truth": truth, **{k: m[k] for k in FIELDS[5:-1]}, "us_per_step": fr.us_per_step}
                     rows.append({k: _json(row[k]) for k in FIELDS})

@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = FilterConfig(r=run.r_diag(), q_loe=1e-7)
             for name in FILTERS:
                 fr = run_filter(name, model, MAVLINK12, replace(cfg), run.t_s, u, run.y)
-                m = metrics(run.t_s, fr.loe, run.loe, T_FAULT, step="step" in " ".join(case.faults))
+                m = metrics(run.t_s, fr.loe, run.loe, T_FAULT)
                 faulted = np.flatnonzero(run.loe.max(axis=0) > 0)
                 i2 = np.searchsorted(run.t_s, T_FAULT + 2.0)
                 m["named_ok"] = bool(len(faulted) == 0 or np.argmax(fr.loe[i2]) in faulted)
