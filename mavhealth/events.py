@@ -1,0 +1,71 @@
+"""What the pipeline produces, in the order it happens; sinks consume these.
+
+Times are seconds of vehicle boot time (``t_s``). Motors are numbered from 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+GATE_STATES = ("disarmed", "ground", "airborne")
+LEVELS = ("ok", "warning", "critical")
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """One filter step: per-motor LOE, its standard deviation, the adaptive factor, the gate state and
+    the estimated vehicle state [N, E, D (m), roll, pitch, yaw (rad), vN, vE, vD (m/s),
+    roll/pitch/yaw Euler rates (rad/s)]. While the gate is not ``airborne`` the LOE is frozen (the last
+    airborne value) and ``state`` is the latest measurement."""
+
+    t_s: float
+    loe: tuple[float, ...]
+    loe_std: tuple[float, ...]
+    adapt: float
+    gate: str
+    state: tuple[float, ...]
+    nis: float = 0.0
+    degraded: bool = False  # the filter diverged and was restarted at this step
+
+
+@dataclass(frozen=True, slots=True)
+class Alert:
+    """A motor's health level changed (or a repeat, rate-limited); ``text`` is the STATUSTEXT (≤ 50 chars)."""
+
+    t_s: float
+    motor: int
+    level: str
+    loe: float
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class InputMessage:
+    """A decoded input message, for the log: ``name`` is the MAVLink type, ``fields`` its values."""
+
+    t_s: float
+    name: str
+    fields: dict = field(default_factory=dict)
+
+
+@dataclass
+class InputStats:
+    """Counts of what arrived: messages used, bad (corrupt, NaN, unusable), gaps (> 0.5 s or reboot)."""
+
+    messages: int = 0
+    bad: int = 0
+    gaps: int = 0
+
+
+class Sink(Protocol):
+    """Sinks are context managers; ``close`` is called once with the run's summary dict, also after an
+    exception or a signal, and must leave whatever the sink wrote complete and readable."""
+
+    def estimate(self, e: Estimate) -> None: ...
+
+    def alert(self, a: Alert) -> None: ...
+
+    def message(self, m: InputMessage) -> None: ...
+
+    def close(self, summary: dict) -> None: ...
