@@ -59,6 +59,26 @@ def _positive(name: str, value: object, source: str | None) -> float:
 
 
 @dataclass(frozen=True)
+class SensorNoise:
+    """Standard deviation of what the vehicle reports (the filter's R): position (m), velocity (m/s),
+    Euler angles (rad), body rates (rad/s). Defaults are typical of an autopilot EKF's outputs."""
+
+    pos_m: float = 0.05
+    vel_m_s: float = 0.05
+    angle_rad: float = 0.005
+    rate_rad_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name in ("pos_m", "vel_m_s", "angle_rad", "rate_rad_s"):
+            _positive(f"sensor_noise.{name}", getattr(self, name), None)
+
+    def r_diag(self) -> tuple[float, ...]:
+        """Variances of the twelve MAVLink outputs [N, E, D, φ, θ, ψ, vN, vE, vD, p, q, r]."""
+        return ((self.pos_m ** 2,) * 3 + (self.angle_rad ** 2,) * 3 + (self.vel_m_s ** 2,) * 3
+                + (self.rate_rad_s ** 2,) * 3)
+
+
+@dataclass(frozen=True)
 class VehicleProfile:
     """A multirotor as the estimator models it (paper eq. (1)–(2), generalised to n motors).
 
@@ -76,6 +96,7 @@ class VehicleProfile:
     g_m_s2: float = 9.80665
     thrust: ThrustCurve = field(default_factory=ThrustCurve)
     motor_tau_s: float = 0.0
+    sensor_noise: SensorNoise = field(default_factory=SensorNoise)
     description: str = ""
     source: str | None = None
 
@@ -141,7 +162,7 @@ class VehicleProfile:
             return data[key]
 
         known = {"name", "description", "mass_kg", "g_m_s2", "inertia_kg_m2", "max_thrust_n",
-                 "yaw_moment_m", "motor_tau_s", "frame", "motors", "thrust"}
+                 "yaw_moment_m", "motor_tau_s", "frame", "motors", "thrust", "sensor_noise"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError(unknown[0], f"one of {sorted(known)}", "an unknown field", source)
@@ -154,6 +175,7 @@ class VehicleProfile:
             name=need("name"), mass_kg=need("mass_kg"), inertia_kg_m2=tuple(inertia),
             max_thrust_n=need("max_thrust_n"), yaw_moment_m=need("yaw_moment_m"), motors=motors,
             g_m_s2=data.get("g_m_s2", 9.80665), thrust=thrust, motor_tau_s=data.get("motor_tau_s", 0.0),
+            sensor_noise=_noise_from(data.get("sensor_noise", {}), source),
             description=data.get("description", ""), source=source,
         )
 
@@ -198,6 +220,18 @@ def _motors_from(data: dict, source: str | None) -> tuple[Motor, ...]:
                 raise ConfigError(f"motors[{i}]", "angle_deg + arm_m, or x_m + y_m", m, source)
         return tuple(out)
     raise ConfigError("frame", "a [frame] table (layout, arm_m) or a [[motors]] list", None, source)
+
+
+def _noise_from(t: dict, source: str | None) -> SensorNoise:
+    fields = {"pos_m", "vel_m_s", "angle_rad", "rate_rad_s"}
+    unknown = sorted(set(t) - fields)
+    if unknown:
+        raise ConfigError(f"sensor_noise.{unknown[0]}", f"one of {sorted(fields)}", "an unknown field",
+                          source)
+    try:
+        return SensorNoise(**t)
+    except ConfigError as exc:
+        raise ConfigError(exc.field, exc.expected, exc.got, source) from None
 
 
 def _thrust_from(t: dict, source: str | None) -> ThrustCurve:

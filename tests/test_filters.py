@@ -146,3 +146,41 @@ def test_lost_positive_definiteness_is_reported():
         f.step(np.full(4, 0.3), 0.01, np.zeros(6))
     with pytest.raises(FilterDivergence, match="not finite"):
         chol_lower(np.full((3, 3), np.nan), "P")
+
+
+@pytest.mark.parametrize("name", sorted(FILTERS))
+def test_mask_all_true_is_no_mask_and_masked_outputs_are_ignored(name):
+    us, ys, _ = _paper_run(meas=MAVLINK12, n_steps=150)
+    cfg = _cfg(MAVLINK12, 1e-4)
+    a = make_filter(name, UAF, MAVLINK12, cfg, MAVLINK12.state_from(ys[0]))
+    b = make_filter(name, UAF, MAVLINK12, cfg, MAVLINK12.state_from(ys[0]))
+    c = make_filter(name, UAF, MAVLINK12, cfg, MAVLINK12.state_from(ys[0]))
+    every = np.ones(12, dtype=bool)
+    pos_every_other = np.array([True] * 3 + [False] * 3 + [True] * 3 + [False] * 3)
+    for k in range(1, len(ys)):
+        a.step(us[k - 1], 0.01, ys[k])
+        b.step(us[k - 1], 0.01, ys[k], every)
+        mask = every if k % 2 else ~pos_every_other
+        y = ys[k].copy()
+        y[~mask] = np.nan  # what is not measured may be NaN
+        c.step(us[k - 1], 0.01, y, mask)
+    np.testing.assert_allclose(a.loe, b.loe, atol=1e-12)
+    assert np.all(np.isfinite(c.loe)) and np.all(np.isfinite(c.x))
+    assert np.abs(c.loe - a.loe).max() < 0.05  # half the position samples: about the same answer
+    with pytest.raises(ConfigError, match="mask"):
+        c.step(us[0], 0.01, ys[0], np.zeros(12, dtype=bool))
+
+
+@pytest.mark.parametrize("name", sorted(FILTERS))
+def test_reset_state_keeps_the_loe(name):
+    us, ys, _ = _paper_run(meas=MAVLINK12, n_steps=300)
+    f = make_filter(name, UAF, MAVLINK12, _cfg(MAVLINK12, 1e-4), MAVLINK12.state_from(ys[0]))
+    for k in range(1, len(ys)):
+        f.step(us[k - 1], 0.01, ys[k])
+    loe, P_loe = f.loe.copy(), f.P_loe.copy()
+    f.reset_state(MAVLINK12.state_from(ys[-1]))
+    np.testing.assert_allclose(f.loe, loe)
+    np.testing.assert_allclose(f.P_loe, P_loe)
+    np.testing.assert_allclose(f.x, MAVLINK12.state_from(ys[-1]))
+    f.step(us[-1], 0.01, ys[-1])
+    assert abs(f.loe[0] - 0.4) < 0.05

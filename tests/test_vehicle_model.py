@@ -155,3 +155,13 @@ def test_measurements_and_wrap():
     np.testing.assert_allclose(MAVLINK12.state_from(y), x, atol=1e-12)
     assert wrap_angle(math.pi + 0.1) == pytest.approx(-math.pi + 0.1)
     assert wrap_angle(-math.pi - 0.1) == pytest.approx(math.pi - 0.1)
+
+
+def test_sensor_noise_from_profile():
+    p = load_profile("sitl-quad")
+    r = p.sensor_noise.r_diag()
+    assert len(r) == 12 and r[0] == pytest.approx(0.02**2) and r[9] == pytest.approx(0.01**2)
+    with pytest.raises(ConfigError, match="sensor_noise.pos_m"):
+        VehicleProfile.from_dict({**BASE, "sensor_noise": {"pos_m": -1.0}})
+    with pytest.raises(ConfigError, match="sensor_noise.colour"):
+        VehicleProfile.from_dict({**BASE, "sensor_noise": {"colour": 1.0}})

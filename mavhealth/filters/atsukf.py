@@ -92,30 +92,37 @@ class RobustATSUKF(TwoStageUKF):
     def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0):
         super().__init__(model, meas, config, x0)
         W = config.gate_window
-        self._nu = deque(maxlen=W)
+        self._nu = deque(maxlen=W)  # whitened innovations (their length varies with the mask)
         self._nis = deque(maxlen=W)
-        self._gate = float(chi2.ppf(1.0 - config.p_false, W * meas.dim))
+        self._dims = deque(maxlen=W)
+        # χ² quantile for every total number of outputs the window can hold
+        self._gate = chi2.ppf(1.0 - config.p_false, np.arange(W * meas.dim + 1))
         self.diverging = False
         self._nis_sum = 0.0
+        self._dim_sum = 0
         self.constrain_loe = config.constrain_loe
 
     def _adapt(self, e, nu, Ls, S, Pyy, H, P_loe_prev, q_scale):
         W = self._nu.maxlen
         if len(self._nu) == W:
             self._nis_sum -= self._nis[0]
+            self._dim_sum -= self._dims[0]
         self._nu.append(nu)
         self._nis.append(self.nis)
+        self._dims.append(len(nu))
         self._nis_sum += self.nis
+        self._dim_sum += len(nu)
         if self.adapt > 1.0:
             decayed = np.maximum(1.0, self._delta * self.cfg.adapt_decay)
         else:
             decayed = self._delta
-        self.diverging = len(self._nis) == W and self._nis_sum > self._gate
+        self.diverging = len(self._nis) == W and self._nis_sum > self._gate[self._dim_sum]
         if not self.diverging:
             return decayed
-        G = tri_solve_lower(Ls, H)  # m×n
-        V = np.asarray(self._nu)  # W×m
-        C_excess = V.T @ V / len(V) - np.eye(G.shape[0])  # C_ν − I
+        G = tri_solve_lower(Ls, H)  # m×n, for this step's outputs
+        m = len(nu)
+        V = np.asarray([v for v in self._nu if len(v) == m])  # the window's steps with the same outputs
+        C_excess = V.T @ V / len(V) - np.eye(m)  # C_ν − I
         q = self.cfg.q_loe * q_scale
         gram = (G.T @ G) ** 2 * q  # (gᵢᵀgⱼ)²·q: how a δⱼ shows in motor i's direction
         b = np.einsum("ji,jk,ki->i", G, C_excess, G)  # gᵢᵀ(C_ν − I)gᵢ
@@ -128,5 +135,7 @@ class RobustATSUKF(TwoStageUKF):
         if self.cfg.gate_reset:
             self._nu.clear()
             self._nis.clear()
+            self._dims.clear()
             self._nis_sum = 0.0
+            self._dim_sum = 0
         return np.maximum(delta, decayed)

@@ -106,9 +106,13 @@ class LoeFilter:
         self._q_loe = np.eye(self.n_motors) * config.q_loe
         self._r = np.diag(np.asarray(config.r, dtype=float))
 
-    def _check_inputs(self, u, dt_s, y):
+    def _check_inputs(self, u, dt_s, y, mask=None):
         u = np.asarray(u, dtype=float)
         y = np.asarray(y, dtype=float)
+        if mask is not None:
+            if mask.shape != (self.meas.dim,) or mask.dtype != bool or not mask.any():
+                raise ConfigError("mask", f"{self.meas.dim} booleans, at least one True", mask)
+            y = np.where(mask, y, 0.0)  # unmeasured outputs may be NaN; they are not used
         # a sum is finite only if every term is (cheaper than isfinite().all() on tiny arrays)
         if u.shape != (self.n_motors,) or not math.isfinite(u.sum()):
             raise ConfigError("u", f"{self.n_motors} finite thrust commands", u)
@@ -118,7 +122,9 @@ class LoeFilter:
             raise ConfigError("dt_s", "a finite step > 0", dt_s)
         return u, y, dt_s / self.cfg.dt_ref_s
 
-    # subclasses: step(u, dt_s, y), and the attributes x, P_x, loe, P_loe
+    # subclasses: step(u, dt_s, y, mask=None) — ``mask`` (bool per output) selects the outputs measured
+    # this step, the others are ignored —, reset_state(x0) — restart x keeping the LOE —, and the
+    # attributes x, P_x, loe, P_loe
 
     @property
     def loe_std(self) -> np.ndarray:

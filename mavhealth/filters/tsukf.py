@@ -62,8 +62,14 @@ class TwoStageUKF(LoeFilter):
         """Full state covariance, eq. (21): P̄ + β P^γ βᵀ."""
         return self.P_bar + self.beta @ self.P_loe @ self.beta.T
 
-    def step(self, u, dt_s, y) -> None:
-        u, y, q_scale = self._check_inputs(u, dt_s, y)
+    def reset_state(self, x0) -> None:
+        """Restart the state estimate (after a gap, a reboot or a landing) keeping the LOE and P^γ."""
+        self.x = np.asarray(x0, dtype=float).copy()
+        self.P_bar = np.diag(np.asarray(self.cfg.p0_x, dtype=float))
+        self.beta = np.zeros_like(self.beta)
+
+    def step(self, u, dt_s, y, mask=None) -> None:
+        u, y, q_scale = self._check_inputs(u, dt_s, y, mask)
         sp, model = self.sp, self.model
         P_loe_prev = self.P_loe
 
@@ -90,6 +96,9 @@ class TwoStageUKF(LoeFilter):
         H = Dy @ tri_solve_lower(Lb, beta_pred)  # eq. (38): H^x β_{k+1|k}
         e = y - y_mean
         e[self.meas.angles] = wrap(e[self.meas.angles])
+        if mask is not None:  # only the outputs measured this step
+            e, Pyy, Dy = e[mask], Pyy[np.ix_(mask, mask)], Dy[mask]
+            Pxy, H = Pxy[:, mask], H[mask]
         Lyy = chol_lower(Pyy, "P̄^yy")
         Kx = chol_solve(Lyy, Pxy.T).T  # eq. (29)
         HP = H @ P_loe_pred

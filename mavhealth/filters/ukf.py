@@ -47,17 +47,20 @@ class UnscentedKF:
         self.x, cov, _ = unscented_transform(self.sp, pts)
         self.P = symmetrise(cov + q_scale * self.Q)
 
-    def update(self, y) -> None:
+    def update(self, y, mask=None) -> None:
+        """Measurement update; ``mask`` (bool per output) keeps only the outputs measured now."""
         L = chol_lower(self.P, "P (predicted)")
         pts = self.sp.points(self.x, L)
         ypts = self.hx(pts)
         y_mean, Pyy, ydev = unscented_transform(self.sp, ypts)
         S = Pyy + self.R
         xdev = pts - self.x  # exact: the points were drawn around self.x
-        Pxy = (xdev.T * self.sp.wc) @ ydev
         e = np.asarray(y, dtype=float) - y_mean
         if self.y_angles is not None:
             e[self.y_angles] = wrap(e[self.y_angles])
+        if mask is not None:
+            e, S, ydev = e[mask], S[np.ix_(mask, mask)], ydev[:, mask]
+        Pxy = (xdev.T * self.sp.wc) @ ydev
         Ls = chol_lower(S, "innovation covariance S")
         K = chol_solve(Ls, Pxy.T).T
         self.x = self.x + K @ e
@@ -93,10 +96,18 @@ class AugmentedUKF(LoeFilter):
 
         self._ukf = UnscentedKF(z0, P0, Q, self._r, fx, hx, sp, SI.ANGLES, meas.angles)
 
-    def step(self, u, dt_s, y) -> None:
-        u, y, q_scale = self._check_inputs(u, dt_s, y)
+    def reset_state(self, x0) -> None:
+        """Restart the state estimate keeping the LOE block and its covariance."""
+        ukf = self._ukf
+        ukf.x[:12] = np.asarray(x0, dtype=float)
+        ukf.P[:12, :] = 0.0
+        ukf.P[:, :12] = 0.0
+        ukf.P[:12, :12] = np.diag(np.asarray(self.cfg.p0_x, dtype=float))
+
+    def step(self, u, dt_s, y, mask=None) -> None:
+        u, y, q_scale = self._check_inputs(u, dt_s, y, mask)
         self._ukf.predict(q_scale, u=u, dt_s=dt_s)
-        self._ukf.update(y)
+        self._ukf.update(y, mask)
         self.nis = self._ukf.nis
         self.steps += 1
 
