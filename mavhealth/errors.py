@@ -35,3 +35,22 @@ class FilterDivergence(MavhealthError, ArithmeticError):
         super().__init__(f"filter diverged{at}: {what}")
         self.what = what
         self.step = step
+
+
+class InputError(MavhealthError, OSError):
+    """An input we cannot use at all: a missing or unreadable log, a link that will not open, a log with
+    no usable message, a vehicle we cannot model. One clear line, a non-zero exit."""
+
+
+class OutputError(MavhealthError, OSError):
+    """An output (MCAP log, summary JSON) could not be created or written; the message names the path.
+
+    ``path`` is the output that failed and ``reason`` what went wrong; the underlying ``OSError`` (if
+    any) is chained as ``__cause__``. ``filename`` is deliberately not set, so that ``str()`` stays
+    the message below rather than OSError's ``[Errno …]`` form.
+    """
+
+    def __init__(self, path: object, reason: str):
+        super().__init__(f"cannot write {path}: {reason}")
+        self.path = str(path)
+        self.reason = reason

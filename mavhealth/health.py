@@ -1,0 +1,97 @@
+"""LOE → per-motor health levels and alerts.
+
+Levels ok < warning < critical. A motor **rises** to a level when its estimate is confidently above the
+threshold — LOE − k·σ ≥ threshold, with σ the filter's standard deviation — continuously for
+``persistence_s``; it **falls** back when LOE < threshold − ``hysteresis`` for ``persistence_s``. So noise
+cannot flap an alert. Each change is an :class:`~mavhealth.events.Alert`; at most one per motor per
+``min_interval_s`` (5 s) unless the level rises (a worsening is never held back; a recovery inside the
+interval is announced when the interval has passed, if it still holds).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .errors import ConfigError
+from .events import LEVELS, Alert
+
+STATUSTEXT_MAX = 50
+
+
+@dataclass(frozen=True)
+class HealthConfig:
+    warning: float = 0.2
+    critical: float = 0.5
+    hysteresis: float = 0.05
+    persistence_s: float = 0.2
+    min_interval_s: float = 5.0
+    sigma_k: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.warning < self.critical <= 1.0:
+            raise ConfigError("warning/critical", "0 < warning < critical <= 1",
+                              (self.warning, self.critical))
+        if not 0.0 <= self.hysteresis < self.warning:
+            raise ConfigError("hysteresis", f"0 <= hysteresis < warning ({self.warning})", self.hysteresis)
+        for name in ("persistence_s", "min_interval_s", "sigma_k"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(name, "a finite number >= 0", v)
+
+    def threshold(self, level: int) -> float:
+        return (0.0, self.warning, self.critical)[level]
+
+
+def alert_text(motor: int, loe: float, level: str) -> str:
+    text = f"Motor {motor} LOE {loe:.2f} {level.upper()}"
+    if len(text) > STATUSTEXT_MAX:
+        raise ValueError(f"STATUSTEXT longer than {STATUSTEXT_MAX} characters: {text!r}")
+    return text
+
+
+class _MotorHealth:
+    def __init__(self):
+        self.level = 0
+        self.candidate = 0
+        self.since_s = -math.inf
+        self.announced = 0  # the level last announced
+        self.last_sent_s = -math.inf
+
+
+class HealthTracker:
+    """``update(t_s, loe, loe_std)`` → the alerts this step raises."""
+
+    def __init__(self, n_motors: int, config: HealthConfig | None = None):
+        self.cfg = config or HealthConfig()
+        self.motors = [_MotorHealth() for _ in range(n_motors)]
+
+    def levels(self) -> list[str]:
+        return [LEVELS[m.level] for m in self.motors]
+
+    def update(self, t_s: float, loe, loe_std) -> list[Alert]:
+        cfg = self.cfg
+        out = []
+        for i, (m, g, s) in enumerate(zip(self.motors, loe, loe_std, strict=True)):
+            target = self._target(m.level, float(g), float(s))
+            if target != m.candidate:
+                m.candidate, m.since_s = target, t_s
+            if m.candidate != m.level and t_s - m.since_s >= cfg.persistence_s - 1e-9:
+                m.level = m.candidate
+            if m.level != m.announced and (m.level > m.announced or
+                                           t_s - m.last_sent_s >= cfg.min_interval_s - 1e-9):
+                m.announced, m.last_sent_s = m.level, t_s
+                name = LEVELS[m.level]
+                out.append(Alert(t_s, i + 1, name, float(g), alert_text(i + 1, float(g), name)))
+        return out
+
+    def _target(self, level: int, loe: float, std: float) -> int:
+        cfg = self.cfg
+        low = loe - cfg.sigma_k * std
+        target = level
+        while target < 2 and low >= cfg.threshold(target + 1):  # rise, confidently
+            target += 1
+        if target == level:
+            while target > 0 and loe < cfg.threshold(target) - cfg.hysteresis:  # fall, with hysteresis
+                target -= 1
+        return target

@@ -1,0 +1,128 @@
+"""Time alignment: records in arrival order → filter steps on vehicle time, at the attitude rate.
+
+The filter steps once per ATTITUDE (the fastest stream, 50 Hz by default), with
+
+* **the latest PWM, held** (zero-order hold): the autopilot itself holds each output until the next,
+  and the sample strictly before the step's end is the best estimate of what was applied during it
+  that needs no future sample; interpolation would need the next SERVO_OUTPUT_RAW, i.e. 40 ms of
+  latency at 25 Hz, for a signal that is piecewise constant anyway;
+* **the latest local position only when it is new** (the filter's measurement mask leaves position and
+  velocity out of the other steps), moved to the attitude's time with its own velocity
+  (p + v·(t_att − t_pos)): holding a sample and feeding it twice would count its information twice.
+
+Duplicates (same ``time_boot_ms``) and samples older than the last step are dropped. A jump forward by
+more than ``gap_s`` (0.5 s) or back by more than ``reboot_s`` (1 s: a reboot) restarts the stream: the
+next step carries ``restart=True`` and its predecessors' timing is forgotten.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .records import Attitude, LocalPosition, ServoOutput
+
+POS_MASK = np.array([True] * 3 + [False] * 3 + [True] * 3 + [False] * 3)
+
+
+@dataclass(frozen=True, slots=True)
+class Step:
+    t_s: float
+    dt_s: float  # since the previous step (0 on a restart)
+    y: np.ndarray  # 12 outputs [N, E, D, φ, θ, ψ, vN, vE, vD, p, q, r]; NaN where not measured
+    mask: np.ndarray  # which of the 12 are measured at this step
+    pwm_us: np.ndarray  # per motor, applied over the step (held)
+    restart: bool
+
+
+class Aligner:
+    """``push(record)`` → a :class:`Step` or None. ``motor_channels[i]`` is the 0-based servo channel of
+    motor i + 1."""
+
+    def __init__(self, motor_channels: list[int], gap_s: float = 0.5, reboot_s: float = 1.0):
+        self.motor_channels = list(motor_channels)
+        self.gap_s = gap_s
+        self.reboot_s = reboot_s
+        self.gaps = 0
+        self.dropped = 0
+        self._t_last_ms: int | None = None
+        self._pos: LocalPosition | None = None
+        self._pos_new = False
+        self._servo: list[ServoOutput] = []  # the last two, by time
+        self._restart = True
+
+    def set_motor_channels(self, channels: list[int]) -> None:
+        self.motor_channels = list(channels)
+
+    def push(self, rec) -> Step | None:
+        if isinstance(rec, Attitude):
+            return self._attitude(rec)
+        if isinstance(rec, LocalPosition):
+            if self._pos is None or rec.t_boot_ms > self._pos.t_boot_ms or \
+                    rec.t_boot_ms < self._pos.t_boot_ms - self.reboot_s * 1000:
+                self._pos = rec
+                self._pos_new = True
+            else:
+                self.dropped += 1
+        elif isinstance(rec, ServoOutput):
+            if rec.port != 0:
+                return None
+            if self._servo and rec.t_boot_us < self._servo[-1].t_boot_us - self.reboot_s * 1e6:
+                self._servo = []  # reboot
+            if self._servo and rec.t_boot_us <= self._servo[-1].t_boot_us:
+                self.dropped += 1
+                return None
+            self._servo = (self._servo + [rec])[-2:]
+        return None
+
+    def _attitude(self, a: Attitude) -> Step | None:
+        t_ms = a.t_boot_ms
+        restart = self._restart
+        if self._t_last_ms is not None:
+            if t_ms == self._t_last_ms or (t_ms < self._t_last_ms and
+                                           self._t_last_ms - t_ms <= self.reboot_s * 1000):
+                self.dropped += 1
+                return None
+            if t_ms < self._t_last_ms or t_ms - self._t_last_ms > self.gap_s * 1000:
+                self.gaps += 1
+                restart = True
+                if t_ms < self._t_last_ms:  # reboot: older position and outputs belong to the last boot
+                    self._pos, self._servo = None, []
+        pwm = self._pwm_before(t_ms * 1000)
+        dt_s = 0.0 if restart or self._t_last_ms is None else (t_ms - self._t_last_ms) / 1000.0
+        self._t_last_ms = t_ms
+        if pwm is None:
+            self._restart = True
+            return None
+        y = np.full(12, np.nan)
+        y[3:6] = (a.roll_rad, a.pitch_rad, a.yaw_rad)
+        y[9:12] = (a.rollspeed_rad_s, a.pitchspeed_rad_s, a.yawspeed_rad_s)
+        mask = ~POS_MASK
+        p = self._pos
+        if p is not None and self._pos_new and abs(t_ms - p.t_boot_ms) <= self.gap_s * 1000:
+            lead_s = (t_ms - p.t_boot_ms) / 1000.0
+            y[0:3] = (p.n_m + p.vn_m_s * lead_s, p.e_m + p.ve_m_s * lead_s, p.d_m + p.vd_m_s * lead_s)
+            y[6:9] = (p.vn_m_s, p.ve_m_s, p.vd_m_s)
+            mask = np.ones(12, dtype=bool)
+            self._pos_new = False
+        self._restart = False
+        return Step(t_ms / 1000.0, dt_s, y, mask, pwm, restart)
+
+    def _pwm_before(self, t_us: int) -> np.ndarray | None:
+        """PWM of the latest servo sample strictly before t (else the oldest kept, if any)."""
+        for s in reversed(self._servo):
+            if s.t_boot_us < t_us:
+                return self._select(s)
+        return self._select(self._servo[0]) if self._servo else None
+
+    def _select(self, s: ServoOutput) -> np.ndarray | None:
+        try:
+            pwm = np.array([s.pwm_us[c] for c in self.motor_channels], dtype=float)
+        except IndexError:
+            return None
+        return pwm
+
+    @property
+    def has_position(self) -> bool:
+        return self._pos is not None

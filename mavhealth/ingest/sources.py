@@ -1,0 +1,180 @@
+"""MAVLink sources: a live link (any pymavlink connection string) or a recorded tlog.
+
+This module and ``sinks/gcs.py`` are the only ones that import pymavlink (it sets MAVLINK20 and a dialect
+in the environment when imported; we choose MAVLink 2 and ardupilotmega explicitly, before the import).
+
+A source yields decoded records (:mod:`mavhealth.ingest.records`) of every system; picking the vehicle
+is the pipeline's job. Corrupt frames (bad CRC, garbage bytes) and unusable fields (NaN) are counted in
+``stats.bad`` and skipped; the counts are logged at the end.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from ..errors import InputError
+from ..events import InputStats
+from .decode import USED, BadMessage, decode
+from .records import Record
+
+os.environ.setdefault("MAVLINK20", "1")  # must precede the pymavlink import
+os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
+from pymavlink import mavutil  # noqa: E402
+
+log = logging.getLogger(__name__)
+mavlink = mavutil.mavlink
+
+# bytes we are willing to read from one file: a day of telemetry is ~300 MB
+MAX_LOG_BYTES = 4 << 30
+
+
+def open_link(connection: str, source_system: int = 255, source_component: int = 191):
+    """Open a pymavlink connection (``udpin:``, ``udpout:``, ``tcp:``, ``tcpin:``, serial device), with
+    errors turned into one clear :class:`InputError` line."""
+    try:
+        return mavutil.mavlink_connection(connection, source_system=source_system,
+                                          source_component=source_component, dialect="ardupilotmega",
+                                          autoreconnect=False)
+    except OSError as exc:
+        raise InputError(f"cannot open MAVLink connection {connection!r}: {exc.strerror or exc}") from None
+    except Exception as exc:  # pymavlink raises plain Exceptions for bad strings
+        raise InputError(f"cannot open MAVLink connection {connection!r}: {exc}") from None
+
+
+def _messages(conn, stats: InputStats, stop) -> Iterator:
+    while not stop():
+        msg = conn.recv_msg()
+        if msg is None:
+            return
+        yield msg
+
+
+def decode_stream(msgs, stats: InputStats) -> Iterator[tuple[Record, object]]:
+    """Decode pymavlink messages, counting the bad; yields (record, message)."""
+    for msg in msgs:
+        t = msg.get_type()
+        if t == "BAD_DATA":
+            stats.bad += 1
+            continue
+        if t not in USED:
+            continue
+        try:
+            rec = decode(msg)
+        except BadMessage as exc:
+            stats.bad += 1
+            if stats.bad <= 5:
+                log.warning("skipped: %s", exc)
+            continue
+        stats.messages += 1
+        yield rec, msg
+
+
+class TlogSource:
+    """A recorded tlog (8-byte big-endian µs timestamp + packet per record), read to its end.
+
+    A truncated last record, garbage and CRC-corrupt packets are skipped and counted. ``progress()``
+    is the fraction of the file read.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise InputError(f"{self.path}: no such file")
+        self.size = self.path.stat().st_size
+        if self.size > MAX_LOG_BYTES:
+            raise InputError(f"{self.path}: {self.size} bytes is larger than the {MAX_LOG_BYTES} we read")
+        self.stats = InputStats()
+        self._conn = None
+
+    def __iter__(self) -> Iterator[tuple[Record, object]]:
+        try:
+            self._conn = mavutil.mavlink_connection(str(self.path), dialect="ardupilotmega",
+                                                    notimestamps=False, robust_parsing=True)
+        except OSError as exc:
+            raise InputError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
+        try:
+            yield from decode_stream(_messages(self._conn, self.stats, lambda: False), self.stats)
+        finally:
+            self.stats.bad += _receive_errors(self._conn)
+            self._conn.close()
+
+    def progress(self) -> float:
+        f = getattr(self._conn, "f", None)
+        try:
+            return min(1.0, f.tell() / self.size) if f is not None and self.size else 0.0
+        except (OSError, ValueError):
+            return 1.0
+
+
+def _receive_errors(conn) -> int:
+    """CRC/sequence errors pymavlink counted while parsing (not returned as BAD_DATA)."""
+    mav = getattr(conn, "mav", None)
+    return int(getattr(mav, "total_receive_errors", 0) or 0) if mav is not None else 0
+
+
+class LinkSource:
+    """A live link. Iterating yields records as they arrive until ``stop()`` is called or
+    ``duration_s`` of host time has passed; host time is only used for that and for timeouts."""
+
+    def __init__(self, conn, duration_s: float | None = None, idle_timeout_s: float | None = None):
+        self.conn = conn
+        self.duration_s = duration_s
+        self.idle_timeout_s = idle_timeout_s  # stop when nothing arrived for this long (after the first)
+        self._last_rx: float | None = None
+        self.stats = InputStats()
+        self._stop = False
+        self._t0 = time.monotonic()
+
+    def stop(self) -> None:
+        self._stop = True
+
+    def _done(self) -> bool:
+        now = time.monotonic()
+        if self.idle_timeout_s is not None and self._last_rx is not None \
+                and now - self._last_rx >= self.idle_timeout_s:
+            return True
+        return self._stop or (self.duration_s is not None and now - self._t0 >= self.duration_s)
+
+    def _recv(self):
+        while not self._done():
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            except OSError as exc:  # e.g. ICMP port unreachable bounced back on a udpout link
+                log.debug("receive: %s", exc)
+                continue
+            if msg is not None:
+                self._last_rx = time.monotonic()
+                yield msg
+
+    def __iter__(self) -> Iterator[tuple[Record, object]]:
+        self._t0 = time.monotonic()
+        yield from decode_stream(self._recv(), self.stats)
+
+    def progress(self) -> float:
+        return 0.0
+
+
+def request_streams(conn, target_system: int, target_component: int, rates_hz: dict[str, float]) -> None:
+    """Ask the vehicle for the messages we need (MAV_CMD_SET_MESSAGE_INTERVAL); ArduPilot streams
+    nothing by default, PX4 sends SERVO_OUTPUT_RAW at 1 Hz in its normal mode."""
+    for name, hz in rates_hz.items():
+        msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
+        conn.mav.command_long_send(target_system, target_component,
+                                   mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
+                                   int(round(1e6 / hz)), 0, 0, 0, 0, 0)
+
+
+def request_params(conn, target_system: int, target_component: int, names: list[str]) -> None:
+    for name in names:
+        conn.mav.param_request_read_send(target_system, target_component, name.encode("ascii"), -1)
+
+
+def message_fields(msg) -> dict:
+    """A message's fields as a plain dict (for the log)."""
+    d = msg.to_dict()
+    d.pop("mavpackettype", None)
+    return d

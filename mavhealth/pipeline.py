@@ -1,0 +1,329 @@
+"""The health monitor: records in, estimates and alerts out.
+
+``HealthMonitor.feed(record)`` is push-driven and does no I/O, so the live loop, the replay loop and a
+GCS-plugin adapter are thin shells over it (:func:`run`). Data flow, one direction:
+source → decode → vehicle selection → align (:mod:`mavhealth.ingest.align`) → flight gate →
+thrust mapping and motor lag → filter → health → sinks.
+
+Gating: the filter runs only while the vehicle is armed and airborne — EXTENDED_SYS_STATE says IN_AIR,
+or, where the vehicle does not send it, the mean thrust command has been above 70 % of the hover
+thrust for ``liftoff_s`` while armed (a log that starts mid-flight qualifies) — and more than
+``ground_margin_m`` above the altitude it stood at before take-off (ground contact and ground effect
+are not in the model). On the ground or disarmed the LOE is frozen, not reset; since a touchdown is
+only seen after it happened, the frozen value is the one from ``rollback_s`` before the gate closed.
+When flight resumes the state is restarted from the measurement and the LOE carries on. Health alerts
+wait ``settle_s`` after each (re)start of the state.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter, deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .errors import FilterDivergence, InputError
+from .events import Alert, Estimate
+from .filters import DEFAULT_FILTER, FilterConfig, make_filter
+from .health import HealthConfig, HealthTracker
+from .ingest.align import Aligner, Step
+from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, ServoOutput
+from .model import MAVLINK12, ModelParams
+from .thrust import MotorLag, ThrustCurve
+from .vehicle import VehicleProfile, load_profile
+
+log = logging.getLogger(__name__)
+
+MAV_AUTOPILOT_INVALID = 8
+MAV_LANDED_STATE_IN_AIR = 2
+MAV_LANDED_STATE_LANDING = 4
+MODELLED_TYPES = {2: ("QUADROTOR", 4), 13: ("HEXAROTOR", 6), 14: ("OCTOROTOR", 8)}
+TYPE_NAMES = {0: "GENERIC", 1: "FIXED_WING", 3: "COAXIAL", 4: "HELICOPTER", 5: "ANTENNA_TRACKER",
+              6: "GCS", 7: "AIRSHIP", 10: "GROUND_ROVER", 11: "SURFACE_BOAT", 12: "SUBMARINE",
+              15: "TRICOPTER", 19: "VTOL_TAILSITTER_DUOROTOR", 20: "VTOL_TAILSITTER_QUADROTOR",
+              21: "VTOL_TILTROTOR", 22: "VTOL_FIXEDROTOR", 29: "DODECAROTOR", 35: "DECAROTOR"}
+SIM_PARAM = "SIM_STUB"  # the bundled simulator announces itself with this parameter
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    filter_name: str = DEFAULT_FILTER
+    q_loe: float = 1e-7
+    health: HealthConfig = field(default_factory=HealthConfig)
+    sysid: int | None = None  # None: the first autopilot HEARTBEAT
+    own_compid: int = 191
+    gap_s: float = 0.5
+    liftoff_s: float = 1.0
+    settle_s: float = 1.0
+    ground_margin_m: float = 0.5
+    rollback_s: float = 0.5
+
+
+class FlightGate:
+    """disarmed / ground / airborne, from the armed bit, EXTENDED_SYS_STATE and the thrust command."""
+
+    def __init__(self, hover_fraction: float, liftoff_s: float, ground_margin_m: float = 0.5):
+        self.hover_fraction = hover_fraction
+        self.liftoff_s = liftoff_s
+        self.ground_margin_m = ground_margin_m
+        self.state = "disarmed"
+        self.ground_d_m: float | None = None  # NED down of the ground, seen before take-off
+        self._high_since: float | None = None
+        self._low_since: float | None = None
+
+    def update(self, t_s: float, armed: bool, landed_state: int | None, u_mean: float,
+               d_m: float | None = None) -> str:
+        self.state = self._flight_state(t_s, armed, landed_state, u_mean)
+        if d_m is not None and math.isfinite(d_m):
+            if self.state != "airborne":
+                self.ground_d_m = d_m
+            elif self.ground_d_m is not None and d_m > self.ground_d_m - self.ground_margin_m:
+                return "ground"  # airborne by the flags, but still (or again) at the ground
+        return self.state
+
+    def _flight_state(self, t_s: float, armed: bool, landed_state: int | None, u_mean: float) -> str:
+        if not armed:
+            self._high_since = self._low_since = None
+            return "disarmed"
+        if landed_state is not None and landed_state != 0:
+            air = landed_state in (MAV_LANDED_STATE_IN_AIR, MAV_LANDED_STATE_LANDING)
+            return "airborne" if air else "ground"
+        high = u_mean >= 0.7 * self.hover_fraction
+        low = u_mean < 0.4 * self.hover_fraction
+        self._high_since = (self._high_since if self._high_since is not None else t_s) if high else None
+        self._low_since = (self._low_since if self._low_since is not None else t_s) if low else None
+        if self.state != "airborne" and self._high_since is not None \
+                and t_s - self._high_since >= self.liftoff_s:
+            return "airborne"
+        if self.state == "airborne" and self._low_since is not None \
+                and t_s - self._low_since >= self.liftoff_s:
+            return "ground"
+        return "ground" if self.state == "disarmed" else self.state
+
+
+class HealthMonitor:
+    """Feed records of every system; the first autopilot HEARTBEAT (or ``config.sysid``) picks the
+    vehicle, the rest is ignored. ``profile`` None: the simulator's own when it announces itself
+    (parameter SIM_STUB), else an error at the first airborne step."""
+
+    def __init__(self, profile: VehicleProfile | None = None, config: MonitorConfig | None = None):
+        self.cfg = config or MonitorConfig()
+        self.profile = profile
+        self.profile_from = "--vehicle" if profile is not None else None
+        self.sysid: int | None = self.cfg.sysid
+        self.compid: int | None = None
+        self.vehicle_type: str | None = None
+        self.params: dict[str, float] = {}
+        self.armed = False
+        self.landed_state: int | None = None
+        self.battery_v: float | None = None
+        self.t_s: float | None = None
+        self.filter = None
+        self.filter_name = self.cfg.filter_name
+        self.restarts = 0
+        self.divergences = 0
+        self._aligner = Aligner(list(range(8)), gap_s=self.cfg.gap_s)
+        self._thrust: ThrustCurve | None = None
+        self._lag: MotorLag | None = None
+        self._gate: FlightGate | None = None
+        self._health: HealthTracker | None = None
+        self._loe = None
+        self._loe_std = None
+        self._segment_start_s = -math.inf
+        self._need_reset = True
+        self._motor_channels: dict[int, int] = {}
+        self._history: deque = deque()
+        self.seen: Counter = Counter()  # records of the vehicle, by type
+        self._n_motors = profile.n_motors if profile is not None else 4
+        self._d_m: float | None = None
+
+    # -- vehicle identity ---------------------------------------------------------------------------
+    def accepts(self, rec) -> bool:
+        """Whether a record is from the vehicle (deciding it on its first autopilot HEARTBEAT)."""
+        if self.sysid is None:
+            if isinstance(rec, Heartbeat) and rec.autopilot != MAV_AUTOPILOT_INVALID \
+                    and rec.compid != self.cfg.own_compid:
+                self.sysid = rec.sysid
+            else:
+                return False
+        if rec.sysid != self.sysid or rec.compid == self.cfg.own_compid:
+            return False
+        self.seen[type(rec).__name__] += 1
+        if self.compid is None and isinstance(rec, Heartbeat) and rec.autopilot != MAV_AUTOPILOT_INVALID:
+            self.compid = rec.compid
+        return True
+
+    def _heartbeat(self, hb: Heartbeat) -> None:
+        if hb.autopilot == MAV_AUTOPILOT_INVALID:
+            return
+        if self.vehicle_type is None:
+            if hb.mav_type not in MODELLED_TYPES:
+                name = TYPE_NAMES.get(hb.mav_type, "UNKNOWN")
+                raise InputError(f"vehicle {hb.sysid} is a {name} (MAV_TYPE {hb.mav_type}): mavhealth "
+                                 "models multirotors (quadrotor, hexarotor, octorotor)")
+            self.vehicle_type = MODELLED_TYPES[hb.mav_type][0]
+            n = MODELLED_TYPES[hb.mav_type][1]
+            self._n_motors = n
+            self._update_channels()
+            if self.profile is not None and self.profile.n_motors != n:
+                raise InputError(f"vehicle profile {self.profile.name!r} has {self.profile.n_motors} motors,"
+                                 f" the vehicle reports a {self.vehicle_type} ({n})")
+        self.armed = hb.armed
+
+    def _param(self, p: ParamValue) -> None:
+        self.params[p.name] = p.value
+        if p.name == SIM_PARAM and p.value > 0 and self.profile is None:
+            self.profile = load_profile("sitl-quad")
+            self.profile_from = "simulator (SIM_STUB)"
+            log.info("the simulator announced itself: vehicle profile sitl-quad")
+        if p.name.startswith("SERVO") and p.name.endswith("_FUNCTION"):
+            ch = p.name[5:-9]
+            if ch.isdigit() and 33 <= p.value <= 40:
+                self._motor_channels[int(p.value) - 32] = int(ch) - 1
+                self._update_channels()
+        if p.name.startswith("MOT_"):
+            self._thrust = None  # rebuilt from the parameters at the next step
+
+    def _update_channels(self) -> None:
+        n = self._n_motors
+        chans = [self._motor_channels.get(m, m - 1) for m in range(1, n + 1)]
+        self._aligner.set_motor_channels(chans)
+
+    def thrust_curve(self) -> ThrustCurve:
+        """The profile's curve with what the vehicle's MOT_* parameters say instead, where they say it."""
+        if self._thrust is None:
+            base = self.profile.thrust
+            p = self.params
+            over = {}
+            for name, key, ok in (("MOT_THST_EXPO", "expo", lambda v: -1 < v <= 1),
+                                  ("MOT_SPIN_MIN", "spin_min", lambda v: 0 <= v < 1),
+                                  ("MOT_SPIN_MAX", "spin_max", lambda v: 0 < v <= 1),
+                                  ("MOT_PWM_MIN", "pwm_min_us", lambda v: v > 0),
+                                  ("MOT_PWM_MAX", "pwm_max_us", lambda v: v > 0),
+                                  ("MOT_BAT_VOLT_MAX", "batt_volt_max", lambda v: v >= 0),
+                                  ("MOT_BAT_VOLT_MIN", "batt_volt_min", lambda v: v >= 0)):
+                if name in p and ok(p[name]):
+                    over[key] = float(p[name])
+            try:
+                self._thrust = replace(base, **over) if over else base
+            except ValueError as exc:
+                log.warning("ignoring the vehicle's MOT_* parameters: %s", exc)
+                self._thrust = base
+        return self._thrust
+
+    # -- the step -------------------------------------------------------------------------------
+    def feed(self, rec) -> list[Estimate | Alert]:
+        """One record → the events it causes (an Estimate per filter step, Alerts on level changes)."""
+        if not self.accepts(rec):
+            return []
+        if isinstance(rec, Heartbeat):
+            self._heartbeat(rec)
+            return []
+        if isinstance(rec, ParamValue):
+            self._param(rec)
+            return []
+        if isinstance(rec, LandedState):
+            self.landed_state = rec.landed_state
+            return []
+        if isinstance(rec, Battery):
+            self.battery_v = rec.voltage_v
+            return []
+        if isinstance(rec, (LocalPosition, ServoOutput)):
+            self._aligner.push(rec)
+            return []
+        if not isinstance(rec, Attitude):
+            return []
+        step = self._aligner.push(rec)
+        if step is None or self.vehicle_type is None:
+            return []
+        return self._step(step)
+
+    def _ensure_ready(self) -> None:
+        if self.profile is None:
+            raise InputError("no vehicle profile: pass --vehicle NAME|PATH (built-in: uaf02e, sitl-quad)")
+        if self._gate is None:
+            self._update_channels()
+            self._gate = FlightGate(self.profile.hover_fraction, self.cfg.liftoff_s, self.cfg.ground_margin_m)
+            self._health = HealthTracker(self.profile.n_motors, self.cfg.health)
+            self._loe = np.zeros(self.profile.n_motors)
+            self._loe_std = np.zeros(self.profile.n_motors)
+
+    def _step(self, step: Step) -> list[Estimate | Alert]:
+        self._ensure_ready()
+        if len(step.pwm_us) != self.profile.n_motors:
+            return []
+        self.t_s = step.t_s
+        curve = self.thrust_curve()
+        frac = curve.fraction(step.pwm_us, self.battery_v)
+        if step.mask[2]:
+            self._d_m = float(step.y[2])
+        gate = self._gate.update(step.t_s, self.armed, self.landed_state, float(np.mean(frac)), self._d_m)
+        if step.restart:
+            self.restarts += 1
+            self._need_reset = True
+        out: list[Estimate | Alert] = []
+        degraded = False
+        y0 = np.where(step.mask, step.y, 0.0)
+        if gate == "airborne":
+            if self.filter is None or self._need_reset:
+                self._start_segment(step, frac, y0)
+            else:
+                u = self._lag.advance(frac, step.dt_s)
+                try:
+                    self.filter.step(u, step.dt_s, step.y, None if step.mask.all() else step.mask)
+                except FilterDivergence as exc:
+                    log.warning("t=%.2f s: %s; restarting the filter", step.t_s, exc)
+                    self.divergences += 1
+                    self.filter = None
+                    self._start_segment(step, frac, y0)
+                    degraded = True
+            self._loe = np.clip(self.filter.loe, 0.0, 1.0)
+            self._loe_std = self.filter.loe_std
+            self._history.append((step.t_s, self._loe, self._loe_std))
+            while self._history and self._history[0][0] < step.t_s - self.cfg.rollback_s:
+                self._history.popleft()
+            if step.t_s - self._segment_start_s >= self.cfg.settle_s:
+                out.extend(self._health.update(step.t_s, self._loe, self._loe_std))
+            state = tuple(float(v) for v in self.filter.x)
+        else:
+            if self._history:  # the gate just closed: the last rollback_s may have touched the ground
+                _, self._loe, self._loe_std = self._history[0]
+                self._history.clear()
+            self._need_reset = True
+            state = tuple(float(v) for v in MAVLINK12.state_from(y0))
+        est = Estimate(step.t_s, tuple(float(v) for v in self._loe), tuple(float(v) for v in self._loe_std),
+                       float(self.filter.adapt) if self.filter is not None else 1.0, gate, state,
+                       float(self.filter.nis) if self.filter is not None else 0.0, degraded)
+        return [est, *out]
+
+    def _start_segment(self, step: Step, frac: np.ndarray, y0: np.ndarray) -> None:
+        x0 = MAVLINK12.state_from(y0)
+        self._lag = MotorLag(self.profile.motor_tau_s, frac)
+        if self.filter is None:
+            model = ModelParams.from_profile(self.profile)
+            cfg = FilterConfig(r=self.profile.sensor_noise.r_diag(), q_loe=self.cfg.q_loe)
+            self.filter = make_filter(self.filter_name, model, MAVLINK12, cfg, x0)
+        else:
+            self.filter.reset_state(x0)
+        self._need_reset = False
+        self._segment_start_s = step.t_s
+
+    def why_no_estimate(self) -> str | None:
+        """Why no estimate came out, naming what was missing (None if that is not the reason)."""
+        if self.sysid is None:
+            return "no HEARTBEAT from an autopilot"
+        need = {"Attitude": "ATTITUDE", "ServoOutput": "SERVO_OUTPUT_RAW"}
+        missing = [mav for rec, mav in need.items() if not self.seen[rec]]
+        if missing:
+            return f"no {' and no '.join(missing)} from vehicle {self.sysid}"
+        return None
+
+    @property
+    def input_gaps(self) -> int:
+        return self._aligner.gaps
+
+    @property
+    def gate_state(self) -> str:
+        return self._gate.state if self._gate else "disarmed"

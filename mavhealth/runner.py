@@ -1,0 +1,96 @@
+"""The loop that drives a :class:`~mavhealth.pipeline.HealthMonitor` from a source into sinks.
+
+Sinks are made once the vehicle is known (its motor count shapes the MCAP schema): the first estimate
+calls ``make_sinks(monitor)``. Input messages that arrive before that are kept (at most
+``buffer_limit``) and handed over then. Whatever happens — the end of the log, an error, Ctrl-C,
+SIGTERM (the CLI turns it into KeyboardInterrupt) — every sink is closed with the summary, so the
+MCAP and the summary JSON written so far stay complete and readable.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+from .events import Alert, Estimate, InputMessage, InputStats
+from .ingest.sources import message_fields
+from .pipeline import HealthMonitor
+from .sinks.summary import SummaryBuilder
+
+log = logging.getLogger(__name__)
+
+
+def _t_of(rec, monitor: HealthMonitor) -> float:
+    for attr, scale in (("t_boot_ms", 1e-3), ("t_boot_us", 1e-6)):
+        v = getattr(rec, attr, None)
+        if v is not None:
+            return v * scale
+    return monitor.t_s or 0.0
+
+
+def run(source, monitor: HealthMonitor, make_sinks: Callable[[HealthMonitor], list],
+        source_name: str, on_event: Callable | None = None, on_record: Callable | None = None,
+        buffer_limit: int = 5000) -> dict:
+    """Run to the end of ``source``; returns the summary dict (also handed to every sink's close)."""
+    sinks: list | None = None
+    pending: list[InputMessage] = []
+    dropped = 0
+    builder: SummaryBuilder | None = None
+    stats = source.stats
+    try:
+        for rec, msg in source:
+            if not monitor.accepts(rec):
+                continue
+            events = monitor.feed(rec)
+            if on_record is not None:
+                on_record(rec, monitor)
+            m = InputMessage(_t_of(rec, monitor), msg.get_type(), message_fields(msg))
+            if sinks is None:
+                if len(pending) < buffer_limit:
+                    pending.append(m)
+                else:
+                    dropped += 1
+            else:
+                for s in sinks:
+                    s.message(m)
+            for ev in events:
+                if sinks is None:
+                    sinks = make_sinks(monitor)
+                    builder = SummaryBuilder(source_name, monitor.profile.name, monitor.filter_name,
+                                             monitor.profile.n_motors)
+                    for p in pending:
+                        for s in sinks:
+                            s.message(p)
+                    pending.clear()
+                if isinstance(ev, Estimate):
+                    builder.estimate(ev)
+                    for s in sinks:
+                        s.estimate(ev)
+                elif isinstance(ev, Alert):
+                    builder.alert(ev)
+                    for s in sinks:
+                        s.alert(ev)
+                if on_event is not None:
+                    on_event(ev, monitor)
+    finally:
+        if dropped:
+            log.warning("%d input messages before the vehicle was identified were not logged", dropped)
+        summary = _summary(builder, stats, monitor, source_name)
+        for s in sinks or []:
+            try:
+                s.close(summary)
+            except Exception as exc:  # one sink failing to close must not keep the others open
+                log.error("closing %s failed: %s", type(s).__name__, exc)
+    return summary
+
+
+def _summary(builder, stats: InputStats, monitor: HealthMonitor, source_name: str) -> dict:
+    total = InputStats(messages=stats.messages, bad=stats.bad, gaps=monitor.input_gaps)
+    if builder is None:
+        if monitor.profile is None:  # nothing was identified: no sink exists either
+            return {"source": source_name, "vehicle": "", "filter": monitor.filter_name, "t_start_s": None,
+                    "t_end_s": None, "estimates": 0, "motors": [], "alerts": [],
+                    "input": {"messages": total.messages, "bad": total.bad, "gaps": total.gaps}}
+        builder = SummaryBuilder(source_name, monitor.profile.name, monitor.filter_name,
+                                 monitor.profile.n_motors)
+    return builder.result(total)

@@ -1,0 +1,82 @@
+"""Health back to the ground station: NAMED_VALUE_FLOAT ``LOE1``…``LOEn`` at a fixed rate and a
+STATUSTEXT on every alert, sent over the input link and/or to each ``--gcs`` connection.
+
+Names are checked when the sink is built: MAVLink allows 10 characters and MAVProxy graphs only
+``[A-Z0-9_]+``. STATUSTEXT is at most 50 characters (checked in :mod:`mavhealth.health`).
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+
+from ..events import Alert, Estimate, InputMessage
+from ..ingest.sources import mavlink
+
+log = logging.getLogger(__name__)
+NAME_RE = re.compile(r"^[A-Z0-9_]{1,10}$")
+SEVERITY = {"ok": mavlink.MAV_SEVERITY_INFO, "warning": mavlink.MAV_SEVERITY_WARNING,
+            "critical": mavlink.MAV_SEVERITY_CRITICAL}
+
+
+class GcsSink:
+    """Send through pymavlink connections (``conn.mav``). ``source_system`` defaults to the vehicle's
+    (set when it is identified), ``source_component`` to 191 (MAV_COMP_ID_ONBOARD_COMPUTER)."""
+
+    def __init__(self, links, n_motors: int, rate_hz: float = 5.0, source_component: int = 191,
+                 source_system: int | None = None, prefix: str = "LOE"):
+        self.links = list(links)
+        self.names = [f"{prefix}{i + 1}" for i in range(n_motors)]
+        for name in self.names:
+            if not NAME_RE.match(name):
+                raise ValueError(f"NAMED_VALUE_FLOAT name {name!r}: expected 1-10 of [A-Z0-9_]")
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz: expected > 0, got {rate_hz!r}")
+        self.period_s = 1.0 / rate_hz
+        self.source_component = source_component
+        self.source_system = source_system
+        self._next_s = None
+        self.send_errors = 0
+        for conn in self.links:
+            conn.mav.srcComponent = source_component
+            if source_system is not None:
+                conn.mav.srcSystem = source_system
+
+    def set_source_system(self, sysid: int) -> None:
+        if self.source_system is None:
+            self.source_system = sysid
+            for conn in self.links:
+                conn.mav.srcSystem = sysid
+
+    def _send(self, fn_name: str, *args) -> None:
+        for conn in self.links:
+            try:
+                getattr(conn.mav, fn_name)(*args)
+            except OSError as exc:  # a GCS that went away must not stop the monitor
+                self.send_errors += 1
+                if self.send_errors <= 3:
+                    log.warning("sending %s failed: %s", fn_name, exc)
+
+    def estimate(self, e: Estimate) -> None:
+        if self._next_s is not None and e.t_s < self._next_s - 1e-6:
+            if e.t_s >= self._next_s - 10 * self.period_s:  # not a reboot: wait for the next slot
+                return
+        self._next_s = e.t_s + self.period_s
+        t_ms = int(max(e.t_s, 0.0) * 1000) & 0xFFFFFFFF
+        for name, value in zip(self.names, e.loe, strict=True):
+            self._send("named_value_float_send", t_ms, name.encode("ascii"), float(value))
+
+    def alert(self, a: Alert) -> None:
+        self._send("statustext_send", SEVERITY[a.level], a.text.encode("ascii", "replace"))
+
+    def message(self, m: InputMessage) -> None:
+        pass
+
+    def close(self, summary: dict) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close({})

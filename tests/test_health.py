@@ -1,0 +1,58 @@
+import numpy as np
+import pytest
+
+from mavhealth.errors import ConfigError
+from mavhealth.health import STATUSTEXT_MAX, HealthConfig, HealthTracker, alert_text
+
+
+def _run(tracker, loe_of_t, std=0.01, dt=0.02, t_end=20.0, n=4):
+    alerts = []
+    for k in range(int(t_end / dt)):
+        t = k * dt
+        alerts += tracker.update(t, loe_of_t(t), np.full(n, std))
+    return alerts
+
+
+def test_warning_then_critical_then_clear():
+    def loe(t):
+        g = np.zeros(4)
+        g[0] = 0.3 if 2 <= t < 6 else 0.7 if 6 <= t < 8 else 0.0
+        return g
+
+    alerts = _run(HealthTracker(4), loe)
+    assert [(a.motor, a.level) for a in alerts] == [(1, "warning"), (1, "critical"), (1, "ok")]
+    t_warn, t_crit, t_ok = (a.t_s for a in alerts)
+    assert 2.2 - 1e-9 <= t_warn <= 2.25  # persistence 0.2 s
+    assert 6.2 - 1e-9 <= t_crit <= 6.25  # rising is never held back by the 5 s interval
+    assert t_ok >= t_warn + 5.0  # falling waits for the interval
+    assert alerts[0].text == "Motor 1 LOE 0.30 WARNING"
+
+
+def test_noise_around_the_threshold_cannot_flap():
+    rng = np.random.default_rng(0)
+
+    def loe(t):
+        g = np.zeros(4)
+        g[2] = 0.2 + rng.normal(0, 0.03)
+        return g
+
+    alerts = _run(HealthTracker(4), loe, std=0.01, t_end=60)
+    assert len(alerts) <= 3  # 60 s of noise straddling the warning line: not a flood
+
+
+def test_uncertain_estimates_do_not_alert():
+    alerts = _run(HealthTracker(4), lambda t: np.array([0.3, 0, 0, 0]), std=0.1)
+    assert alerts == []  # 0.3 − 2·0.1 < 0.2
+
+
+def test_short_spike_is_ignored():
+    alerts = _run(HealthTracker(4), lambda t: np.array([0.9 if 5 <= t < 5.1 else 0.0, 0, 0, 0]))
+    assert alerts == []
+
+
+def test_config_checks_and_text_length():
+    with pytest.raises(ConfigError, match="warning/critical"):
+        HealthConfig(warning=0.6, critical=0.5)
+    with pytest.raises(ConfigError, match="hysteresis"):
+        HealthConfig(hysteresis=0.3)
+    assert len(alert_text(12, 0.999, "critical")) <= STATUSTEXT_MAX
