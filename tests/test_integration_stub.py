@@ -74,19 +74,24 @@ def test_quick_paper_bench_writes_the_agreed_rows(tmp_path):
 
 
 @pytest.mark.slow
-def test_demo_raises_the_warning_on_motor_1(capsys):
+def test_demo_raises_the_warning_on_motor_1(tmp_path, capsys):
     from mavhealth.cli import main
 
-    assert main(["demo", "--duration", "34", "--seed", "3"]) == 0
+    rc = main(["demo", "--duration", "36", "--speed", "4", "--seed", "3", "--fault", "1:step:0.4@15",
+               "--logs", str(tmp_path)])
+    assert rc == 0
     out = capsys.readouterr().out
-    alerts = [line for line in out.splitlines() if "ALERT" in line]
-    assert len(alerts) == 1 and "Motor 1 " in alerts[0]
-    t_alert = float(alerts[0].split()[0])
-    assert 30.0 <= t_alert <= 30.5
+    alerts = [line for line in out.splitlines() if "STATUSTEXT" in line]
+    assert len(alerts) == 1 and "Motor 1 LOE" in alerts[0] and "WARNING" in alerts[0]
+    assert 15.0 <= float(alerts[0].split()[0]) <= 16.0
+    summary = json.loads((tmp_path / "demo.summary.json").read_text())
+    assert summary["motors"][0]["first_warning_s"] is not None
+    assert (tmp_path / "demo.mcap").stat().st_size > 0
 
 
 def test_cli_refuses_a_bad_fault_spec(capsys):
     from mavhealth.cli import main
 
     assert main(["demo", "--fault", "9:step:0.4@30", "--duration", "1"]) == 2
-    assert "9" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "9:step:0.4@30" in err or "motor" in err

@@ -1,0 +1,77 @@
+"""Live: the simulator on UDP loopback, ``mavhealth listen`` between it and a separate GCS receiver."""
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from mavhealth.cli import main  # noqa: E402
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_listen_sends_loe_and_a_warning_to_the_gcs(tmp_path):
+    sim_port, gcs_port = _free_port(), _free_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
+    received = []  # (host time, message)
+    stop = threading.Event()
+
+    def receive():
+        while not stop.is_set():
+            m = gcs.recv_match(type=["NAMED_VALUE_FLOAT", "STATUSTEXT"], blocking=True, timeout=0.1)
+            if m is not None:
+                received.append(m)
+
+    rx = threading.Thread(target=receive, daemon=True)
+    rx.start()
+    fault_at = 12.0
+    sim = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{sim_port}",
+                            "--mission", "hover", "--duration", "18", "--speed", "2", "--seed", "21",
+                            "--fault", f"1:step:0.4@{fault_at:g}", "-q"])
+    try:
+        rc = main(["listen", f"udpin:127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}",
+                   "--duration", "12", "--mcap", str(tmp_path / "live.mcap")])
+    finally:
+        stop.set()
+        sim.terminate()
+        sim.wait(timeout=10)
+        rx.join(timeout=2)
+    assert rc == 0
+    nvf = [m for m in received if m.get_type() == "NAMED_VALUE_FLOAT"]
+    names = {m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode() for m in nvf}
+    assert {"LOE1", "LOE2", "LOE3", "LOE4"} <= names
+    for name in ("LOE1", "LOE2", "LOE3", "LOE4"):
+        ts = sorted(m.time_boot_ms for m in nvf if m.name.rstrip("\x00") == name)
+        span_s = (ts[-1] - ts[0]) / 1000.0
+        assert span_s > 5 and (len(ts) - 1) / span_s >= 4.0, name  # ≥ 4 Hz of vehicle time
+    # the warning, and the vehicle time of the LOE values sent just before it
+    order = list(received)
+    idx = next(i for i, m in enumerate(order) if m.get_type() == "STATUSTEXT" and "WARNING" in m.text)
+    text = order[idx].text
+    assert text.startswith("Motor 1 ") and order[idx].severity == mavutil.mavlink.MAV_SEVERITY_WARNING
+    t_before = max(m.time_boot_ms for m in order[:idx] if m.get_type() == "NAMED_VALUE_FLOAT") / 1000.0
+    assert t_before - fault_at <= 2.0
+    assert not any(m.get_type() == "STATUSTEXT" and "Motor 1 " not in m.text for m in received)
+    assert (tmp_path / "live.mcap").stat().st_size > 0
+
+
+def test_port_in_use_is_one_clear_line(capsys):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        t0 = time.monotonic()
+        rc = main(["listen", f"udpin:127.0.0.1:{port}", "--duration", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and str(port) in err[0] and time.monotonic() - t0 < 5

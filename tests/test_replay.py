@@ -1,0 +1,159 @@
+"""Replay of simulator tlogs through the CLI, and what bad input does to it."""
+
+import json
+import os
+import struct
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from mcap.reader import make_reader  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
+
+from mavhealth.cli import main  # noqa: E402
+from sitl_stub.__main__ import main as sim_main  # noqa: E402
+
+
+def _tlog(tmp_path_factory, name, *args):
+    path = tmp_path_factory.mktemp("tlogs") / f"{name}.tlog"
+    assert sim_main(["--fast", "--tlog", str(path), "-q", *args]) == 0
+    return path
+
+
+@pytest.fixture(scope="module")
+def fault_tlog(tmp_path_factory):
+    return _tlog(tmp_path_factory, "fault", "--mission", "takeoff-hover-land", "--duration", "45",
+                 "--fault", "1:step:0.4@30", "--seed", "11")
+
+
+@pytest.fixture(scope="module")
+def clean_tlog(tmp_path_factory):
+    return _tlog(tmp_path_factory, "clean", "--mission", "takeoff-hover-land", "--duration", "40",
+                 "--seed", "12")
+
+
+def _replay(path, tmp_path, *extra):
+    mcap = tmp_path / "out.mcap"
+    rc = main(["replay", str(path), "--mcap", str(mcap), *extra])
+    summary_path = mcap.with_suffix(".summary.json")
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
+    return rc, mcap, summary
+
+
+@pytest.mark.slow
+def test_replay_finds_the_fault_in_time_on_the_right_motor(fault_tlog, tmp_path, capsys):
+    rc, mcap, s = _replay(fault_tlog, tmp_path)
+    assert rc == 0
+    m1, *others = s["motors"]
+    assert m1["first_warning_s"] is not None and 30.0 <= m1["first_warning_s"] <= 31.0
+    assert m1["first_critical_s"] is None
+    assert abs(m1["loe_final"] - 0.4) <= 0.05
+    assert all(m["first_warning_s"] is None for m in others)
+    assert [a["motor"] for a in s["alerts"]] == [1]
+    assert s["vehicle"] == "sitl-quad" and s["filter"] == "atsukf" and s["input"]["bad"] == 0
+    assert "WARNING" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_a_fault_free_replay_raises_no_alert(clean_tlog, tmp_path):
+    rc, _, s = _replay(clean_tlog, tmp_path)
+    assert rc == 0 and s["alerts"] == [] and s["estimates"] > 1000
+    assert max(m["loe_max"] for m in s["motors"]) < 0.1
+
+
+@pytest.mark.slow
+def test_mcap_has_every_channel_with_schemas(fault_tlog, tmp_path):
+    rc, mcap, _ = _replay(fault_tlog, tmp_path)
+    with mcap.open("rb") as fh:
+        reader = make_reader(fh)
+        summ = reader.get_summary()
+        topics = {c.topic: summ.schemas[c.schema_id] for c in summ.channels.values()}
+        counts = summ.statistics.channel_message_counts
+        by_topic = {c.topic: counts.get(cid, 0) for cid, c in summ.channels.items()}
+    for t in ("/mavhealth/loe", "/mavhealth/alert", "/mavhealth/state", "/mavlink/ATTITUDE",
+              "/mavlink/LOCAL_POSITION_NED", "/mavlink/SERVO_OUTPUT_RAW", "/mavlink/HEARTBEAT"):
+        assert t in topics, t
+        assert topics[t].encoding == "jsonschema" and json.loads(topics[t].data)
+    assert topics["/mavhealth/alert"].name == "foxglove.Log"
+    assert by_topic["/mavhealth/loe"] > 1000 and by_topic["/mavhealth/alert"] == 1
+
+
+def test_truncated_tlog_still_replays(fault_tlog, tmp_path):
+    data = fault_tlog.read_bytes()
+    cut = tmp_path / "cut.tlog"
+    cut.write_bytes(data[: int(len(data) * 0.8) + 3])  # mid-record
+    rc, mcap, s = _replay(cut, tmp_path)
+    assert rc == 0 and s["estimates"] > 0 and s["motors"][0]["first_warning_s"] is not None
+    with mcap.open("rb") as fh:
+        assert make_reader(fh).get_summary() is not None
+
+
+def test_corrupt_bytes_are_counted_and_skipped(fault_tlog, tmp_path):
+    data = bytearray(fault_tlog.read_bytes())
+    rng = np.random.default_rng(5)
+    for i in rng.integers(1000, len(data), 300):
+        data[i] ^= 0x5A
+    bad = tmp_path / "corrupt.tlog"
+    bad.write_bytes(bytes(data))
+    rc, _, s = _replay(bad, tmp_path)
+    assert rc == 0 and s["input"]["bad"] > 0 and s["estimates"] > 1000
+    assert s["motors"][0]["first_warning_s"] is not None
+    assert all(m["first_warning_s"] is None for m in s["motors"][1:])
+
+
+def test_random_bytes_are_refused_in_one_line(tmp_path, capsys):
+    junk = tmp_path / "junk.tlog"
+    junk.write_bytes(np.random.default_rng(1).bytes(200_000))
+    rc, _, _ = _replay(junk, tmp_path)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "junk.tlog" in err[0]
+
+
+def test_missing_file_is_refused(tmp_path, capsys):
+    assert main(["replay", str(tmp_path / "nope.tlog")]) == 2
+    assert "no such file" in capsys.readouterr().err
+
+
+def _write_tlog(path, msgs):
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    with path.open("wb") as fh:
+        for t_us, m in msgs:
+            fh.write(struct.pack(">Q", 1_700_000_000_000_000 + t_us) + m.pack(mav))
+
+
+def _attitudes(n):
+    return [(k * 20000, mavlink2.MAVLink_attitude_message(k * 20, 0, 0, 0, 0, 0, 0)) for k in range(n)]
+
+
+def _hb(mav_type=mavlink2.MAV_TYPE_QUADROTOR, armed=True):
+    return mavlink2.MAVLink_heartbeat_message(mav_type, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                              128 if armed else 0, 0, mavlink2.MAV_STATE_ACTIVE, 3)
+
+
+def test_a_plane_is_refused_clearly(tmp_path, capsys):
+    p = tmp_path / "plane.tlog"
+    _write_tlog(p, [(0, _hb(mavlink2.MAV_TYPE_FIXED_WING)), *_attitudes(50)])
+    rc, _, _ = _replay(p, tmp_path)
+    err = capsys.readouterr().err
+    assert rc == 2 and "FIXED_WING" in err and "multirotor" in err
+
+
+def test_missing_servo_output_is_named(tmp_path, capsys):
+    p = tmp_path / "noservo.tlog"
+    _write_tlog(p, [(0, _hb()), *_attitudes(100)])
+    rc, _, _ = _replay(p, tmp_path, "--vehicle", "sitl-quad")
+    assert rc == 2 and "SERVO_OUTPUT_RAW" in capsys.readouterr().err
+
+
+def test_nan_fields_are_counted_bad(tmp_path):
+    p = tmp_path / "nan.tlog"
+    msgs = [(0, _hb())]
+    for k in range(200):
+        roll = float("nan") if k % 10 == 0 else 0.0
+        msgs.append((k * 20000, mavlink2.MAVLink_attitude_message(k * 20, roll, 0, 0, 0, 0, 0)))
+        msgs.append((k * 20000 + 1, mavlink2.MAVLink_servo_output_raw_message(
+            k * 20000, 0, *([1525] * 4), *([0] * 12))))
+    _write_tlog(p, msgs)
+    rc, _, s = _replay(p, tmp_path, "--vehicle", "sitl-quad")
+    assert rc == 0 and s["input"]["bad"] == 20
