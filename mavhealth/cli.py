@@ -76,9 +76,9 @@ class Table:
 class Progress:
     """A one-line progress bar on stderr, only on a terminal."""
 
-    def __init__(self, source, stream=sys.stderr):
+    def __init__(self, source, stream=None):
         self.source = source
-        self.stream = stream
+        self.stream = stream = stream or sys.stderr
         self.enabled = stream.isatty()
         self._last = 0.0
         self.estimates = 0
@@ -178,10 +178,11 @@ def _open(connection: str, **kw):
     return open_link(connection, **kw)
 
 
-def _live(args, connection: str, idle_timeout_s=None, out=sys.stdout) -> int:
+def _live(args, connection: str, idle_timeout_s=None, out=None) -> int:
     from .ingest.sources import LinkSource, request_params, request_streams
     from .runner import run
 
+    out = out or sys.stdout  # looked up now, not at import: tests and wrappers replace sys.stdout
     link = _open(connection, source_component=191)
     gcs = ([] if args.no_send else [link]) + [_open(c) for c in args.gcs]
     stem = args.name or f"live-{time.strftime('%Y%m%d-%H%M%S')}"
