@@ -96,7 +96,7 @@ class Progress:
 
     def done(self) -> None:
         if self.enabled:
-            self.stream.write("\n")
+            self.stream.write(f"\rreplay [{'#' * 30}] 100.0 %  {self.estimates} estimates\n")
 
 
 def _outputs(args, stem: str) -> tuple[Path, Path]:
