@@ -166,10 +166,19 @@ def cmd_replay(args) -> int:
               f"({src.stats.bad} bad)", file=sys.stderr)
         return 2
     if not summary.get("estimates") and monitor.why_no_estimate():
+        _write_missing_summary(summary_path, summary)
         print(f"mavhealth: {args.log}: cannot estimate: {monitor.why_no_estimate()}", file=sys.stderr)
         return 2
     _finish(summary, mcap, summary_path, sys.stdout)
     return 0
+
+
+def _write_missing_summary(path: Path, summary: dict) -> None:
+    """No sink was made (nothing to estimate): the summary still says why."""
+    from .sinks.summary import write_summary
+
+    if not path.exists():
+        write_summary(path, summary)
 
 
 def _open(connection: str, **kw):
@@ -210,6 +219,7 @@ def _live(args, connection: str, idle_timeout_s=None, out=None) -> int:
         print(f"mavhealth: nothing usable arrived on {connection}", file=sys.stderr)
         return 2
     if not summary.get("estimates") and monitor.why_no_estimate():
+        _write_missing_summary(summary_path, summary)
         print(f"mavhealth: {connection}: cannot estimate: {monitor.why_no_estimate()}", file=sys.stderr)
         return 2
     _finish(summary, mcap, summary_path, out)

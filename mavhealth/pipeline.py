@@ -30,6 +30,7 @@ from .filters import DEFAULT_FILTER, FilterConfig, make_filter
 from .health import HealthConfig, HealthTracker
 from .ingest.align import Aligner, Step
 from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, ServoOutput
+from .log_vehicle import profile_from_params
 from .model import MAVLINK12, ModelParams
 from .thrust import MotorLag, ThrustCurve
 from .vehicle import VehicleProfile, load_profile
@@ -45,6 +46,9 @@ TYPE_NAMES = {0: "GENERIC", 1: "FIXED_WING", 3: "COAXIAL", 4: "HELICOPTER", 5: "
               15: "TRICOPTER", 19: "VTOL_TAILSITTER_DUOROTOR", 20: "VTOL_TAILSITTER_QUADROTOR",
               21: "VTOL_TILTROTOR", 22: "VTOL_FIXEDROTOR", 29: "DODECAROTOR", 35: "DECAROTOR"}
 SIM_PARAM = "SIM_STUB"  # the bundled simulator announces itself with this parameter
+# Slowest ATTITUDE / SERVO_OUTPUT_RAW rate the estimator is used at: bench/rates.py (simulator box flight)
+# warns within 0.75 s at 4 Hz, 1.5 s at 2 Hz, and not at all at 1 Hz.
+MIN_RATE_HZ = 4.0
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,7 @@ class MonitorConfig:
     settle_s: float = 1.0
     ground_margin_m: float = 0.5
     rollback_s: float = 0.5
+    baseline_loe: tuple[float, ...] | None = None  # a healthy flight's steady LOE: report relative to it
 
 
 class FlightGate:
@@ -135,6 +140,11 @@ class HealthMonitor:
         self._need_reset = True
         self._motor_channels: dict[int, int] = {}
         self._history: deque = deque()
+        self.profile_notes: tuple[tuple[str, ...], tuple[str, ...]] | None = None
+        self.notes: list[str] = []  # what the user must know about this run (also in the summary)
+        self.too_slow_hz: float | None = None
+        self._att_times: list[int] | None = []
+        self.loe_raw: np.ndarray | None = None
         self.seen: Counter = Counter()  # records of the vehicle, by type
         self._n_motors = profile.n_motors if profile is not None else 4
         self._d_m: float | None = None
@@ -235,14 +245,46 @@ class HealthMonitor:
             return []
         if not isinstance(rec, Attitude):
             return []
+        if self._too_slow(rec) or self._att_times is not None:
+            return []  # refused, or the first ten samples that judge the rate
         step = self._aligner.push(rec)
         if step is None or self.vehicle_type is None:
             return []
         return self._step(step)
 
+    def _too_slow(self, a: Attitude) -> bool:
+        """Refuse streams too slow to estimate from (once, with a note): the mean ATTITUDE rate over the
+        first 50 samples or 5 s of vehicle time, whichever comes first (a median would be fooled by the
+        bursts a ground station's stream requests cause)."""
+        if self.too_slow_hz is not None:
+            return True
+        if self._att_times is None:
+            return False
+        times = self._att_times
+        if times and a.t_boot_ms < times[-1]:
+            times.clear()  # a reboot while judging: start again
+        times.append(a.t_boot_ms)
+        span_ms = times[-1] - times[0]
+        if len(times) < 50 and span_ms < 5000:
+            return False  # still judging (the caller skips these samples)
+        rate = 1000.0 * (len(times) - 1) / span_ms if span_ms > 0 else 0.0
+        self._att_times = None  # judged once
+        if rate < MIN_RATE_HZ:
+            self.too_slow_hz = rate
+            self.notes.append(f"ATTITUDE arrives at {rate:.1f} Hz; the estimator needs at least "
+                              f"{MIN_RATE_HZ:g} Hz (bench/rates.py): no health estimate from this stream")
+            return True
+        return False
+
     def _ensure_ready(self) -> None:
         if self.profile is None:
-            raise InputError("no vehicle profile: pass --vehicle NAME|PATH (built-in: uaf02e, sitl-quad)")
+            if "FRAME_CLASS" in self.params or "CA_ROTOR_COUNT" in self.params:
+                lv = profile_from_params(self.params)
+                self.profile, self.profile_from = lv.profile, "the log's parameters"
+                self.profile_notes = (lv.taken, lv.assumed)
+                log.info("vehicle from the log: %s; assumed: %s", "; ".join(lv.taken), "; ".join(lv.assumed))
+            else:
+                raise InputError("no vehicle profile: pass --vehicle NAME|PATH (built-in: uaf02e, sitl-quad)")
         if self._gate is None:
             self._update_channels()
             self._gate = FlightGate(self.profile.hover_fraction, self.cfg.liftoff_s, self.cfg.ground_margin_m)
@@ -279,7 +321,8 @@ class HealthMonitor:
                     self.filter = None
                     self._start_segment(step, frac, y0)
                     degraded = True
-            self._loe = np.clip(self.filter.loe, 0.0, 1.0)
+            self.loe_raw = self.filter.loe.copy()
+            self._loe = self._relative(self.loe_raw)
             self._loe_std = self.filter.loe_std
             self._history.append((step.t_s, self._loe, self._loe_std))
             while self._history and self._history[0][0] < step.t_s - self.cfg.rollback_s:
@@ -298,12 +341,22 @@ class HealthMonitor:
                        float(self.filter.nis) if self.filter is not None else 0.0, degraded)
         return [est, *out]
 
+    def _relative(self, loe: np.ndarray) -> np.ndarray:
+        """The LOE to report: against the healthy baseline if there is one, 1 − (1 − γ)/(1 − γ_base)."""
+        base = self.cfg.baseline_loe
+        if base is not None:
+            loe = 1.0 - (1.0 - loe) / (1.0 - np.asarray(base))
+        return np.clip(loe, 0.0, 1.0)
+
     def _start_segment(self, step: Step, frac: np.ndarray, y0: np.ndarray) -> None:
         x0 = MAVLINK12.state_from(y0)
         self._lag = MotorLag(self.profile.motor_tau_s, frac)
         if self.filter is None:
             model = ModelParams.from_profile(self.profile)
-            cfg = FilterConfig(r=self.profile.sensor_noise.r_diag(), q_loe=self.cfg.q_loe)
+            # a profile built from a log is approximate: let the LOE go below 0 (a motor stronger than
+            # the model) instead of forcing the imbalance onto the other motors
+            lower = -0.5 if self.profile.source == "log" else 0.0
+            cfg = FilterConfig(r=self.profile.sensor_noise.r_diag(), q_loe=self.cfg.q_loe, loe_lower=lower)
             self.filter = make_filter(self.filter_name, model, MAVLINK12, cfg, x0)
         else:
             self.filter.reset_state(x0)
@@ -312,6 +365,8 @@ class HealthMonitor:
 
     def why_no_estimate(self) -> str | None:
         """Why no estimate came out, naming what was missing (None if that is not the reason)."""
+        if self.too_slow_hz is not None:
+            return self.notes[0]
         if self.sysid is None:
             return "no HEARTBEAT from an autopilot"
         need = {"Attitude": "ATTITUDE", "ServoOutput": "SERVO_OUTPUT_RAW"}

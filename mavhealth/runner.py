@@ -86,6 +86,15 @@ def run(source, monitor: HealthMonitor, make_sinks: Callable[[HealthMonitor], li
 
 def _summary(builder, stats: InputStats, monitor: HealthMonitor, source_name: str) -> dict:
     total = InputStats(messages=stats.messages, bad=stats.bad, gaps=monitor.input_gaps)
+    summary = _result(builder, total, monitor, source_name)
+    summary["notes"] = list(monitor.notes)
+    if monitor.profile_notes:
+        summary["vehicle_from_log"] = {"taken": list(monitor.profile_notes[0]),
+                                       "assumed": list(monitor.profile_notes[1])}
+    return summary
+
+
+def _result(builder, total: InputStats, monitor: HealthMonitor, source_name: str) -> dict:
     if builder is None:
         if monitor.profile is None:  # nothing was identified: no sink exists either
             return {"source": source_name, "vehicle": "", "filter": monitor.filter_name, "t_start_s": None,

@@ -58,6 +58,7 @@ class FilterConfig:
     adapt_decay: float = 0.0
     gate_reset: bool = True
     constrain_loe: bool = True
+    loe_lower: float = 0.0  # the bound's lower end; below 0 where the profile is only approximate
 
     def __post_init__(self) -> None:
         for name in ("q_x", "r", "p0_x"):

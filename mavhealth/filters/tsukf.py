@@ -113,8 +113,9 @@ class TwoStageUKF(LoeFilter):
         x_new = x_pred + Kx @ e + self.beta @ Kg_e  # eq. (20) with eq. (30), (35)
         x_new[self._angles] = wrap(x_new[self._angles])
         self.x = x_new
-        if self.constrain_loe and (self.loe.min() < 0.0 or self.loe.max() > 1.0):
-            self._project_loe()
+        lo = self.cfg.loe_lower
+        if self.constrain_loe and (self.loe.min() < lo or self.loe.max() > 1.0):
+            self._project_loe(lo)
         self.innovation, self.S, self.H = e, S, H
         nu = tri_solve_lower(Ls, e)  # whitened innovation: N(0, I) for a consistent filter
         self.nis = float(nu @ nu)

@@ -1,0 +1,115 @@
+"""A vehicle profile from what a log (or a live link) tells about the vehicle, and what it does not.
+
+From the parameters:
+- **frame and motor order**: ArduPilot FRAME_CLASS / FRAME_TYPE (QUAD, HEXA × X, +) in AP_MotorsMatrix
+  numbering, or PX4's CA_ROTOR_COUNT with CA_ROTORn_PX / _PY (position, m) and _KM (yaw moment ratio;
+  positive for a CCW rotor). SERVOn_FUNCTION (ArduPilot) maps outputs to motors in the pipeline.
+- **thrust curve**: MOT_THST_EXPO, MOT_SPIN_MIN/MAX, MOT_PWM_MIN/MAX, MOT_BAT_VOLT_MAX/MIN (ArduPilot,
+  applied by the pipeline over this profile) or THR_MDL_FAC with PWM_MAIN_MIN/MAX (PX4);
+- **hover thrust**: MOT_THST_HOVER (ArduPilot, learned in flight) or MPC_THR_HOVER (PX4), the thrust
+  fraction each motor gives at hover. It fixes K/m = g / (n · hover), which is all the translational
+  dynamics need: the healthy baseline of the collective.
+
+Not in any log, so **assumed** and reported as such: the mass (1.5 kg — only K/m matters once the hover
+thrust is known), the arm (0.25 m), the inertia (scaled from the paper's airframe to that mass and arm:
+J = m·arm²·(0.30, 0.31, 0.52)), the yaw moment ratio (0.016 m), the motor lag (0.03 s) and the sensor
+noise. A steady hover's LOE depends only on the torque and thrust *balance*, which these do not change;
+transients do depend on them, so detection times on a real vehicle are less certain than in simulation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .errors import InputError
+from .thrust import ThrustCurve
+from .vehicle import FRAME_LAYOUTS, Motor, SensorNoise, VehicleProfile
+
+ASSUMED_MASS_KG = 1.5
+ASSUMED_ARM_M = 0.25
+INERTIA_SHAPE = (0.298, 0.309, 0.516)  # UAF-02E: J / (m · arm²)
+ASSUMED_YAW_MOMENT_M = 0.016
+ASSUMED_MOTOR_TAU_S = 0.03
+G = 9.80665
+ARDUPILOT_FRAMES = {(1, 0): "quad-plus", (1, 1): "quad-x", (2, 0): "hexa-plus", (2, 1): "hexa-x"}
+
+
+@dataclass(frozen=True)
+class LogVehicle:
+    profile: VehicleProfile
+    taken: tuple[str, ...]  # what came from the log
+    assumed: tuple[str, ...]  # what did not
+
+
+def profile_from_params(params: dict[str, float], name: str = "from-log",
+                        hover_fraction: float | None = None) -> LogVehicle:
+    """Build the profile; ``hover_fraction`` (measured in flight) is used when no parameter gives it."""
+    taken, assumed = [], []
+    motors = _motors(params, taken)
+    n = len(motors)
+    thrust = _thrust(params, taken)
+    hover = None
+    for pname in ("MOT_THST_HOVER", "MPC_THR_HOVER"):
+        v = params.get(pname)
+        if v is not None and 0.05 <= v <= 0.9:
+            hover = float(v)
+            taken.append(f"hover thrust {hover:.3f} ({pname})")
+            break
+    if hover is None:
+        if hover_fraction is None:
+            raise InputError("the log gives no hover thrust (MOT_THST_HOVER / MPC_THR_HOVER) and none was "
+                             "measured; pass --vehicle")
+        hover = hover_fraction
+        taken.append(f"hover thrust {hover:.3f} (measured in the first steady seconds of flight)")
+    mass = ASSUMED_MASS_KG
+    arm = max((m.x_m ** 2 + m.y_m ** 2) ** 0.5 for m in motors)
+    if not any(k.startswith("CA_ROTOR") for k in params):
+        assumed.append(f"arm {ASSUMED_ARM_M} m")
+    assumed += [f"mass {mass} kg (only K/m matters)", "inertia scaled from the paper's airframe",
+                f"yaw moment {ASSUMED_YAW_MOMENT_M} m", f"motor lag {ASSUMED_MOTOR_TAU_S} s",
+                "sensor noise: typical EKF outputs"]
+    k = mass * G / (n * hover)
+    inertia = tuple(mass * arm ** 2 * c for c in INERTIA_SHAPE)
+    profile = VehicleProfile(name=name, mass_kg=mass, inertia_kg_m2=inertia, max_thrust_n=k,
+                             yaw_moment_m=ASSUMED_YAW_MOMENT_M, motors=motors, g_m_s2=G, thrust=thrust,
+                             motor_tau_s=ASSUMED_MOTOR_TAU_S, sensor_noise=SensorNoise(),
+                             description="built from the log's parameters", source="log")
+    return LogVehicle(profile, tuple(taken), tuple(assumed))
+
+
+def _motors(params: dict[str, float], taken: list[str]) -> tuple[Motor, ...]:
+    if "FRAME_CLASS" in params:
+        fc, ft = int(params["FRAME_CLASS"]), int(params.get("FRAME_TYPE", 1))
+        layout = ARDUPILOT_FRAMES.get((fc, ft))
+        if layout is None:
+            raise InputError(f"FRAME_CLASS {fc} / FRAME_TYPE {ft} is not a frame mavhealth models "
+                             "(quad and hexa, X and +)")
+        taken.append(f"frame {layout} (FRAME_CLASS {fc}, FRAME_TYPE {ft})")
+        return tuple(Motor.from_arm(a, ASSUMED_ARM_M, s) for a, s in FRAME_LAYOUTS[layout])
+    n = int(params.get("CA_ROTOR_COUNT", 0))
+    if n:
+        motors = []
+        for i in range(n):
+            try:
+                px, py = params[f"CA_ROTOR{i}_PX"], params[f"CA_ROTOR{i}_PY"]
+            except KeyError:
+                raise InputError(f"CA_ROTOR_COUNT is {n} but CA_ROTOR{i}_PX/PY are missing") from None
+            km = params.get(f"CA_ROTOR{i}_KM", 0.05 if i in (0, 1) else -0.05)
+            motors.append(Motor(float(px), float(py), 1 if km > 0 else -1))
+        taken.append(f"{n} rotors from CA_ROTORn_PX/PY/KM")
+        return tuple(motors)
+    raise InputError("the log names no frame (FRAME_CLASS or CA_ROTOR_COUNT); pass --vehicle")
+
+
+def _thrust(params: dict[str, float], taken: list[str]) -> ThrustCurve:
+    if any(k.startswith("MOT_") for k in params):
+        taken.append("ArduPilot thrust curve (MOT_THST_EXPO, MOT_SPIN_*, MOT_PWM_*)")
+        return ThrustCurve.ardupilot()  # the pipeline applies the MOT_* values over these defaults
+    if "THR_MDL_FAC" in params:
+        lo = params.get("PWM_MAIN_MIN1", params.get("PWM_MAIN_MIN", params.get("PWM_MIN", 1000.0)))
+        hi = params.get("PWM_MAIN_MAX1", params.get("PWM_MAIN_MAX", params.get("PWM_MAX", 2000.0)))
+        fac = float(params["THR_MDL_FAC"])
+        taken.append(f"PX4 thrust model THR_MDL_FAC {fac:.2f}, PWM {lo:.0f}–{hi:.0f}")
+        return ThrustCurve.px4(fac, float(lo), float(hi))
+    taken.append("linear thrust curve (no thrust parameters found)")
+    return ThrustCurve.linear()
