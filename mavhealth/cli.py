@@ -105,10 +105,11 @@ def _outputs(args, stem: str) -> tuple[Path, Path]:
     return mcap, summary
 
 
-def _monitor(args) -> HealthMonitor:
+def _monitor(args, baseline=None) -> HealthMonitor:
     profile = load_profile(args.vehicle) if args.vehicle else None
     health = HealthConfig(warning=args.warning, critical=args.critical)
-    return HealthMonitor(profile, MonitorConfig(filter_name=args.filter, health=health, sysid=args.sysid))
+    return HealthMonitor(profile, MonitorConfig(filter_name=args.filter, health=health, sysid=args.sysid,
+                                                baseline_loe=baseline))
 
 
 def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, gcs_links):
@@ -133,13 +134,20 @@ def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, g
 def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
     alerts = summary.get("alerts", [])
     out.write(f"wrote {mcap} and {summary_path}\n")
+    vfl = summary.get("vehicle_from_log")
+    if vfl:
+        out.write("vehicle from the log: " + "; ".join(vfl["taken"]) + "\n")
+        out.write("assumed: " + "; ".join(vfl["assumed"]) + "\n")
+    for note in summary.get("notes", []):
+        out.write(f"note: {note}\n")
     if not summary.get("estimates"):
         out.write("no health estimate: the vehicle never flew (or never sent ATTITUDE and "
                   "SERVO_OUTPUT_RAW)\n")
     elif alerts:
         worst = max(alerts, key=lambda a: ("ok", "warning", "critical").index(a["level"]))
+        loe = f" (LOE {worst['loe']:.2f})" if worst["loe"] is not None else ""
         out.write(f"alerts: {len(alerts)}; worst: motor {worst['motor']} {worst['level'].upper()} "
-                  f"at t = {worst['t_s']:.2f} s (LOE {worst['loe']:.2f})\n")
+                  f"at t = {worst['t_s']:.2f} s{loe}\n")
     else:
         out.write("no alert raised\n")
     inp = summary.get("input", {})
@@ -147,14 +155,47 @@ def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
         out.write(f"input: {inp['bad']} bad messages skipped\n")
 
 
-def cmd_replay(args) -> int:
-    from .ingest.sources import TlogSource
+def baseline_loe(args) -> tuple[float, ...]:
+    """A healthy flight's steady LOE per motor: the median over its airborne estimates after the
+    first 5 s of each airborne segment, raw (negative values kept), with the same vehicle and filter."""
+    import numpy as np
+
+    from .ingest.sources import open_log
     from .runner import run
 
-    src = TlogSource(args.log)
+    monitor = _monitor(args, baseline=None)
+    samples = []
+    start = {"t": None}
+
+    def collect(ev, mon: HealthMonitor) -> None:
+        if not isinstance(ev, Estimate):
+            return
+        if ev.gate != "airborne":
+            start["t"] = None
+            return
+        if start["t"] is None:
+            start["t"] = ev.t_s
+        if ev.t_s - start["t"] >= 5.0 and mon.loe_raw is not None:
+            samples.append(mon.loe_raw.copy())
+
+    run(open_log(args.baseline), monitor, lambda mon: [], str(args.baseline), on_event=collect)
+    if len(samples) < 50:
+        raise MavhealthError(f"--baseline {args.baseline}: only {len(samples)} steady airborne estimates; "
+                             "a baseline needs a flight of at least 10 s")
+    base = tuple(float(v) for v in np.median(np.asarray(samples), axis=0))
+    print("baseline from " + str(args.baseline) + ": " + " ".join(f"{v:+.3f}" for v in base))
+    return base
+
+
+def cmd_replay(args) -> int:
+    from .ingest.sources import open_log
+    from .runner import run
+
+    base = baseline_loe(args) if args.baseline else None
+    src = open_log(args.log)
     mcap, summary_path = _outputs(args, Path(args.log).stem)
     gcs = [_open(c) for c in args.gcs]
-    monitor = _monitor(args)
+    monitor = _monitor(args, baseline=base)
     progress = Progress(src)
     try:
         summary = run(src, monitor, _sink_factory(args, mcap, summary_path, str(args.log), gcs),
@@ -169,6 +210,8 @@ def cmd_replay(args) -> int:
         _write_missing_summary(summary_path, summary)
         print(f"mavhealth: {args.log}: cannot estimate: {monitor.why_no_estimate()}", file=sys.stderr)
         return 2
+    if not summary.get("estimates") and not mcap.exists():
+        _write_missing_summary(summary_path, summary)
     _finish(summary, mcap, summary_path, sys.stdout)
     return 0
 
@@ -290,9 +333,11 @@ def build_parser() -> argparse.ArgumentParser:
     listen.add_argument("--no-send", action="store_true", help="do not send health back over the link")
     listen.add_argument("--name", help="name of the default outputs (default live-<time>)")
     listen.set_defaults(func=cmd_listen)
-    replay = sub.add_parser("replay", help="a recorded tlog")
+    replay = sub.add_parser("replay", help="a recorded log: tlog, ArduPilot DataFlash .bin or PX4 .ulg")
     replay.add_argument("log")
     _common(replay)
+    replay.add_argument("--baseline", metavar="LOG",
+                        help="a healthy flight of the same vehicle: LOE is reported against its steady state")
     replay.set_defaults(func=cmd_replay)
     demo = sub.add_parser("demo", help="the bundled simulator with a motor fault, over UDP loopback")
     _common(demo)

@@ -11,7 +11,10 @@ interval is announced when the interval has passed, if it still holds).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
+
+import numpy as np
 
 from .errors import ConfigError
 from .events import LEVELS, Alert
@@ -95,3 +98,66 @@ class HealthTracker:
             while target > 0 and loe < cfg.threshold(target) - cfg.hysteresis:  # fall, with hysteresis
                 target -= 1
         return target
+
+
+class OutputAnomalies:
+    """Actuator failures the LOE cannot show: a motor whose output, while airborne, sits at the bottom
+    of its range, sticks at the top, or freezes while the others do not. A motor commanded to zero has
+    no effectiveness left to lose, so its LOE says nothing; this looks at the outputs themselves.
+
+    - bottom: thrust fraction ≤ 1 % for ``bottom_s`` while every other motor is above it;
+    - top: ≥ 98 % for ``top_s`` while every other motor is below it;
+    - frozen: exactly the same PWM for ``frozen_s`` while another motor's PWM spans more than
+      ``moving_us`` in the same time (integer PWM in a steady hover can sit still for a while; a
+      controller that is working moves its outputs by tens of µs).
+
+    ``update(t_s, pwm_us, fraction)`` takes each new SERVO_OUTPUT_RAW while airborne and returns the
+    alerts (level critical, LOE NaN), one per motor and kind until the condition clears.
+    """
+
+    WORDS = {"bottom": "OUTPUT AT MIN", "top": "OUTPUT AT MAX", "frozen": "OUTPUT FROZEN"}
+
+    def __init__(self, n_motors: int, bottom_s: float = 0.3, top_s: float = 1.0, frozen_s: float = 1.0,
+                 bottom_fraction: float = 0.01, top_fraction: float = 0.98, moving_us: float = 20.0):
+        self.n = n_motors
+        self.hold = {"bottom": bottom_s, "top": top_s, "frozen": frozen_s}
+        self.bottom_fraction, self.top_fraction, self.moving_us = bottom_fraction, top_fraction, moving_us
+        self.reset()
+
+    def reset(self) -> None:
+        self._since = [dict.fromkeys(self.WORDS) for _ in range(self.n)]
+        self._window: deque = deque()
+        self.active: list[set[str]] = [set() for _ in range(self.n)]
+
+    def update(self, t_s: float, pwm_us, fraction) -> list[Alert]:
+        pwm = np.asarray(pwm_us, dtype=float)
+        frac = np.asarray(fraction, dtype=float)
+        self._window.append((t_s, pwm))
+        while self._window and self._window[0][0] < t_s - self.hold["frozen"] - 1e-6:
+            self._window.popleft()  # keeps the samples of the last frozen_s, both ends included
+        span_s = t_s - self._window[0][0]
+        stack = np.array([p for _, p in self._window])
+        ranges = stack.max(axis=0) - stack.min(axis=0)
+        out = []
+        for i in range(self.n):
+            others = np.arange(self.n) != i
+            conds = {
+                "bottom": frac[i] <= self.bottom_fraction and frac[others].min() > self.bottom_fraction,
+                "top": frac[i] >= self.top_fraction and frac[others].max() < self.top_fraction,
+                "frozen": span_s >= self.hold["frozen"] - 1e-6 and ranges[i] == 0
+                and ranges[others].max() > self.moving_us
+                and self.bottom_fraction < frac[i] < self.top_fraction,  # else: bottom / top
+            }
+            for kind, on in conds.items():
+                since = self._since[i]
+                if kind == "frozen":  # the window already spans the hold time
+                    since[kind] = t_s - self.hold[kind] if on else None
+                else:
+                    since[kind] = (since[kind] if since[kind] is not None else t_s) if on else None
+                due = since[kind] is not None and t_s - since[kind] >= self.hold[kind] - 1e-9
+                if due and kind not in self.active[i]:
+                    self.active[i].add(kind)
+                    out.append(Alert(t_s, i + 1, "critical", math.nan, f"Motor {i + 1} {self.WORDS[kind]}"))
+                elif since[kind] is None:
+                    self.active[i].discard(kind)
+        return out

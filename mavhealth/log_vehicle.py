@@ -31,7 +31,8 @@ INERTIA_SHAPE = (0.298, 0.309, 0.516)  # UAF-02E: J / (m · arm²)
 ASSUMED_YAW_MOMENT_M = 0.016
 ASSUMED_MOTOR_TAU_S = 0.03
 G = 9.80665
-ARDUPILOT_FRAMES = {(1, 0): "quad-plus", (1, 1): "quad-x", (2, 0): "hexa-plus", (2, 1): "hexa-x"}
+ARDUPILOT_FRAMES = {(1, 0): "quad-plus", (1, 1): "quad-x", (1, 14): "quad-cwx", (2, 0): "hexa-plus",
+                    (2, 1): "hexa-x", (2, 14): "hexa-cwx", (3, 0): "octo-plus", (3, 1): "octo-x"}
 
 
 @dataclass(frozen=True)
@@ -83,7 +84,7 @@ def _motors(params: dict[str, float], taken: list[str]) -> tuple[Motor, ...]:
         layout = ARDUPILOT_FRAMES.get((fc, ft))
         if layout is None:
             raise InputError(f"FRAME_CLASS {fc} / FRAME_TYPE {ft} is not a frame mavhealth models "
-                             "(quad and hexa, X and +)")
+                             "(quad and hexa X, + and clockwise X; octa X and +)")
         taken.append(f"frame {layout} (FRAME_CLASS {fc}, FRAME_TYPE {ft})")
         return tuple(Motor.from_arm(a, ASSUMED_ARM_M, s) for a, s in FRAME_LAYOUTS[layout])
     n = int(params.get("CA_ROTOR_COUNT", 0))

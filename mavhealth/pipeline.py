@@ -27,7 +27,7 @@ import numpy as np
 from .errors import FilterDivergence, InputError
 from .events import Alert, Estimate
 from .filters import DEFAULT_FILTER, FilterConfig, make_filter
-from .health import HealthConfig, HealthTracker
+from .health import HealthConfig, HealthTracker, OutputAnomalies
 from .ingest.align import Aligner, Step
 from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, ServoOutput
 from .log_vehicle import profile_from_params
@@ -64,6 +64,8 @@ class MonitorConfig:
     ground_margin_m: float = 0.5
     rollback_s: float = 0.5
     baseline_loe: tuple[float, ...] | None = None  # a healthy flight's steady LOE: report relative to it
+    # None: on for a profile built from a log or with a baseline, off for a known vehicle
+    relative_to_strongest: bool | None = None
 
 
 class FlightGate:
@@ -74,18 +76,30 @@ class FlightGate:
         self.liftoff_s = liftoff_s
         self.ground_margin_m = ground_margin_m
         self.state = "disarmed"
+        self.current = "disarmed"
         self.ground_d_m: float | None = None  # NED down of the ground, seen before take-off
         self._high_since: float | None = None
         self._low_since: float | None = None
 
     def update(self, t_s: float, armed: bool, landed_state: int | None, u_mean: float,
                d_m: float | None = None) -> str:
+        """The gate now (also kept as ``current``); ``state`` is what the flags and thrust alone say."""
+        self.current = self._update(t_s, armed, landed_state, u_mean, d_m)
+        return self.current
+
+    def _update(self, t_s, armed, landed_state, u_mean, d_m) -> str:
         self.state = self._flight_state(t_s, armed, landed_state, u_mean)
-        if d_m is not None and math.isfinite(d_m):
-            if self.state != "airborne":
-                self.ground_d_m = d_m
-            elif self.ground_d_m is not None and d_m > self.ground_d_m - self.ground_margin_m:
-                return "ground"  # airborne by the flags, but still (or again) at the ground
+        if d_m is None or not math.isfinite(d_m):
+            return self.state
+        if self.state == "disarmed":
+            self.ground_d_m = d_m  # a disarmed vehicle stands on the ground
+        if self.ground_d_m is None:  # armed from the start (a log begun mid-flight): flags only
+            return self.state
+        above_m = self.ground_d_m - d_m
+        if self.state == "airborne" and above_m < self.ground_margin_m:
+            return "ground"  # airborne by the flags, but still (or again) at the ground
+        if self.state == "ground" and above_m > 2.0 * self.ground_margin_m + 0.5:
+            return "airborne"  # well clear of the ground whatever the thrust model says
         return self.state
 
     def _flight_state(self, t_s: float, armed: bool, landed_state: int | None, u_mean: float) -> str:
@@ -140,8 +154,10 @@ class HealthMonitor:
         self._need_reset = True
         self._motor_channels: dict[int, int] = {}
         self._history: deque = deque()
+        self._nis_hist: deque = deque()
         self.profile_notes: tuple[tuple[str, ...], tuple[str, ...]] | None = None
         self.notes: list[str] = []  # what the user must know about this run (also in the summary)
+        self._anomalies: OutputAnomalies | None = None
         self.too_slow_hz: float | None = None
         self._att_times: list[int] | None = []
         self.loe_raw: np.ndarray | None = None
@@ -212,6 +228,9 @@ class HealthMonitor:
                                   ("MOT_SPIN_MAX", "spin_max", lambda v: 0 < v <= 1),
                                   ("MOT_PWM_MIN", "pwm_min_us", lambda v: v > 0),
                                   ("MOT_PWM_MAX", "pwm_max_us", lambda v: v > 0),
+                                  # MOT_PWM_MIN/MAX = 0: ArduPilot uses the throttle channel's range
+                                  ("RC3_MIN", "pwm_min_us", lambda v: v > 0 and not p.get("MOT_PWM_MIN")),
+                                  ("RC3_MAX", "pwm_max_us", lambda v: v > 0 and not p.get("MOT_PWM_MAX")),
                                   ("MOT_BAT_VOLT_MAX", "batt_volt_max", lambda v: v >= 0),
                                   ("MOT_BAT_VOLT_MIN", "batt_volt_min", lambda v: v >= 0)):
                 if name in p and ok(p[name]):
@@ -240,9 +259,12 @@ class HealthMonitor:
         if isinstance(rec, Battery):
             self.battery_v = rec.voltage_v
             return []
-        if isinstance(rec, (LocalPosition, ServoOutput)):
+        if isinstance(rec, LocalPosition):
             self._aligner.push(rec)
             return []
+        if isinstance(rec, ServoOutput):
+            self._aligner.push(rec)
+            return self._outputs(rec)
         if not isinstance(rec, Attitude):
             return []
         if self._too_slow(rec) or self._att_times is not None:
@@ -251,6 +273,23 @@ class HealthMonitor:
         if step is None or self.vehicle_type is None:
             return []
         return self._step(step)
+
+    def _outputs(self, s: ServoOutput) -> list[Alert]:
+        """Output anomalies (a motor at the bottom, at the top or frozen) while airborne."""
+        if self._gate is None or self._gate.current != "airborne" or self.profile is None or s.port != 0:
+            if self._anomalies is not None:
+                self._anomalies.reset()
+            return []
+        try:
+            pwm = np.array([s.pwm_us[c] for c in self._aligner.motor_channels], dtype=float)
+        except IndexError:
+            return []
+        if self._anomalies is None:
+            self._anomalies = OutputAnomalies(self.profile.n_motors)
+        t_s = s.t_boot_us / 1e6
+        if t_s - self._segment_start_s < self.cfg.settle_s:
+            return []
+        return self._anomalies.update(t_s, pwm, self.thrust_curve().fraction(pwm, self.battery_v))
 
     def _too_slow(self, a: Attitude) -> bool:
         """Refuse streams too slow to estimate from (once, with a note): the mean ATTITUDE rate over the
@@ -323,7 +362,7 @@ class HealthMonitor:
                     degraded = True
             self.loe_raw = self.filter.loe.copy()
             self._loe = self._relative(self.loe_raw)
-            self._loe_std = self.filter.loe_std
+            self._loe_std = self.filter.loe_std * self._consistency(step)
             self._history.append((step.t_s, self._loe, self._loe_std))
             while self._history and self._history[0][0] < step.t_s - self.cfg.rollback_s:
                 self._history.popleft()
@@ -341,12 +380,35 @@ class HealthMonitor:
                        float(self.filter.nis) if self.filter is not None else 0.0, degraded)
         return [est, *out]
 
+    def _consistency(self, step: Step) -> float:
+        """√(median NIS / outputs) over the last 5 s, at least 1: how much the filter's own σ understates
+        its error when the model does not fit (a real vehicle at 10 Hz gives NIS of hundreds). The
+        health test uses σ times this, so an inconsistent filter cannot alert on confident-looking
+        noise."""
+        self._nis_hist.append((step.t_s, self.filter.nis / max(int(step.mask.sum()), 1)))
+        while self._nis_hist and self._nis_hist[0][0] < step.t_s - 5.0:
+            self._nis_hist.popleft()
+        return max(1.0, float(np.median([v for _, v in self._nis_hist])) ** 0.5)
+
     def _relative(self, loe: np.ndarray) -> np.ndarray:
-        """The LOE to report: against the healthy baseline if there is one, 1 − (1 − γ)/(1 − γ_base)."""
+        """The LOE to report.
+
+        Against the healthy baseline if there is one: effectiveness ratio e = (1 − γ)/(1 − γ_base).
+        Where the profile is only approximate (built from a log) or a baseline is used, also relative to
+        the strongest motor: e / max(e). An equal loss on every motor cannot be told from an error in
+        mass, K or battery (the collective is not identifiable), so this reports the differential
+        health only, under the assumption that at least one motor is healthy.
+        """
+        eff = 1.0 - np.asarray(loe)
         base = self.cfg.baseline_loe
         if base is not None:
-            loe = 1.0 - (1.0 - loe) / (1.0 - np.asarray(base))
-        return np.clip(loe, 0.0, 1.0)
+            eff = eff / (1.0 - np.asarray(base))
+        rel = self.cfg.relative_to_strongest
+        if rel is None:
+            rel = base is not None or (self.profile is not None and self.profile.source == "log")
+        if rel and eff.max() > 0:
+            eff = eff / eff.max()
+        return np.clip(1.0 - eff, 0.0, 1.0)
 
     def _start_segment(self, step: Step, frac: np.ndarray, y0: np.ndarray) -> None:
         x0 = MAVLINK12.state_from(y0)
@@ -381,4 +443,4 @@ class HealthMonitor:
 
     @property
     def gate_state(self) -> str:
-        return self._gate.state if self._gate else "disarmed"
+        return self._gate.current if self._gate else "disarmed"

@@ -56,3 +56,38 @@ def test_config_checks_and_text_length():
     with pytest.raises(ConfigError, match="hysteresis"):
         HealthConfig(hysteresis=0.3)
     assert len(alert_text(12, 0.999, "critical")) <= STATUSTEXT_MAX
+
+
+def _feed_outputs(det, pwm_of_t, t_end=6.0, dt=0.1):
+    from mavhealth.thrust import ThrustCurve
+
+    curve = ThrustCurve.ardupilot()
+    alerts = []
+    for k in range(int(t_end / dt)):
+        t = k * dt
+        pwm = np.asarray(pwm_of_t(t), dtype=float)
+        alerts += det.update(t, pwm, curve.fraction(pwm))
+    return alerts
+
+
+def test_output_frozen_then_at_minimum():
+    from mavhealth.health import OutputAnomalies
+
+    def pwm(t):
+        wobble = 1500 + 40 * np.sin(3 * t + np.arange(4))
+        if t >= 2.0:
+            wobble[2] = 1523 if t < 3.5 else 1000  # frozen, then dropped to the bottom
+        return np.round(wobble)
+
+    alerts = _feed_outputs(OutputAnomalies(4), pwm)
+    kinds = [(a.motor, a.text) for a in alerts]
+    assert kinds == [(3, "Motor 3 OUTPUT FROZEN"), (3, "Motor 3 OUTPUT AT MIN")]
+    assert 3.0 - 1e-9 <= alerts[0].t_s <= 3.1 and 3.8 - 1e-9 <= alerts[1].t_s <= 3.9
+
+
+def test_a_quiet_hover_is_not_a_frozen_output():
+    from mavhealth.health import OutputAnomalies
+
+    rng = np.random.default_rng(3)
+    alerts = _feed_outputs(OutputAnomalies(4), lambda t: 1525 + rng.integers(-2, 3, 4), t_end=20)
+    assert alerts == []

@@ -178,3 +178,18 @@ def message_fields(msg) -> dict:
     d = msg.to_dict()
     d.pop("mavpackettype", None)
     return d
+
+
+def open_log(path: str | Path):
+    """The right reader for a log, chosen by its content: ULog, DataFlash (.bin) or tlog."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such file")
+    from .dataflash import DataflashSource, looks_like_dataflash
+    from .ulog import UlogSource, looks_like_ulog
+
+    if looks_like_ulog(p):
+        return UlogSource(p)
+    if looks_like_dataflash(p):
+        return DataflashSource(p)
+    return TlogSource(p)
