@@ -43,10 +43,19 @@ class LogVehicle:
 
 
 def profile_from_params(params: dict[str, float], name: str = "from-log",
-                        hover_fraction: float | None = None) -> LogVehicle:
-    """Build the profile; ``hover_fraction`` (measured in flight) is used when no parameter gives it."""
+                        hover_fraction: float | None = None, n_motors: int | None = None) -> LogVehicle:
+    """Build the profile; ``hover_fraction`` (measured in flight) is used when no parameter gives it;
+    ``n_motors`` (from the vehicle's MAV_TYPE) lets a log that names no frame fall back to an X frame
+    of that many motors in ArduPilot/PX4 order, which is then listed as assumed."""
     taken, assumed = [], []
-    motors = _motors(params, taken)
+    try:
+        motors = _motors(params, taken)
+    except InputError:
+        layout = {4: "quad-x", 6: "hexa-x", 8: "octo-x"}.get(n_motors or 0)
+        if layout is None:
+            raise
+        motors = tuple(Motor.from_arm(a, ASSUMED_ARM_M, s) for a, s in FRAME_LAYOUTS[layout])
+        assumed.append(f"frame {layout} (the log names none; its MAV_TYPE has {n_motors} motors)")
     n = len(motors)
     thrust = _thrust(params, taken)
     hover = None

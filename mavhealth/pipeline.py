@@ -317,8 +317,8 @@ class HealthMonitor:
 
     def _ensure_ready(self) -> None:
         if self.profile is None:
-            if "FRAME_CLASS" in self.params or "CA_ROTOR_COUNT" in self.params:
-                lv = profile_from_params(self.params)
+            if self.params:
+                lv = profile_from_params(self.params, n_motors=self._n_motors)
                 self.profile, self.profile_from = lv.profile, "the log's parameters"
                 self.profile_notes = (lv.taken, lv.assumed)
                 log.info("vehicle from the log: %s; assumed: %s", "; ".join(lv.taken), "; ".join(lv.assumed))
