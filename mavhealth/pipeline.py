@@ -158,6 +158,7 @@ class HealthMonitor:
         self.profile_notes: tuple[tuple[str, ...], tuple[str, ...]] | None = None
         self.notes: list[str] = []  # what the user must know about this run (also in the summary)
         self._anomalies: OutputAnomalies | None = None
+        self._ground_d_m: float | None = None
         self.too_slow_hz: float | None = None
         self._att_times: list[int] | None = []
         self.loe_raw: np.ndarray | None = None
@@ -260,6 +261,10 @@ class HealthMonitor:
             self.battery_v = rec.voltage_v
             return []
         if isinstance(rec, LocalPosition):
+            if not self.armed and math.isfinite(rec.d_m):
+                self._ground_d_m = rec.d_m  # a disarmed vehicle stands on the ground
+                if self._gate is not None:
+                    self._gate.ground_d_m = rec.d_m
             self._aligner.push(rec)
             return []
         if isinstance(rec, ServoOutput):
@@ -327,6 +332,7 @@ class HealthMonitor:
         if self._gate is None:
             self._update_channels()
             self._gate = FlightGate(self.profile.hover_fraction, self.cfg.liftoff_s, self.cfg.ground_margin_m)
+            self._gate.ground_d_m = self._ground_d_m
             self._health = HealthTracker(self.profile.n_motors, self.cfg.health)
             self._loe = np.zeros(self.profile.n_motors)
             self._loe_std = np.zeros(self.profile.n_motors)

@@ -77,6 +77,11 @@ class RobustATSUKF(TwoStageUKF):
        restarts (``gate_reset``): the residuals that the inflated step has explained must not inflate
        it again, which with the literal window of M = 150 keeps Q^γ huge for 1.5 s after a fault and
        lets every motor's estimate wander.
+    6. **Gate relative to the filter's own innovation scale.** On a real vehicle with an approximate
+       profile the NIS is hundreds, not m, all the time; a fixed χ² gate would then fire at every
+       window and keep Q^γ inflated. The gate and the matching divide the whitened innovations by
+       s = max(1, median NIS/m over the last ``scale_window`` steps), so they react to a change of the
+       mismatch, not to its level. For a consistent filter s = 1 and nothing changes.
     5. **LOE kept in [0, 1]** (``constrain_loe``): after each update γ̂ is projected onto the box in
        the metric of P^γ and the state follows through β (:meth:`TwoStageUKF._project_loe`). A loss on
        motor 1 and a gain on its diagonal partner (motor 2 of a QUAD X) roll and pitch the vehicle the
@@ -100,9 +105,14 @@ class RobustATSUKF(TwoStageUKF):
         self.diverging = False
         self._nis_sum = 0.0
         self._dim_sum = 0
+        self._nis_per_dim: deque = deque(maxlen=config.scale_window)
+        self.scale = 1.0
         self.constrain_loe = config.constrain_loe
 
     def _adapt(self, e, nu, Ls, S, Pyy, H, P_loe_prev, q_scale):
+        self._nis_per_dim.append(self.nis / len(nu))
+        if self.steps % 10 == 0 and len(self._nis_per_dim) >= 20:
+            self.scale = max(1.0, float(np.median(self._nis_per_dim)))
         W = self._nu.maxlen
         if len(self._nu) == W:
             self._nis_sum -= self._nis[0]
@@ -116,13 +126,13 @@ class RobustATSUKF(TwoStageUKF):
             decayed = np.maximum(1.0, self._delta * self.cfg.adapt_decay)
         else:
             decayed = self._delta
-        self.diverging = len(self._nis) == W and self._nis_sum > self._gate[self._dim_sum]
+        self.diverging = len(self._nis) == W and self._nis_sum / self.scale > self._gate[self._dim_sum]
         if not self.diverging:
             return decayed
         G = tri_solve_lower(Ls, H)  # m×n, for this step's outputs
         m = len(nu)
         V = np.asarray([v for v in self._nu if len(v) == m])  # the window's steps with the same outputs
-        C_excess = V.T @ V / len(V) - np.eye(m)  # C_ν − I
+        C_excess = V.T @ V / (len(V) * self.scale) - np.eye(m)  # C_ν / s − I
         q = self.cfg.q_loe * q_scale
         gram = (G.T @ G) ** 2 * q  # (gᵢᵀgⱼ)²·q: how a δⱼ shows in motor i's direction
         b = np.einsum("ji,jk,ki->i", G, C_excess, G)  # gᵢᵀ(C_ν − I)gᵢ

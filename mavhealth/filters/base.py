@@ -57,6 +57,7 @@ class FilterConfig:
     adapt_max: float = 1e6
     adapt_decay: float = 0.0
     gate_reset: bool = True
+    scale_window: int = 200
     constrain_loe: bool = True
     loe_lower: float = 0.0  # the bound's lower end; below 0 where the profile is only approximate
 

@@ -1,0 +1,48 @@
+"""End to end on the real logs in ../shared/data/real (skipped where the folder is absent)."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from mavhealth.cli import main
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+pytestmark = pytest.mark.skipif(not REAL.is_dir(), reason="../shared/data/real is not there")
+
+
+def test_one_hz_telemetry_ends_with_a_clear_line(tmp_path, capsys):
+    rc = main(["replay", str(REAL / "phoenix" / "mission1_2018-09-17_16-44-06.tlog"),
+               "--mcap", str(tmp_path / "p.mcap")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "Hz" in err[0] and "4 Hz" in err[0]
+    summary = json.loads((tmp_path / "p.summary.json").read_text())
+    assert summary["estimates"] == 0 and "Hz" in summary["notes"][0]
+
+
+def test_the_quadplane_is_refused(tmp_path, capsys):
+    rc = main(["replay", str(REAL / "misc" / "UAVLogViewer_vtol.tlog"), "--mcap", str(tmp_path / "v.mcap")])
+    assert rc == 2 and "multirotor" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_dataflash_replay_with_a_baseline(tmp_path, capsys):
+    proto = REAL / "rrc_ftc" / "prototype"
+    rc = main(["replay", str(proto / "Hover_25_mm_cut_hover_25_mm_cut_hover_1.BIN"),
+               "--baseline", str(proto / "Hover_good_prop_hover_good_prop_hover_1.BIN"),
+               "--mcap", str(tmp_path / "h.mcap")])
+    out = capsys.readouterr().out
+    assert rc == 0 and "baseline from" in out and "vehicle from the log" in out
+    s = json.loads((tmp_path / "h.summary.json").read_text())
+    assert s["estimates"] > 500 and s["vehicle_from_log"]["assumed"]
+    first = next(a for a in s["alerts"] if a["level"] != "ok")
+    assert first["motor"] == 1  # the cut propeller's motor is the first named (see bench/real_logs.md)
+
+
+@pytest.mark.slow
+def test_sitl_motor_off_is_named_after_the_change(tmp_path):
+    rc = main(["replay", str(REAL / "rrc_ftc" / "sim" / "quad-x_m1.bin"), "--mcap", str(tmp_path / "q.mcap")])
+    s = json.loads((tmp_path / "q.summary.json").read_text())
+    alerts = [a for a in s["alerts"] if a["level"] != "ok"]
+    assert rc == 0 and alerts and alerts[0]["motor"] == 1
+    assert 70.67 <= alerts[0]["t_s"] <= 71.97 + 1.0  # after the SERVO1_FUNCTION change, ≤ 1 s after the drop
