@@ -67,6 +67,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from ..events import InputStats
+from .magic import file_starts_with
 from .records import Attitude, Battery, Heartbeat, LocalPosition, ParamValue, Record, ServoOutput
 
 os.environ.setdefault("MAVLINK20", "1")  # as sources.py: must precede the pymavlink import
@@ -102,11 +103,7 @@ PRIO_STATE, PRIO_SERVO, PRIO_POSITION, PRIO_ATTITUDE = 0, 1, 2, 3
 
 def looks_like_dataflash(path: str | Path) -> bool:
     """Whether a file starts like an ArduPilot DataFlash binary log (the FMT message header A3 95 80)."""
-    try:
-        with open(path, "rb") as f:
-            return f.read(len(DATAFLASH_MAGIC)) == DATAFLASH_MAGIC
-    except OSError:
-        return False
+    return file_starts_with(path, DATAFLASH_MAGIC)
 
 
 class Synthesised:

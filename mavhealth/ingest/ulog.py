@@ -72,6 +72,7 @@ from pyulog.core import ULogException
 
 from ..errors import InputError
 from ..events import InputStats
+from .magic import file_starts_with
 from .records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, Record, ServoOutput
 
 log = logging.getLogger(__name__)
@@ -113,11 +114,7 @@ _P_HB0, _P_PARAM0, _P_HB, _P_PARAM, _P_LANDED, _P_BATT, _P_POS, _P_SERVO, _P_ATT
 
 def looks_like_ulog(path: str | Path) -> bool:
     """Whether the file starts with the ULog magic bytes ``ULog\\x01\\x12\\x35``."""
-    try:
-        with open(path, "rb") as f:
-            return f.read(len(ULOG_MAGIC)) == ULOG_MAGIC
-    except OSError:
-        return False
+    return file_starts_with(path, ULOG_MAGIC)
 
 
 @dataclass(frozen=True, slots=True)
