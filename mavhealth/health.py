@@ -105,7 +105,9 @@ class OutputAnomalies:
     of its range, sticks at the top, or freezes while the others do not. A motor commanded to zero has
     no effectiveness left to lose, so its LOE says nothing; this looks at the outputs themselves.
 
-    - bottom: thrust fraction ≤ 1 % for ``bottom_s`` while every other motor is above it;
+    - bottom: the PWM at the output's floor (≤ ``floor_us`` + 10 µs: below the armed idle, which a flying
+      autopilot never commands to a working motor — a motor switched off), or a thrust fraction ≤ 1 %
+      while every other motor is above it, for ``bottom_s``;
     - top: ≥ 98 % for ``top_s`` while every other motor is below it;
     - frozen: exactly the same PWM for ``frozen_s`` while another motor's PWM spans more than
       ``moving_us`` in the same time (integer PWM in a steady hover can sit still for a while; a
@@ -118,8 +120,10 @@ class OutputAnomalies:
     WORDS = {"bottom": "OUTPUT AT MIN", "top": "OUTPUT AT MAX", "frozen": "OUTPUT FROZEN"}
 
     def __init__(self, n_motors: int, bottom_s: float = 0.3, top_s: float = 1.0, frozen_s: float = 1.0,
-                 bottom_fraction: float = 0.01, top_fraction: float = 0.98, moving_us: float = 20.0):
+                 bottom_fraction: float = 0.01, top_fraction: float = 0.98, moving_us: float = 20.0,
+                 floor_us: float | None = None):
         self.n = n_motors
+        self.floor_us = floor_us
         self.hold = {"bottom": bottom_s, "top": top_s, "frozen": frozen_s}
         self.bottom_fraction, self.top_fraction, self.moving_us = bottom_fraction, top_fraction, moving_us
         self.reset()
@@ -142,7 +146,8 @@ class OutputAnomalies:
         for i in range(self.n):
             others = np.arange(self.n) != i
             conds = {
-                "bottom": frac[i] <= self.bottom_fraction and frac[others].min() > self.bottom_fraction,
+                "bottom": (self.floor_us is not None and pwm[i] <= self.floor_us + 10.0)
+                or (frac[i] <= self.bottom_fraction and frac[others].min() > self.bottom_fraction),
                 "top": frac[i] >= self.top_fraction and frac[others].max() < self.top_fraction,
                 "frozen": span_s >= self.hold["frozen"] - 1e-6 and ranges[i] == 0
                 and ranges[others].max() > self.moving_us

@@ -290,7 +290,7 @@ class HealthMonitor:
         except IndexError:
             return []
         if self._anomalies is None:
-            self._anomalies = OutputAnomalies(self.profile.n_motors)
+            self._anomalies = OutputAnomalies(self.profile.n_motors, floor_us=self.thrust_curve().pwm_min_us)
         t_s = s.t_boot_us / 1e6
         if t_s - self._segment_start_s < self.cfg.settle_s:
             return []

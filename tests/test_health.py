@@ -91,3 +91,16 @@ def test_a_quiet_hover_is_not_a_frozen_output():
     rng = np.random.default_rng(3)
     alerts = _feed_outputs(OutputAnomalies(4), lambda t: 1525 + rng.integers(-2, 3, 4), t_end=20)
     assert alerts == []
+
+
+def test_an_output_at_its_floor_is_a_motor_off_even_when_another_motor_idles():
+    from mavhealth.health import OutputAnomalies
+
+    def pwm(t):
+        p = np.round(1600 + 30 * np.sin(2 * t + np.arange(6)))
+        if t >= 1.5:
+            p[0], p[3] = 1000, 1150  # motor 1 off, its opposite at the armed idle
+        return p
+
+    alerts = _feed_outputs(OutputAnomalies(6, floor_us=1000), pwm, t_end=4.0)
+    assert [(a.motor, a.text) for a in alerts] == [(1, "Motor 1 OUTPUT AT MIN")]

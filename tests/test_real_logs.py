@@ -40,9 +40,12 @@ def test_dataflash_replay_with_a_baseline(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_sitl_motor_off_is_named_after_the_change(tmp_path):
-    rc = main(["replay", str(REAL / "rrc_ftc" / "sim" / "quad-x_m1.bin"), "--mcap", str(tmp_path / "q.mcap")])
+@pytest.mark.parametrize("log, change_s, drop_s",
+                         [("quad-x_m1.bin", 70.67, 71.97), ("hexa-x_m1.bin", 79.78, 80.98)])
+def test_sitl_motor_off_is_named_after_the_change(tmp_path, log, change_s, drop_s):
+    rc = main(["replay", str(REAL / "rrc_ftc" / "sim" / log), "--mcap", str(tmp_path / "q.mcap")])
     s = json.loads((tmp_path / "q.summary.json").read_text())
     alerts = [a for a in s["alerts"] if a["level"] != "ok"]
     assert rc == 0 and alerts and alerts[0]["motor"] == 1
-    assert 70.67 <= alerts[0]["t_s"] <= 71.97 + 1.0  # after the SERVO1_FUNCTION change, ≤ 1 s after the drop
+    # after the SERVOn_FUNCTION change, at most 1 s after the output drops
+    assert change_s <= alerts[0]["t_s"] <= drop_s + 1.0
