@@ -82,6 +82,12 @@ class RobustATSUKF(TwoStageUKF):
        window and keep Q^γ inflated. The gate and the matching divide the whitened innovations by
        s = max(1, median NIS/m over the last ``scale_window`` steps), so they react to a change of the
        mismatch, not to its level. For a consistent filter s = 1 and nothing changes.
+    7. **R follows the innovations** (``r_window`` > 0): every ``r_window`` steps R ← R · median(NIS/m)
+       of those steps, never below the configured R. A fault lasts a few steps of the window and does
+       not move its median; a model that does not fit (a real vehicle logged at 10 Hz, NIS in the
+       hundreds) does, and its LOE stops chasing noise it was told was information
+       (``bench/real_logs.py``: alerts on the healthy hover 23 → 10). For a consistent filter the
+       median is ≈ 1 and R stays as configured.
     5. **LOE kept in [0, 1]** (``constrain_loe``): after each update γ̂ is projected onto the box in
        the metric of P^γ and the state follows through β (:meth:`TwoStageUKF._project_loe`). A loss on
        motor 1 and a gain on its diagonal partner (motor 2 of a QUAD X) roll and pitch the vehicle the
@@ -107,12 +113,29 @@ class RobustATSUKF(TwoStageUKF):
         self._dim_sum = 0
         self._nis_per_dim: deque = deque(maxlen=config.scale_window)
         self.scale = 1.0
+        self._r_base = self._r.copy()
+        self.r_scale = 1.0
+        self._r_window: list[float] = []
         self.constrain_loe = config.constrain_loe
+
+    def _adapt_r(self, nis_per_dim: float) -> None:
+        """Change 7 of the class docstring: R ← R · median(NIS/m) every ``r_window`` steps."""
+        self._r_window.append(nis_per_dim)
+        if len(self._r_window) < self.cfg.r_window:
+            return
+        med = float(np.median(self._r_window))
+        self._r_window.clear()
+        new = min(max(self.r_scale * med, 1.0), 1e4)
+        if abs(new / self.r_scale - 1.0) > 0.2:
+            self.r_scale = new
+            self._r = self._r_base * new
 
     def _adapt(self, e, nu, Ls, S, Pyy, H, P_loe_prev, q_scale):
         self._nis_per_dim.append(self.nis / len(nu))
         if self.steps % 10 == 0 and len(self._nis_per_dim) >= 20:
             self.scale = max(1.0, float(np.median(self._nis_per_dim)))
+        if self.cfg.r_window:
+            self._adapt_r(self.nis / len(nu))
         W = self._nu.maxlen
         if len(self._nu) == W:
             self._nis_sum -= self._nis[0]

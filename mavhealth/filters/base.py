@@ -58,6 +58,7 @@ class FilterConfig:
     adapt_decay: float = 0.0
     gate_reset: bool = True
     scale_window: int = 200
+    r_window: int = 100  # 0: R fixed
     constrain_loe: bool = True
     loe_lower: float = 0.0  # the bound's lower end; below 0 where the profile is only approximate
 
