@@ -43,8 +43,8 @@ class S:
 
 
 def wrap_angle(a):
-    """Wrap to [−π, π)."""
-    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
+    """Wrap to [−π, π) (floats and arrays; the filters call it on slices every step)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,10 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConfigError
-
-
-def wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+from ..model import wrap_angle as wrap
 
 
 @dataclass(frozen=True, eq=False)

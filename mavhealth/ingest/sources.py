@@ -45,11 +45,9 @@ def open_link(connection: str, source_system: int = 255, source_component: int =
         raise InputError(f"cannot open MAVLink connection {connection!r}: {exc}") from None
 
 
-def _messages(conn, stats: InputStats, stop) -> Iterator:
-    while not stop():
-        msg = conn.recv_msg()
-        if msg is None:
-            return
+def _messages(conn) -> Iterator:
+    """Every message of a log connection, to its end."""
+    while (msg := conn.recv_msg()) is not None:
         yield msg
 
 
@@ -97,7 +95,7 @@ class TlogSource:
         except OSError as exc:
             raise InputError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
         try:
-            yield from decode_stream(_messages(self._conn, self.stats, lambda: False), self.stats)
+            yield from decode_stream(_messages(self._conn), self.stats)
         finally:
             self.stats.bad += _receive_errors(self._conn)
             self._conn.close()
