@@ -63,7 +63,8 @@ class _MotorHealth:
 
 
 class HealthTracker:
-    """``update(t_s, loe, loe_std)`` → the alerts this step raises."""
+    """``update(t_s, loe, loe_std)`` → the alerts this step raises. A NaN LOE or σ holds that motor's
+    level (no evidence this step)."""
 
     def __init__(self, n_motors: int, config: HealthConfig | None = None):
         self.cfg = config or HealthConfig()
@@ -89,6 +90,8 @@ class HealthTracker:
         return out
 
     def _target(self, level: int, loe: float, std: float) -> int:
+        if not (math.isfinite(loe) and math.isfinite(std)):
+            return level  # no evidence this step: hold
         cfg = self.cfg
         low = loe - cfg.sigma_k * std
         target = level
@@ -113,8 +116,11 @@ class OutputAnomalies:
       ``moving_us`` in the same time (integer PWM in a steady hover can sit still for a while; a
       controller that is working moves its outputs by tens of µs).
 
-    ``update(t_s, pwm_us, fraction)`` takes each new SERVO_OUTPUT_RAW while airborne and returns the
-    alerts (level critical, LOE NaN), one per motor and kind until the condition clears.
+    ``update(t_s, pwm_us, fraction, explained)`` takes each new SERVO_OUTPUT_RAW while airborne and
+    returns the alerts (level critical, LOE NaN), one per motor and kind until the condition clears.
+    ``explained`` marks motors whose low output is the controller's own answer to another motor's loss
+    (a motor that lost its thrust makes the vehicle fall towards it; the controller turns the opposite
+    motor down to its floor): their bottom rule does not fire while it holds.
     """
 
     WORDS = {"bottom": "OUTPUT AT MIN", "top": "OUTPUT AT MAX", "frozen": "OUTPUT FROZEN"}
@@ -133,8 +139,9 @@ class OutputAnomalies:
         self._window: deque = deque()
         self.active: list[set[str]] = [set() for _ in range(self.n)]
 
-    def update(self, t_s: float, pwm_us, fraction) -> list[Alert]:
+    def update(self, t_s: float, pwm_us, fraction, explained=None) -> list[Alert]:
         pwm = np.asarray(pwm_us, dtype=float)
+        explained = np.zeros(self.n, dtype=bool) if explained is None else np.asarray(explained, dtype=bool)
         frac = np.asarray(fraction, dtype=float)
         self._window.append((t_s, pwm))
         while self._window and self._window[0][0] < t_s - self.hold["frozen"] - 1e-6:
@@ -146,8 +153,9 @@ class OutputAnomalies:
         for i in range(self.n):
             others = np.arange(self.n) != i
             conds = {
-                "bottom": (self.floor_us is not None and pwm[i] <= self.floor_us + 10.0)
-                or (frac[i] <= self.bottom_fraction and frac[others].min() > self.bottom_fraction),
+                "bottom": not explained[i] and (
+                    (self.floor_us is not None and pwm[i] <= self.floor_us + 10.0)
+                    or (frac[i] <= self.bottom_fraction and frac[others].min() > self.bottom_fraction)),
                 "top": frac[i] >= self.top_fraction and frac[others].max() < self.top_fraction,
                 "frozen": span_s >= self.hold["frozen"] - 1e-6 and ranges[i] == 0
                 and ranges[others].max() > self.moving_us

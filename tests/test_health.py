@@ -104,3 +104,31 @@ def test_an_output_at_its_floor_is_a_motor_off_even_when_another_motor_idles():
 
     alerts = _feed_outputs(OutputAnomalies(6, floor_us=1000), pwm, t_end=4.0)
     assert [(a.motor, a.text) for a in alerts] == [(1, "Motor 1 OUTPUT AT MIN")]
+
+
+def test_an_output_at_its_floor_explained_by_another_motors_loss_is_not_a_motor_off():
+    from mavhealth.health import OutputAnomalies
+
+    def pwm(t):
+        p = np.round(1500 + 30 * np.sin(2 * t + np.arange(4)))
+        if t >= 1.0:
+            p[0], p[1] = 2000, 1000  # motor 1 lost: driven to its top; its opposite turned to the floor
+        return p
+
+    an = OutputAnomalies(4, floor_us=1000)
+    explained = np.array([False, True, False, False])
+    alerts = []
+    for k in range(int(4.0 / 0.1)):
+        t = k * 0.1
+        p = pwm(t)
+        alerts += an.update(t, p, (p - 1000) / 1000, explained if t < 3.0 else None)
+    # held back while motor 1's loss explains it; named once the explanation no longer holds
+    assert [(a.motor, a.text) for a in alerts] == [(1, "Motor 1 OUTPUT AT MAX"), (2, "Motor 2 OUTPUT AT MIN")]
+    assert alerts[1].t_s >= 3.3 - 1e-9
+
+
+def test_a_nan_estimate_holds_the_level():
+    tr = HealthTracker(2)
+    alerts = _run(tr, lambda t: np.array([0.6, 0.0]) if t < 5 else np.array([np.nan, np.nan]), n=2)
+    assert [(a.motor, a.level) for a in alerts] == [(1, "critical")]
+    assert tr.levels() == ["critical", "ok"]
