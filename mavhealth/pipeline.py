@@ -202,9 +202,13 @@ class HealthMonitor:
     def _param(self, p: ParamValue) -> None:
         self.params[p.name] = p.value
         if p.name == SIM_PARAM and p.value > 0 and self.profile is None:
-            self.profile = load_profile("sitl-quad")
-            self.profile_from = "simulator (SIM_STUB)"
-            log.info("the simulator announced itself: vehicle profile sitl-quad")
+            if self._n_motors == 4:
+                self.profile = load_profile("sitl-quad")
+                self.profile_from = "simulator (SIM_STUB)"
+                log.info("the simulator announced itself: vehicle profile sitl-quad")
+            else:  # only the quad has a built-in profile: the others are built from their parameters
+                log.info("the simulator announced a %d-motor frame: the vehicle comes from its parameters",
+                         self._n_motors)
         if p.name.startswith("SERVO") and p.name.endswith("_FUNCTION"):
             ch = p.name[5:-9]
             if ch.isdigit() and 33 <= p.value <= 40:
@@ -329,6 +333,9 @@ class HealthMonitor:
                 log.info("vehicle from the log: %s; assumed: %s", "; ".join(lv.taken), "; ".join(lv.assumed))
             else:
                 raise InputError("no vehicle profile: pass --vehicle NAME|PATH (built-in: uaf02e, sitl-quad)")
+        if self.profile.n_motors != self._n_motors:
+            raise InputError(f"vehicle profile {self.profile.name!r} has {self.profile.n_motors} motors, the "
+                             f"vehicle reports a {self.vehicle_type} ({self._n_motors})")
         if self._gate is None:
             self._update_channels()
             self._gate = FlightGate(self.profile.hover_fraction, self.cfg.liftoff_s, self.cfg.ground_margin_m)

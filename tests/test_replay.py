@@ -157,3 +157,11 @@ def test_nan_fields_are_counted_bad(tmp_path):
     _write_tlog(p, msgs)
     rc, _, s = _replay(p, tmp_path, "--vehicle", "sitl-quad")
     assert rc == 0 and s["input"]["bad"] == 20
+
+
+@pytest.mark.slow
+def test_a_simulated_hexa_is_built_from_its_parameters_not_given_the_quad_profile(tmp_path_factory, tmp_path):
+    tlog = _tlog(tmp_path_factory, "hexa", "--mission", "takeoff-hover-land", "--duration", "20",
+                 "--frame", "hexa", "--seed", "5")
+    rc, _, s = _replay(tlog, tmp_path)
+    assert rc == 0 and s["vehicle"] == "from-log" and len(s["motors"]) == 6 and s["estimates"] > 100
