@@ -105,11 +105,11 @@ def _outputs(args, stem: str) -> tuple[Path, Path]:
     return mcap, summary
 
 
-def _monitor(args, baseline=None) -> HealthMonitor:
+def _monitor(args, baseline=None, basis: str | None = None) -> HealthMonitor:
     profile = load_profile(args.vehicle) if args.vehicle else None
     health = HealthConfig(warning=args.warning, critical=args.critical)
     return HealthMonitor(profile, MonitorConfig(filter_name=args.filter, health=health, sysid=args.sysid,
-                                                baseline_loe=baseline))
+                                                baseline=baseline, health_basis=basis or args.basis))
 
 
 def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, gcs_links):
@@ -155,35 +155,16 @@ def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
         out.write(f"input: {inp['bad']} bad messages skipped\n")
 
 
-def baseline_loe(args) -> tuple[float, ...]:
-    """A healthy flight's steady LOE per motor: the median over its airborne estimates after the
-    first 5 s of each airborne segment, raw (negative values kept), with the same vehicle and filter."""
-    import numpy as np
-
+def baseline_of(args):
+    """The --baseline flight's steady LOE per motor and the σ of a steady estimate on this vehicle
+    (:class:`~mavhealth.steady.Baseline`), with the same vehicle and filter."""
     from .ingest.sources import open_log
-    from .runner import run
+    from .runner import baseline_from_log
 
-    monitor = _monitor(args, baseline=None)
-    samples = []
-    start = {"t": None}
-
-    def collect(ev, mon: HealthMonitor) -> None:
-        if not isinstance(ev, Estimate):
-            return
-        if ev.gate != "airborne":
-            start["t"] = None
-            return
-        if start["t"] is None:
-            start["t"] = ev.t_s
-        if ev.t_s - start["t"] >= 5.0 and mon.loe_raw is not None:
-            samples.append(mon.loe_raw.copy())
-
-    run(open_log(args.baseline), monitor, lambda mon: [], str(args.baseline), on_event=collect)
-    if len(samples) < 50:
-        raise MavhealthError(f"--baseline {args.baseline}: only {len(samples)} steady airborne estimates; "
-                             "a baseline needs a flight of at least 10 s")
-    base = tuple(float(v) for v in np.median(np.asarray(samples), axis=0))
-    print("baseline from " + str(args.baseline) + ": " + " ".join(f"{v:+.3f}" for v in base))
+    monitor = _monitor(args, baseline=None, basis="steady")
+    base = baseline_from_log(open_log(args.baseline), monitor, str(args.baseline))
+    print(f"baseline from {args.baseline}: steady LOE " + " ".join(f"{v:+.3f}" for v in base.loe)
+          + "; σ " + " ".join(f"{v:.3f}" for v in base.sigma))
     return base
 
 
@@ -191,7 +172,7 @@ def cmd_replay(args) -> int:
     from .ingest.sources import open_log
     from .runner import run
 
-    base = baseline_loe(args) if args.baseline else None
+    base = baseline_of(args) if args.baseline else None
     src = open_log(args.log)
     mcap, summary_path = _outputs(args, Path(args.log).stem)
     gcs = [_open(c) for c in args.gcs]
@@ -320,6 +301,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, default=5.0, help="NAMED_VALUE_FLOAT rate in Hz (default 5)")
     p.add_argument("--warning", type=float, default=0.2, help="LOE of a warning (default 0.2)")
     p.add_argument("--critical", type=float, default=0.5, help="LOE of a critical alert (default 0.5)")
+    p.add_argument("--basis", choices=["auto", "fast", "steady"], default="auto",
+                   help="what health levels are judged on: the filter's LOE each step (fast) or its 10 s "
+                   "median (steady); auto: steady for a vehicle built from its log or with --baseline")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .errors import FilterDivergence, InputError
+from .errors import ConfigError, FilterDivergence, InputError
 from .events import Alert, Estimate
 from .filters import DEFAULT_FILTER, FilterConfig, make_filter
 from .health import HealthConfig, HealthTracker, OutputAnomalies
@@ -32,6 +32,7 @@ from .ingest.align import Aligner, Step
 from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, ServoOutput
 from .log_vehicle import profile_from_params
 from .model import MAVLINK12, ModelParams
+from .steady import AIRFRAME_SIGMA, STEADY_WINDOW_S, Baseline, SteadyWindow, relative_loe
 from .thrust import MotorLag, ThrustCurve
 from .vehicle import VehicleProfile, load_profile
 
@@ -63,9 +64,19 @@ class MonitorConfig:
     settle_s: float = 1.0
     ground_margin_m: float = 0.5
     rollback_s: float = 0.5
-    baseline_loe: tuple[float, ...] | None = None  # a healthy flight's steady LOE: report relative to it
+    baseline: Baseline | None = None  # a healthy flight of this vehicle: report relative to it
     # None: on for a profile built from a log or with a baseline, off for a known vehicle
     relative_to_strongest: bool | None = None
+    # "fast": health from the filter's LOE and σ each step; "steady": from the 10 s median
+    # (mavhealth.steady); "auto": steady for a profile built from a log or with a baseline, else fast
+    health_basis: str = "auto"
+    steady_window_s: float = STEADY_WINDOW_S
+
+    def __post_init__(self) -> None:
+        if self.health_basis not in ("auto", "fast", "steady"):
+            raise ConfigError("health_basis", "auto, fast or steady", self.health_basis)
+        if not (math.isfinite(self.steady_window_s) and self.steady_window_s > 0):
+            raise ConfigError("steady_window_s", "a number of seconds > 0", self.steady_window_s)
 
 
 class FlightGate:
@@ -165,6 +176,12 @@ class HealthMonitor:
         self.seen: Counter = Counter()  # records of the vehicle, by type
         self._n_motors = profile.n_motors if profile is not None else 4
         self._d_m: float | None = None
+        self.basis: str | None = None  # "fast" or "steady", fixed when the vehicle is known
+        self._steady = SteadyWindow(self.cfg.steady_window_s)
+        self.steady_raw: np.ndarray | None = None  # the steady window's median raw LOE (None: not yet)
+        self._fast_loe: np.ndarray | None = None
+        self._fast_std: np.ndarray | None = None
+        self._last_frac: np.ndarray | None = None
 
     # -- vehicle identity ---------------------------------------------------------------------------
     def accepts(self, rec) -> bool:
@@ -288,6 +305,7 @@ class HealthMonitor:
         if self._gate is None or self._gate.current != "airborne" or self.profile is None or s.port != 0:
             if self._anomalies is not None:
                 self._anomalies.reset()
+            self._last_frac = None
             return []
         try:
             pwm = np.array([s.pwm_us[c] for c in self._aligner.motor_channels], dtype=float)
@@ -296,9 +314,21 @@ class HealthMonitor:
         if self._anomalies is None:
             self._anomalies = OutputAnomalies(self.profile.n_motors, floor_us=self.thrust_curve().pwm_min_us)
         t_s = s.t_boot_us / 1e6
+        frac = self.thrust_curve().fraction(pwm, self.battery_v)
+        self._last_frac = frac
         if t_s - self._segment_start_s < self.cfg.settle_s:
             return []
-        return self._anomalies.update(t_s, pwm, self.thrust_curve().fraction(pwm, self.battery_v))
+        return self._anomalies.update(t_s, pwm, frac, self._explained_low())
+
+    def _explained_low(self) -> np.ndarray | None:
+        """Motors whose output at the floor is explained by another motor's loss: some other motor's LOE
+        is at the critical level (its estimate now, or its health level)."""
+        if self._fast_loe is None or self._health is None:
+            return None
+        weak = (self._fast_loe >= self.cfg.health.critical) | \
+            np.array([m.level == 2 for m in self._health.motors])
+        n = len(weak)
+        return np.array([weak[np.arange(n) != i].any() for i in range(n)])
 
     def _too_slow(self, a: Attitude) -> bool:
         """Refuse streams too slow to estimate from (once, with a note): the mean ATTITUDE rate over the
@@ -341,6 +371,7 @@ class HealthMonitor:
             self._gate = FlightGate(self.profile.hover_fraction, self.cfg.liftoff_s, self.cfg.ground_margin_m)
             self._gate.ground_d_m = self._ground_d_m
             self._health = HealthTracker(self.profile.n_motors, self.cfg.health)
+            self._choose_basis()
             self._loe = np.zeros(self.profile.n_motors)
             self._loe_std = np.zeros(self.profile.n_motors)
 
@@ -357,6 +388,7 @@ class HealthMonitor:
         if step.restart:
             self.restarts += 1
             self._need_reset = True
+            self._steady.reset()
         out: list[Estimate | Alert] = []
         degraded = False
         y0 = np.where(step.mask, step.y, 0.0)
@@ -374,24 +406,73 @@ class HealthMonitor:
                     self._start_segment(step, frac, y0)
                     degraded = True
             self.loe_raw = self.filter.loe.copy()
-            self._loe = self._relative(self.loe_raw)
-            self._loe_std = self.filter.loe_std * self._consistency(step)
+            self._fast_loe = self._relative(self.loe_raw)
+            self._fast_std = self.filter.loe_std * self._consistency(step)
+            health_loe, health_std = self._health_input(step.t_s)
             self._history.append((step.t_s, self._loe, self._loe_std))
             while self._history and self._history[0][0] < step.t_s - self.cfg.rollback_s:
                 self._history.popleft()
             if step.t_s - self._segment_start_s >= self.cfg.settle_s:
-                out.extend(self._health.update(step.t_s, self._loe, self._loe_std))
+                out.extend(self._announced(self._health.update(step.t_s, health_loe, health_std)))
             state = tuple(float(v) for v in self.filter.x)
         else:
             if self._history:  # the gate just closed: the last rollback_s may have touched the ground
                 _, self._loe, self._loe_std = self._history[0]
                 self._history.clear()
             self._need_reset = True
+            self._steady.reset()
+            self.steady_raw = None
             state = tuple(float(v) for v in MAVLINK12.state_from(y0))
         est = Estimate(step.t_s, tuple(float(v) for v in self._loe), tuple(float(v) for v in self._loe_std),
                        float(self.filter.adapt) if self.filter is not None else 1.0, gate, state,
                        float(self.filter.nis) if self.filter is not None else 0.0, degraded)
         return [est, *out]
+
+    def _choose_basis(self) -> None:
+        basis = self.cfg.health_basis
+        if basis == "auto":
+            basis = "steady" if self.cfg.baseline is not None or self.profile.source == "log" else "fast"
+        self.basis = basis
+        if basis == "steady":
+            b = self.cfg.baseline
+            if b is not None and len(b.loe) != self.profile.n_motors:
+                raise InputError(f"the baseline {b.source} has {len(b.loe)} motors, this vehicle "
+                                 f"{self.profile.n_motors}: a baseline must be a flight of the same vehicle")
+            self._steady_sigma = np.full(self.profile.n_motors, AIRFRAME_SIGMA) if b is None \
+                else np.asarray(b.sigma, dtype=float)
+            ref = f"relative to the baseline {b.source}" if b is not None else \
+                f"uncalibrated airframe, σ {AIRFRAME_SIGMA:g}; a --baseline flight narrows it"
+            window = self.cfg.steady_window_s
+            self.notes.append(f"health from the steady-state LOE (median over {window:g} s of "
+                              f"flight; {ref}): the vehicle model is approximate, so per-step LOE "
+                              "swings are not alerted on; a critical needs the output at its maximum too")
+
+    def _health_input(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Sets the reported LOE/σ and returns what the health levels are judged on (NaN: hold)."""
+        if self.basis != "steady":
+            self._loe, self._loe_std = self._fast_loe, self._fast_std
+            return self._loe, self._loe_std
+        med = self._steady.push(t_s, self.loe_raw)
+        self.steady_raw = None if med is None else med.copy()
+        if med is None:  # not yet 10 s into the flight: report the fast value, judge nothing on it
+            self._loe, self._loe_std = self._fast_loe, self._fast_std
+            loe, std = np.full_like(self._fast_loe, np.nan), np.full_like(self._fast_loe, np.nan)
+        else:
+            self._loe, self._loe_std = self._relative(med), self._steady_sigma
+            loe, std = self._loe.copy(), self._loe_std.copy()
+        crit = self.cfg.health.critical
+        top = self._anomalies.top_fraction if self._anomalies is not None else 0.98
+        at_top = self._last_frac >= top if self._last_frac is not None else np.zeros(len(loe), dtype=bool)
+        confirmed = (self._fast_loe - self.cfg.health.sigma_k * self._fast_std >= crit) & at_top
+        loe[confirmed], std[confirmed] = self._fast_loe[confirmed], self._fast_std[confirmed]
+        return loe, std
+
+    def _announced(self, alerts: list[Alert]) -> list[Alert]:
+        """LOE alerts, less those that would understate an output failure already announced for that
+        motor (a motor switched off is critical; its LOE warning would read as an improvement)."""
+        if self._anomalies is None:
+            return alerts
+        return [a for a in alerts if a.level == "critical" or not self._anomalies.active[a.motor - 1]]
 
     def _consistency(self, step: Step) -> float:
         """√(median NIS / outputs) over the last 5 s, at least 1: how much the filter's own σ understates
@@ -404,24 +485,14 @@ class HealthMonitor:
         return max(1.0, float(np.median([v for _, v in self._nis_hist])) ** 0.5)
 
     def _relative(self, loe: np.ndarray) -> np.ndarray:
-        """The LOE to report.
-
-        Against the healthy baseline if there is one: effectiveness ratio e = (1 − γ)/(1 − γ_base).
-        Where the profile is only approximate (built from a log) or a baseline is used, also relative to
-        the strongest motor: e / max(e). An equal loss on every motor cannot be told from an error in
-        mass, K or battery (the collective is not identifiable), so this reports the differential
-        health only, under the assumption that at least one motor is healthy.
-        """
-        eff = 1.0 - np.asarray(loe)
-        base = self.cfg.baseline_loe
-        if base is not None:
-            eff = eff / (1.0 - np.asarray(base))
+        """The LOE to report (:func:`mavhealth.steady.relative_loe`): against the baseline if there is
+        one; relative to the strongest motor where the profile is only approximate (built from a log)
+        or a baseline is used."""
+        base = self.cfg.baseline
         rel = self.cfg.relative_to_strongest
         if rel is None:
             rel = base is not None or (self.profile is not None and self.profile.source == "log")
-        if rel and eff.max() > 0:
-            eff = eff / eff.max()
-        return np.clip(1.0 - eff, 0.0, 1.0)
+        return relative_loe(loe, None if base is None else base.loe, rel)
 
     def _start_segment(self, step: Step, frac: np.ndarray, y0: np.ndarray) -> None:
         x0 = MAVLINK12.state_from(y0)

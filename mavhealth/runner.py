@@ -12,10 +12,13 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 
+import numpy as np
+
 from .events import Alert, Estimate, InputMessage, InputStats
 from .ingest.sources import message_fields
 from .pipeline import HealthMonitor
 from .sinks.summary import SummaryBuilder
+from .steady import Baseline
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +91,10 @@ def _summary(builder, stats: InputStats, monitor: HealthMonitor, source_name: st
     total = InputStats(messages=stats.messages, bad=stats.bad, gaps=monitor.input_gaps)
     summary = _result(builder, total, monitor, source_name)
     summary["notes"] = list(monitor.notes)
+    summary["health_basis"] = monitor.basis
+    if monitor.cfg.baseline is not None:
+        b = monitor.cfg.baseline
+        summary["baseline"] = {"source": b.source, "loe": list(b.loe), "sigma": list(b.sigma)}
     if monitor.profile_notes:
         summary["vehicle_from_log"] = {"taken": list(monitor.profile_notes[0]),
                                        "assumed": list(monitor.profile_notes[1])}
@@ -103,3 +110,25 @@ def _result(builder, total: InputStats, monitor: HealthMonitor, source_name: str
         builder = SummaryBuilder(source_name, monitor.profile.name, monitor.filter_name,
                                  monitor.profile.n_motors)
     return builder.result(total)
+
+
+def baseline_from_log(source, monitor: HealthMonitor, source_name: str, spread: str = "rms") -> Baseline:
+    """A healthy flight's :class:`~mavhealth.steady.Baseline`: ``monitor`` (same vehicle and filter, no
+    baseline) is run on the steady basis over ``source`` and every steady window estimate is kept."""
+    if monitor.cfg.baseline is not None or monitor.cfg.health_basis == "fast":
+        raise ValueError("a baseline is measured by a monitor with no baseline, on the steady basis")
+    windows, times = [], []
+
+    def collect(ev, mon: HealthMonitor) -> None:
+        if isinstance(ev, Estimate) and ev.gate == "airborne" and mon.steady_raw is not None:
+            windows.append(mon.steady_raw)
+            times.append(ev.t_s)
+
+    run(source, monitor, lambda mon: [], source_name, on_event=collect)
+    if monitor.basis != "steady":
+        raise ValueError("a baseline is measured on the steady basis (health_basis 'steady' or 'auto' "
+                         "with a profile from the log)")
+    dt = np.diff(times)
+    span_s = float(dt[(dt > 0) & (dt < 1.0)].sum()) if len(times) > 1 else 0.0
+    return Baseline.from_windows(windows, source_name, span_s=span_s, spread=spread,
+                                 window_s=monitor.cfg.steady_window_s)

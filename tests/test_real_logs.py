@@ -35,8 +35,32 @@ def test_dataflash_replay_with_a_baseline(tmp_path, capsys):
     assert rc == 0 and "baseline from" in out and "vehicle from the log" in out
     s = json.loads((tmp_path / "h.summary.json").read_text())
     assert s["estimates"] > 500 and s["vehicle_from_log"]["assumed"]
-    first = next(a for a in s["alerts"] if a["level"] != "ok")
-    assert first["motor"] == 1  # the cut propeller's motor is the first named (see bench/real_logs.md)
+    assert s["health_basis"] == "steady" and s["baseline"]["sigma"]
+    # the cut propeller's motor, and no other (see bench/real_logs.md)
+    assert {a["motor"] for a in s["alerts"] if a["level"] != "ok"} == {1}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("log", ["rrc_ftc/prototype/Hover_good_prop_hover_good_prop_hover_1.BIN",
+                                 "rrc_ftc/prototype/Straight_line_good_prop_straight_line_good_prop_straight_line_1.BIN",
+                                 "erlerobot/erlebrain_APM_7.BIN", "misc/pyulog_sample_px4_events.ulg"])
+def test_healthy_real_flights_raise_no_alert(tmp_path, log):
+    rc = main(["replay", str(REAL / log), "--mcap", str(tmp_path / "h.mcap")])
+    s = json.loads((tmp_path / "h.summary.json").read_text())
+    assert rc == 0 and s["estimates"] > 100 and s["alerts"] == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("log", ["TestCase_1_1000000000.ulg", "TestCase_1_2000000000.ulg"])
+def test_rflymad_motor_1_is_named_first_within_a_second_of_the_injection(tmp_path, log):
+    from mavhealth.ingest.ulog import UlogSource
+
+    injected = UlogSource(REAL / "rflymad" / log).info.fault_injection_s
+    rc = main(["replay", str(REAL / "rflymad" / log), "--mcap", str(tmp_path / "r.mcap")])
+    s = json.loads((tmp_path / "r.summary.json").read_text())
+    named = [a for a in s["alerts"] if a["level"] != "ok"]
+    assert rc == 0 and named and named[0]["motor"] == 1
+    assert injected <= named[0]["t_s"] <= injected + 1.0
 
 
 @pytest.mark.slow
@@ -46,6 +70,6 @@ def test_sitl_motor_off_is_named_after_the_change(tmp_path, log, change_s, drop_
     rc = main(["replay", str(REAL / "rrc_ftc" / "sim" / log), "--mcap", str(tmp_path / "q.mcap")])
     s = json.loads((tmp_path / "q.summary.json").read_text())
     alerts = [a for a in s["alerts"] if a["level"] != "ok"]
-    assert rc == 0 and alerts and alerts[0]["motor"] == 1
+    assert rc == 0 and alerts and {a["motor"] for a in alerts} == {1}
     # after the SERVOn_FUNCTION change, at most 1 s after the output drops
     assert change_s <= alerts[0]["t_s"] <= drop_s + 1.0

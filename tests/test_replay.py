@@ -33,6 +33,12 @@ def clean_tlog(tmp_path_factory):
                  "--seed", "12")
 
 
+@pytest.fixture(scope="module")
+def clean_tlog_2(tmp_path_factory):
+    return _tlog(tmp_path_factory, "clean2", "--mission", "takeoff-hover-land", "--duration", "45",
+                 "--seed", "13")
+
+
 def _replay(path, tmp_path, *extra):
     mcap = tmp_path / "out.mcap"
     rc = main(["replay", str(path), "--mcap", str(mcap), *extra])
@@ -160,8 +166,37 @@ def test_nan_fields_are_counted_bad(tmp_path):
 
 
 @pytest.mark.slow
+def test_with_a_baseline_flight_the_steady_basis_finds_the_fault_and_only_it(fault_tlog, clean_tlog,
+                                                                              clean_tlog_2, tmp_path, capsys):
+    # the baseline (seed 12) is neither the faulted flight (seed 11) nor the held-out clean one (seed 13)
+    rc, _, s = _replay(fault_tlog, tmp_path, "--baseline", str(clean_tlog))
+    out = capsys.readouterr().out
+    assert rc == 0 and "baseline from" in out and any("steady-state" in n for n in s["notes"])
+    warned = [a for a in s["alerts"] if a["level"] != "ok"]
+    assert warned and {a["motor"] for a in warned} == {1}
+    assert 30.0 <= warned[0]["t_s"] <= 30.0 + 10.0  # within one steady window of the fault
+    rc, _, s = _replay(clean_tlog_2, tmp_path, "--baseline", str(clean_tlog))
+    assert rc == 0 and s["alerts"] == []
+
+
+@pytest.mark.slow
 def test_a_simulated_hexa_is_built_from_its_parameters_not_given_the_quad_profile(tmp_path_factory, tmp_path):
     tlog = _tlog(tmp_path_factory, "hexa", "--mission", "takeoff-hover-land", "--duration", "20",
                  "--frame", "hexa", "--seed", "5")
     rc, _, s = _replay(tlog, tmp_path)
     assert rc == 0 and s["vehicle"] == "from-log" and len(s["motors"]) == 6 and s["estimates"] > 100
+
+
+@pytest.mark.slow
+def test_a_baseline_too_short_or_of_another_frame_is_refused_in_one_line(tmp_path_factory, tmp_path, capsys,
+                                                                           fault_tlog):
+    short = _tlog(tmp_path_factory, "short", "--mission", "takeoff-hover-land", "--duration", "14",
+                  "--seed", "6")
+    rc, _, _ = _replay(fault_tlog, tmp_path, "--baseline", str(short))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "baseline" in err[0] and "at least 15 s" in err[0]
+    hexa = _tlog(tmp_path_factory, "hexa-base", "--mission", "takeoff-hover-land", "--duration", "30",
+                 "--frame", "hexa", "--seed", "7")
+    rc, _, _ = _replay(fault_tlog, tmp_path, "--baseline", str(hexa))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "6 motors" in err[0] and "same vehicle" in err[0]

@@ -1,0 +1,44 @@
+"""The steady-state health basis: window median, relative LOE, baselines, and the pipeline using it."""
+
+import numpy as np
+import pytest
+
+from mavhealth.errors import ConfigError, InputError
+from mavhealth.pipeline import MonitorConfig
+from mavhealth.steady import MIN_SIGMA, Baseline, SteadyWindow, relative_loe
+
+
+def test_relative_loe_against_the_strongest_motor_and_a_baseline():
+    assert np.allclose(relative_loe([0.0, 0.5]), [0.0, 0.5])
+    assert np.allclose(relative_loe([-0.2, 0.4]), [0.0, 0.5])  # effectiveness 1.2 vs 0.6
+    assert np.allclose(relative_loe([-0.2, 0.4], to_strongest=False), [0.0, 0.4])  # clipped at 0
+    # a motor that was 10 % weaker on the healthy flight too is healthy now
+    assert np.allclose(relative_loe([0.0, 0.1], base_loe=[0.0, 0.1]), [0.0, 0.0])
+    rows = relative_loe(np.array([[0.0, 0.5], [0.5, 0.0]]))
+    assert np.allclose(rows, [[0.0, 0.5], [0.5, 0.0]])  # row-wise on a stack of estimates
+
+
+def test_the_window_reports_nothing_until_it_is_full_then_the_median():
+    w = SteadyWindow(window_s=2.0)
+    vals = [w.push(0.125 * k, [0.125 * k, 0.0]) for k in range(40)]  # times exact in binary
+    assert all(v is None for v in vals[:16]) and vals[16] is not None
+    assert np.allclose(vals[-1], [0.125 * np.median(np.arange(23, 40)), 0.0])  # the last 2 s, ends included
+    w.reset()
+    assert w.push(10.0, [0.3, 0.3]) is None
+
+
+def test_a_baseline_sigma_is_the_rms_of_its_own_estimates_with_a_floor():
+    rng = np.random.default_rng(0)
+    w = np.column_stack([0.1 + 0.05 * rng.standard_normal(400), np.full(400, -0.2)])
+    b = Baseline.from_windows(w, "healthy.bin")
+    assert b.loe[0] == pytest.approx(0.1, abs=0.01) and b.loe[1] == pytest.approx(-0.2)
+    # motor 1 wanders by 0.05 (in effectiveness relative to motor 2 about 0.05/1.2, half of it above
+    # zero after clipping); motor 2 never wanders except when motor 1 is the stronger one
+    assert 0.02 < b.sigma[0] < 0.05 and b.sigma[1] >= MIN_SIGMA
+    with pytest.raises(InputError, match="at least 15 s"):
+        Baseline.from_windows(w[:10], "short.bin", span_s=1.0)
+
+
+def test_an_unknown_basis_is_refused():
+    with pytest.raises(ConfigError, match="health_basis"):
+        MonitorConfig(health_basis="slow")
