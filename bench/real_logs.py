@@ -1,17 +1,20 @@
 """Every real log in ../shared/data/real through the replay path, reported as it comes out.
 
-    python bench/real_logs.py      # bench/results/real_logs.{json,md}, ~1 minute
+    python bench/real_logs.py      # bench/results/real_logs.{json,md} + figures/real_*.png, ~1 minute
 
-Per log: whether it was refused (and why), the per-motor LOE (median over airborne estimates after
-the first 5 s, and the maximum), the alerts, and where the log has ground truth the timing:
-ArduPilot SITL motor-off (the SERVOn_FUNCTION change and the first RCOU at the bottom of its range)
-and RflyMAD (the fault-injection time in rfly_ctrl_lxl). Propeller-cut flights are also run with the
-good-propeller flight of the same manoeuvre as ``--baseline``. Nothing here is tuned to these logs.
+Per log: whether it was refused (and why), the health basis used, the per-motor LOE as reported
+(median over airborne estimates after the first 5 s, and the maximum) and the filter's raw LOE, the
+alerts, and where the log has ground truth the timing: ArduPilot SITL motor-off (the SERVOn_FUNCTION
+change and the first RCOU at the bottom of its range) and RflyMAD (the fault-injection time in
+rfly_ctrl_lxl). Propeller-cut flights are also run with the good-propeller flight of the same manoeuvre
+as ``--baseline``. The issue's acceptance criteria are then evaluated from these rows and listed as met
+or not. Nothing here is tuned to these logs.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import time
 from pathlib import Path
 
@@ -23,22 +26,28 @@ from mavhealth.events import Estimate
 from mavhealth.ingest.records import ParamValue, ServoOutput
 from mavhealth.ingest.sources import open_log
 from mavhealth.pipeline import HealthMonitor, MonitorConfig
-from mavhealth.runner import run
+from mavhealth.runner import baseline_from_log, run
+from mavhealth.steady import AIRFRAME_SIGMA, STEADY_WINDOW_S
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def replay(path: Path, baseline=None) -> dict:
-    mon = HealthMonitor(None, MonitorConfig(baseline_loe=baseline))
+def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict:
+    mon = HealthMonitor(None, MonitorConfig(baseline=baseline, steady_window_s=window_s))
     src = open_log(path)
     raw, rep, t_air = [], [], {"t": None}
-    truth = {"function_change_s": None, "drop_s": None, "first_pwm": None}
+    trace = []  # t, reported LOE, raw LOE (airborne)
+    steady = []  # reported LOE once the steady window is full
+    truth = {"function_change_s": None, "drop_s": None}
 
     def on_event(ev, m):
-        if isinstance(ev, Estimate) and ev.gate == "airborne":
+        if isinstance(ev, Estimate) and ev.gate == "airborne" and m.loe_raw is not None:
+            trace.append((ev.t_s, np.asarray(ev.loe), m.loe_raw.copy()))
+            if m.steady_raw is not None:
+                steady.append(np.asarray(ev.loe))
             t_air["t"] = t_air["t"] if t_air["t"] is not None else ev.t_s
-            if ev.t_s - t_air["t"] >= 5.0 and m.loe_raw is not None:
+            if ev.t_s - t_air["t"] >= 5.0:
                 raw.append(m.loe_raw.copy())
                 rep.append(np.asarray(ev.loe))
 
@@ -52,17 +61,165 @@ def replay(path: Path, baseline=None) -> dict:
 
     t0 = time.perf_counter()
     summary = run(src, mon, lambda m: [], str(path), on_event=on_event, on_record=on_record)
-    out = {"wall_s": round(time.perf_counter() - t0, 2), "estimates": summary["estimates"],
-           "notes": summary.get("notes", []), "alerts": summary["alerts"], "vehicle": summary["vehicle"],
-           "why_none": mon.why_no_estimate()}
+    out = {"wall_s": round(time.perf_counter() - t0, 2), "size_mb": round(path.stat().st_size / 1e6, 2),
+           "estimates": summary["estimates"], "basis": mon.basis, "notes": summary.get("notes", []),
+           "alerts": summary["alerts"], "vehicle": summary["vehicle"], "why_none": mon.why_no_estimate()}
     if raw:
         out["loe_raw_median"] = np.round(np.median(raw, axis=0), 3).tolist()
         out["loe_median"] = np.round(np.median(rep, axis=0), 3).tolist()
         out["loe_max"] = np.round(np.max(rep, axis=0), 3).tolist()
+    if steady:
+        out["steady_min"] = np.round(np.min(steady, axis=0), 3).tolist()
+        out["steady_max"] = np.round(np.max(steady, axis=0), 3).tolist()
+    if mon.basis == "steady":
+        sigma = np.asarray(baseline.sigma) if baseline is not None else np.full(len(summary["motors"]),
+                                                                                 AIRFRAME_SIGMA)
+        out["warning_bar"] = np.round(mon.cfg.health.warning + mon.cfg.health.sigma_k * sigma, 3).tolist()
     inj = getattr(getattr(src, "info", None), "fault_injection_s", None)
     if inj is not None:
         out["fault_injection_s"] = inj
-    out.update({k: v for k, v in truth.items() if v is not None and k != "first_pwm"})
+    out.update({k: v for k, v in truth.items() if v is not None})
+    out["_trace"] = trace
+    return out
+
+
+def figure(r: dict, folder: Path) -> str | None:
+    """LOE over time (reported: solid; the filter's raw step-by-step LOE: faint), alerts and truth."""
+    trace = r.get("_trace")
+    if not trace:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.array([x[0] for x in trace])
+    rep = np.array([x[1] for x in trace])
+    raw = np.array([x[2] for x in trace])
+    fig, ax = plt.subplots(figsize=(10, 4))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for m in range(rep.shape[1]):
+        c = colours[m % len(colours)]
+        ax.plot(t, raw[:, m], color=c, lw=0.6, alpha=0.35)
+        ax.plot(t, rep[:, m], color=c, lw=1.5, label=f"motor {m + 1}")
+    for a in r["alerts"]:
+        if a["level"] != "ok":
+            ax.axvline(a["t_s"], color="red" if a["level"] == "critical" else "orange", lw=0.8)
+            ax.text(a["t_s"], 1.02, str(a["motor"]), fontsize=7, ha="center")
+    for k in ("function_change_s", "drop_s", "fault_injection_s"):
+        if k in r:
+            ax.axvline(r[k], color="k", ls="--", lw=0.8)
+    ax.set_ylim(-0.55, 1.08)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("LOE")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=3)
+    ax.set_title(f"{r['log']} ({r['basis']} basis)", fontsize=9)
+    fig.tight_layout()
+    folder.mkdir(parents=True, exist_ok=True)
+    stem = re.sub(r"[^A-Za-z0-9]+", "_", r["log"].split(" (")[0]).strip("_")[:70]
+    name = f"real_{stem}{'_vs_baseline' if r['log'].endswith('(baseline: good propeller)') else ''}.png"
+    fig.savefig(folder / name, dpi=70)
+    plt.close(fig)
+    return name
+
+
+def _named(r: dict) -> list[dict]:
+    return [a for a in r.get("alerts", []) if a["level"] != "ok"]
+
+
+def criteria(rows: list[dict]) -> list[tuple[str, bool, str]]:
+    """The issue's acceptance criteria, from the rows: (criterion, met, what was measured)."""
+    by = {r["log"]: r for r in rows}
+    out = []
+
+    def find(pattern: str, base: bool = False) -> dict | None:
+        for name, r in by.items():
+            if pattern in name and (name.endswith("(baseline: good propeller)") == base):
+                return r
+        return None
+
+    healthy = ["Hover_good_prop", "Straight_line_good_prop", "erlebrain", "pyulog_sample"]
+    counts = {h: len(_named(find(h))) for h in healthy if find(h)}
+    out.append(("healthy flights: no warning at all",
+                all(v == 0 for v in counts.values()) and len(counts) == 4,
+                ", ".join(f"{k} {v}" for k, v in counts.items())))
+    for man in ("Hover", "Straight_line"):
+        med = {c: find(f"{man}_{c}") for c in ("good_prop", "20_mm", "25_mm")}
+        if not all(med.values()):
+            continue
+        m1 = [med[c]["loe_median"][0] for c in ("good_prop", "20_mm", "25_mm")]
+        highest = all(int(np.argmax(med[c]["loe_median"])) == 0 for c in ("20_mm", "25_mm"))
+        out.append((f"{man}: motor 1 highest steady LOE on the 20 and 25 mm flights", highest,
+                    "; ".join(f"{c} {med[c]['loe_median']}" for c in ("20_mm", "25_mm"))))
+        raw1 = " < ".join(f"{med[c]['loe_raw_median'][0]:.3f}" for c in ("good_prop", "20_mm", "25_mm"))
+        out.append((f"{man}: motor 1 steady LOE good < 20 mm < 25 mm", m1[0] < m1[1] < m1[2],
+                    f"{m1[0]:.3f} < {m1[1]:.3f} < {m1[2]:.3f} (raw {raw1})"))
+        b = find(f"{man}_25_mm", base=True)
+        if b:
+            motors = sorted({a["motor"] for a in _named(b)})
+            out.append((f"{man} 25 mm with --baseline: a warning on motor 1 and on no other motor",
+                        motors == [1], f"motors warned {motors}"))
+    for log in ("quad-x_m1", "hexa-x_m1"):
+        r = find(log)
+        if r and "drop_s" in r:
+            named = _named(r)
+            first = named[0] if named else None
+            ok = bool(first) and first["motor"] == 1 \
+                and r["function_change_s"] <= first["t_s"] <= r["drop_s"] + 1.0
+            seen = f"first {first['motor']} at {first['t_s']:.2f}" if first else "none named"
+            out.append((f"SITL {log}: motor 1 named after the change, within 1.0 s of the drop, none before",
+                        ok, f"{seen}; change {r['function_change_s']:.2f}, drop {r['drop_s']:.2f}"))
+    for log in ("TestCase_1_1000000000", "TestCase_1_2000000000"):
+        r = find(log)
+        if r and "fault_injection_s" in r:
+            named = _named(r)
+            first = named[0] if named else None
+            inj = r["fault_injection_s"]
+            ok = bool(first) and first["motor"] == 1 and inj <= first["t_s"] <= inj + 1.0
+            out.append((f"RflyMAD {log}: motor 1 named within 1.0 s of the injection, none before", ok,
+                        f"first motor {first['motor'] if first else None}, "
+                        f"{(first['t_s'] - inj) if first else float('nan'):+.2f} s"))
+    for log in ("mission1", "UAVLogViewer_vtol"):
+        r = find(log)
+        if r:
+            msg = r.get("refused") or "; ".join(r.get("notes", []))
+            out.append((f"{log}: a clear message, no numbers", ("refused" in r or r.get("estimates") == 0)
+                        and bool(msg), msg[:90]))
+    bins = [r for r in rows if r["log"].lower().endswith(".bin") and "wall_s" in r
+            and not r["log"].endswith(")")]
+    if bins:
+        big = max(bins, key=lambda r: r["size_mb"])
+        slow = max(bins, key=lambda r: r["wall_s"])
+        out.append(("replay of a 2 MB .bin under 10 s", slow["wall_s"] < 10.0,
+                    f"largest .bin {big['size_mb']} MB in {big['wall_s']} s; slowest {slow['log']} "
+                    f"({slow['size_mb']} MB) in {slow['wall_s']} s"))
+    return out
+
+
+def sensitivity(logs: list[Path]) -> list[dict]:
+    """The prop-cut flights against their baselines with other windows and the other σ rule: which
+    motors are warned (the criterion: motor 1 alone on the 25 mm flights)."""
+    out = []
+    for window_s in (10.0, 15.0, 20.0):
+        for spread in ("rms", "std"):
+            out += _sensitivity_run(logs, window_s, spread)
+    return out
+
+
+def _sensitivity_run(logs: list[Path], window_s: float, spread: str) -> list[dict]:
+    out, bases = [], {}
+    for p in logs:
+        if "good_prop" in p.name:
+            mon = HealthMonitor(None, MonitorConfig(health_basis="steady", steady_window_s=window_s))
+            bases["Hover" if "Hover" in p.name else "Straight"] = baseline_from_log(
+                open_log(p), mon, p.name, spread=spread)
+    for p in logs:
+        if "_20_mm" in p.name or "_25_mm" in p.name:
+            r = replay(p, bases["Hover" if "Hover" in p.name else "Straight"], window_s)
+            out.append({"window_s": window_s, "sigma": spread, "log": p.name,
+                        "motors_warned": sorted({a["motor"] for a in _named(r)})})
+            print(out[-1], flush=True)
     return out
 
 
@@ -78,42 +235,74 @@ def main() -> int:
             r = {"refused": str(exc)}
         r["log"] = name
         rows.append(r)
-        print(name, {k: v for k, v in r.items() if k not in ("alerts",)}, "alerts", len(r.get("alerts", [])),
-              flush=True)
+        print(name, {k: v for k, v in r.items() if k not in ("alerts", "_trace", "notes")},
+              "alerts", len(r.get("alerts", [])), flush=True)
         if "good_prop" in name and "loe_raw_median" in r:
-            base["Hover" if "Hover" in name else "Straight"] = r["loe_raw_median"]
+            steady = HealthMonitor(None, MonitorConfig(health_basis="steady"))
+            b = baseline_from_log(open_log(p), steady, name)
+            base["Hover" if "Hover" in name else "Straight"] = b
+            r["baseline"] = {"loe": b.loe, "sigma": b.sigma, "windows": b.windows}
     for p in logs:
         name = str(p.relative_to(REAL))
         if "mm_cut" in name:
             b = base.get("Hover" if "Hover" in name else "Straight")
             if b is not None:
-                r = replay(p, baseline=tuple(b))
+                r = replay(p, baseline=b)
                 r["log"] = name + " (baseline: good propeller)"
                 rows.append(r)
                 print(r["log"], r.get("loe_median"), [(a["motor"], a["level"]) for a in r["alerts"]][:6])
+    sens = sensitivity(logs)
+    figs = RESULTS / "figures"
+    for r in rows:
+        f = figure(r, figs)
+        if f:
+            r["figure"] = f"figures/{f}"
+        r.pop("_trace", None)
+    checks = criteria(rows)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "real_logs.json").write_text(json.dumps(rows, indent=1, default=float) + "\n")
+    (RESULTS / "real_logs.json").write_text(json.dumps({"rows": rows, "criteria": [
+        {"criterion": c, "met": m, "measured": v} for c, m, v in checks], "sensitivity": sens},
+        indent=1, default=float) + "\n")
     lines = ["# Real logs through the replay path", "",
-             "Produced by `python bench/real_logs.py`. LOE: median over airborne estimates after 5 s "
-             "(raw filter value; reported value in brackets), max of the "
-             "reported value. First alert per motor.", "",
-             "| log | wall (s) | result | LOE median raw [reported] | LOE max | first alerts | truth |",
-             "|---|---|---|---|---|---|---|"]
+             "Produced by `python bench/real_logs.py`. LOE: median over airborne estimates after the "
+             "first 5 s, as reported (steady basis: the 10 s median made relative to the baseline "
+             "and the strongest motor), the filter's raw step-by-step value after it, and the "
+             "maximum reported. First warning or critical per motor. Figures: LOE over time per log "
+             "in `figures/real_*.png`.", "",
+             "## The issue's criteria", "", "| criterion | met | measured |", "|---|---|---|"]
+    for c, m, v in checks:
+        lines.append(f"| {c} | {'yes' if m else '**no**'} | {v} |")
+    lines += ["", "## Sensitivity: the prop-cut flights against their baselines with other settings", "",
+              "Default: 10 s window, σ the RMS of the baseline's own estimates (first row). Motors warned:",
+              "",
+              "| window (s) | σ rule | " + " | ".join(sorted({x["log"][:24] for x in sens})) + " |",
+              "|---|---|" + "---|" * len({x["log"] for x in sens})]
+    for key in dict.fromkeys((x["window_s"], x["sigma"]) for x in sens):
+        cells = {x["log"][:24]: x["motors_warned"] for x in sens if (x["window_s"], x["sigma"]) == key}
+        lines.append(f"| {key[0]:g} | {key[1]} | " + " | ".join(str(cells[k]) for k in sorted(cells)) + " |")
+    lines += ["", "## Per log", "",
+              "| log | wall (s) | result | basis | LOE median reported / raw | LOE max | steady min … max "
+              "| warning bar | first alerts | truth |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "refused" in r:
-            lines.append(f"| {r['log']} | — | refused: {r['refused']} | | | | |")
+            lines.append(f"| {r['log']} | — | refused: {r['refused']} | | | | | |")
             continue
         first = {}
-        for a in r["alerts"]:
-            if a["level"] != "ok" and a["motor"] not in first:
-                first[a["motor"]] = f"m{a['motor']} {a['level']} {a['t_s']:.1f}s"
+        for a in _named(r):
+            if a["motor"] not in first:
+                first[a["motor"]] = f"m{a['motor']} {a['level']} {a['t_s']:.2f}s"
         truth = ", ".join(f"{k} {v:.2f}" for k, v in r.items() if k in ("function_change_s", "drop_s",
                                                                            "fault_injection_s"))
-        result = "; ".join(r["notes"]) if r["notes"] else (r["why_none"] or f"{r['estimates']} estimates")
-        lines.append(f"| {r['log']} | {r['wall_s']} | {result} | {r.get('loe_raw_median', '—')} "
-                     f"[{r.get('loe_median', '—')}] | {r.get('loe_max', '—')} | "
+        slow = [n for n in r["notes"] if "Hz" in n]
+        result = slow[0] if slow else (r["why_none"] or f"{r['estimates']} estimates")
+        lines.append(f"| {r['log']} | {r['wall_s']} | {result} | {r['basis'] or '—'} | "
+                     f"{r.get('loe_median', '—')} / {r.get('loe_raw_median', '—')} | "
+                     f"{r.get('loe_max', '—')} | {r.get('steady_min', '—')} … {r.get('steady_max', '—')} | "
+                     f"{r.get('warning_bar', '—')} | "
                      f"{'; '.join(first.values()) or 'none'} | {truth} |")
     (RESULTS / "real_logs.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines[:lines.index("## Per log")]))
     return 0
 
 
