@@ -117,7 +117,8 @@ class OutputAnomalies:
       controller that is working moves its outputs by tens of µs).
 
     ``update(t_s, pwm_us, fraction, explained)`` takes each new SERVO_OUTPUT_RAW while airborne and
-    returns the alerts (level critical, LOE NaN), one per motor and kind until the condition clears.
+    returns the alerts (level critical, LOE NaN), one per motor and kind until the condition clears,
+    and not again within ``min_interval_s`` (a motor saturating on and off is one alert, not many).
     ``explained`` marks motors whose low output is the controller's own answer to another motor's loss
     (a motor that lost its thrust makes the vehicle fall towards it; the controller turns the opposite
     motor down to its floor): their bottom rule does not fire while it holds.
@@ -127,9 +128,11 @@ class OutputAnomalies:
 
     def __init__(self, n_motors: int, bottom_s: float = 0.3, top_s: float = 1.0, frozen_s: float = 1.0,
                  bottom_fraction: float = 0.01, top_fraction: float = 0.98, moving_us: float = 20.0,
-                 floor_us: float | None = None):
+                 floor_us: float | None = None, min_interval_s: float = 5.0):
         self.n = n_motors
         self.floor_us = floor_us
+        self.min_interval_s = min_interval_s
+        self._last_sent = [dict.fromkeys(self.WORDS, -math.inf) for _ in range(n_motors)]
         self.hold = {"bottom": bottom_s, "top": top_s, "frozen": frozen_s}
         self.bottom_fraction, self.top_fraction, self.moving_us = bottom_fraction, top_fraction, moving_us
         self.reset()
@@ -170,7 +173,10 @@ class OutputAnomalies:
                 due = since[kind] is not None and t_s - since[kind] >= self.hold[kind] - 1e-9
                 if due and kind not in self.active[i]:
                     self.active[i].add(kind)
-                    out.append(Alert(t_s, i + 1, "critical", math.nan, f"Motor {i + 1} {self.WORDS[kind]}"))
+                    if t_s - self._last_sent[i][kind] >= self.min_interval_s - 1e-9:  # else: said just now
+                        self._last_sent[i][kind] = t_s
+                        text = f"Motor {i + 1} {self.WORDS[kind]}"
+                        out.append(Alert(t_s, i + 1, "critical", math.nan, text))
                 elif since[kind] is None:
                     self.active[i].discard(kind)
         return out

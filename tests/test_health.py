@@ -132,3 +132,18 @@ def test_a_nan_estimate_holds_the_level():
     alerts = _run(tr, lambda t: np.array([0.6, 0.0]) if t < 5 else np.array([np.nan, np.nan]), n=2)
     assert [(a.motor, a.level) for a in alerts] == [(1, "critical")]
     assert tr.levels() == ["critical", "ok"]
+
+
+def test_an_output_saturating_on_and_off_is_one_alert_not_many():
+    from mavhealth.health import OutputAnomalies
+
+    def pwm(t):
+        p = np.round(1500 + 30 * np.sin(2 * t + np.arange(4)))
+        if t >= 2.0 and (t % 2.0) < 1.5:  # at the top for 1.5 s of every 2 s from t = 2 s
+            p[0] = 2000
+        return p
+
+    alerts = _feed_outputs(OutputAnomalies(4, floor_us=1000), pwm, t_end=12.0)
+    # due at 3, 5, 7, 9, 11 s (after the 1 s hold); said at 3 s and again only 5 s later
+    assert [(round(a.t_s, 1), a.text) for a in alerts] == [(3.0, "Motor 1 OUTPUT AT MAX"),
+                                                            (9.0, "Motor 1 OUTPUT AT MAX")]
