@@ -32,7 +32,7 @@ from .ingest.align import Aligner, Step
 from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, ServoOutput
 from .log_vehicle import profile_from_params
 from .model import MAVLINK12, ModelParams
-from .steady import AIRFRAME_SIGMA, STEADY_WINDOW_S, Baseline, SteadyWindow, relative_loe
+from .steady import AIRFRAME_SIGMA, STEADY_WINDOW_S, Baseline, SteadyWindow, relative_loe, steady_judgement
 from .thrust import MotorLag, ThrustCurve
 from .vehicle import VehicleProfile, load_profile
 
@@ -438,6 +438,7 @@ class HealthMonitor:
             if b is not None and len(b.loe) != self.profile.n_motors:
                 raise InputError(f"the baseline {b.source} has {len(b.loe)} motors, this vehicle "
                                  f"{self.profile.n_motors}: a baseline must be a flight of the same vehicle")
+            self._hold_until = np.full(self.profile.n_motors, -np.inf)
             self._steady_sigma = np.full(self.profile.n_motors, AIRFRAME_SIGMA) if b is None \
                 else np.asarray(b.sigma, dtype=float)
             ref = f"relative to the baseline {b.source}" if b is not None else \
@@ -456,15 +457,15 @@ class HealthMonitor:
         self.steady_raw = None if med is None else med.copy()
         if med is None:  # not yet 10 s into the flight: report the fast value, judge nothing on it
             self._loe, self._loe_std = self._fast_loe, self._fast_std
-            loe, std = np.full_like(self._fast_loe, np.nan), np.full_like(self._fast_loe, np.nan)
         else:
             self._loe, self._loe_std = self._relative(med), self._steady_sigma
-            loe, std = self._loe.copy(), self._loe_std.copy()
-        crit = self.cfg.health.critical
         top = self._anomalies.top_fraction if self._anomalies is not None else 0.98
-        at_top = self._last_frac >= top if self._last_frac is not None else np.zeros(len(loe), dtype=bool)
-        confirmed = (self._fast_loe - self.cfg.health.sigma_k * self._fast_std >= crit) & at_top
-        loe[confirmed], std[confirmed] = self._fast_loe[confirmed], self._fast_std[confirmed]
+        n = len(self._loe)
+        at_top = self._last_frac >= top if self._last_frac is not None else np.zeros(n, dtype=bool)
+        h = self.cfg.health
+        loe, std, self._hold_until = steady_judgement(
+            t_s, None if med is None else self._loe, self._steady_sigma, self._fast_loe, self._fast_std,
+            at_top, self._hold_until, h.critical, h.sigma_k, self.cfg.steady_window_s)
         return loe, std
 
     def _announced(self, alerts: list[Alert]) -> list[Alert]:

@@ -51,6 +51,30 @@ def relative_loe(loe_raw, base_loe=None, to_strongest: bool = True) -> np.ndarra
     return np.clip(1.0 - eff, 0.0, 1.0)
 
 
+def steady_judgement(t_s: float, steady_loe, steady_std, fast_loe, fast_std, at_top, hold_until,
+                     critical: float, sigma_k: float, window_s: float):
+    """What the health levels are judged on, per motor, on the steady basis → (loe, std, hold_until).
+
+    The steady LOE and σ (``steady_loe`` None: the window is not full yet → NaN, which holds a level);
+    but the fast LOE and σ for a motor confirmed critical — fast LOE − k·σ ≥ ``critical`` while its
+    output is at the top. The steady median cannot speak about a change until its window has covered
+    it, so a motor confirmed critical is held (NaN) until ``window_s`` after its last confirmation
+    instead of being let fall on a median still made of the time before."""
+    fast_loe = np.asarray(fast_loe, dtype=float)
+    fast_std = np.asarray(fast_std, dtype=float)
+    if steady_loe is None:
+        loe, std = np.full_like(fast_loe, np.nan), np.full_like(fast_loe, np.nan)
+    else:
+        loe = np.array(steady_loe, dtype=float)
+        std = np.broadcast_to(np.asarray(steady_std, dtype=float), loe.shape).copy()
+    confirmed = (fast_loe - sigma_k * fast_std >= critical) & np.asarray(at_top, dtype=bool)
+    loe[confirmed], std[confirmed] = fast_loe[confirmed], fast_std[confirmed]
+    hold_until = np.where(confirmed, t_s + window_s, hold_until)
+    hold = ~confirmed & (t_s < hold_until)
+    loe[hold], std[hold] = np.nan, np.nan
+    return loe, std, hold_until
+
+
 class SteadyWindow:
     """Median raw LOE over the last ``window_s`` of one airborne segment; None until the segment has
     lasted that long (the first seconds after take-off are the filter converging and the pilot
