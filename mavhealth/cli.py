@@ -216,11 +216,12 @@ def _live(args, connection: str, idle_timeout_s=None, out=None) -> int:
     from .runner import run
 
     out = out or sys.stdout  # looked up now, not at import: tests and wrappers replace sys.stdout
+    base = baseline_of(args) if getattr(args, "baseline", None) else None  # a bad one fails before the link
     link = _open(connection, source_component=191)
     gcs = ([] if args.no_send else [link]) + [_open(c) for c in args.gcs]
     stem = args.name or f"live-{time.strftime('%Y%m%d-%H%M%S')}"
     mcap, summary_path = _outputs(args, stem)
-    monitor = _monitor(args)
+    monitor = _monitor(args, baseline=base)
     src = LinkSource(link, duration_s=args.duration, idle_timeout_s=idle_timeout_s)
     asked = {"t": None}
 
@@ -316,6 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
     listen.add_argument("--duration", type=float, help="stop after this many seconds")
     listen.add_argument("--no-send", action="store_true", help="do not send health back over the link")
     listen.add_argument("--name", help="name of the default outputs (default live-<time>)")
+    listen.add_argument("--baseline", metavar="LOG",
+                        help="a healthy flight of the same vehicle (a log): LOE is reported against its "
+                        "steady state")
     listen.set_defaults(func=cmd_listen)
     replay = sub.add_parser("replay", help="a recorded log: tlog, ArduPilot DataFlash .bin or PX4 .ulg")
     replay.add_argument("log")

@@ -1,5 +1,6 @@
 """Live: the simulator on UDP loopback, ``mavhealth listen`` between it and a separate GCS receiver."""
 
+import json
 import os
 import socket
 import subprocess
@@ -75,3 +76,45 @@ def test_port_in_use_is_one_clear_line(capsys):
         rc = main(["listen", f"udpin:127.0.0.1:{port}", "--duration", "1"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and str(port) in err[0] and time.monotonic() - t0 < 5
+
+
+def test_a_bad_baseline_is_refused_before_listening(tmp_path, capsys):
+    missing = tmp_path / "healthy.bin"
+    rc = main(["listen", f"udpin:127.0.0.1:{_free_port()}", "--baseline", str(missing), "--duration", "1",
+               "--mcap", str(tmp_path / "l.mcap")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and str(missing) in err[0]
+    assert not (tmp_path / "l.mcap").exists()
+
+
+@pytest.mark.slow
+def test_listen_with_a_baseline_judges_on_the_steady_basis(tmp_path):
+    base = tmp_path / "healthy.tlog"
+    assert subprocess.run([sys.executable, "-m", "sitl_stub", "--fast", "--tlog", str(base), "--mission",
+                           "hover", "--duration", "25", "--seed", "31", "-q"]).returncode == 0
+    sim_port, gcs_port = _free_port(), _free_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
+    texts, stop = [], threading.Event()
+
+    def receive():
+        while not stop.is_set():
+            m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=0.1)
+            if m is not None:
+                texts.append(m.text)
+
+    rx = threading.Thread(target=receive, daemon=True)
+    rx.start()
+    sim = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{sim_port}",
+                            "--mission", "hover", "--duration", "34", "--speed", "3", "--seed", "32",
+                            "--fault", "2:step:0.4@18", "-q"])
+    try:
+        rc = main(["listen", f"udpin:127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}",
+                   "--baseline", str(base), "--duration", "11", "--mcap", str(tmp_path / "b.mcap")])
+    finally:
+        stop.set()
+        sim.terminate()
+        sim.wait(timeout=10)
+        rx.join(timeout=2)
+    s = json.loads((tmp_path / "b.summary.json").read_text())
+    assert rc == 0 and s["health_basis"] == "steady" and s["baseline"]["source"] == str(base)
+    assert texts and all(t.startswith("Motor 2 ") for t in texts) and any("WARNING" in t for t in texts)
