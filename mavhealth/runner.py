@@ -31,59 +31,92 @@ def _t_of(rec, monitor: HealthMonitor) -> float:
     return monitor.t_s or 0.0
 
 
+class Session:
+    """One run, push-driven: ``push(rec, msg)`` each decoded record (and the message it came from),
+    ``close(stats)`` once at the end, whatever ended it. Used by :func:`run` and by the MAVProxy module,
+    which is handed packets one at a time."""
+
+    def __init__(self, monitor: HealthMonitor, make_sinks: Callable[[HealthMonitor], list],
+                 source_name: str, on_event: Callable | None = None, on_record: Callable | None = None,
+                 buffer_limit: int = 5000):
+        self.monitor = monitor
+        self.make_sinks = make_sinks
+        self.source_name = source_name
+        self.on_event, self.on_record = on_event, on_record
+        self.buffer_limit = buffer_limit
+        self.sinks: list | None = None
+        self.builder: SummaryBuilder | None = None
+        self._pending: list[InputMessage] = []
+        self._dropped = 0
+        self.summary: dict | None = None
+
+    def push(self, rec, msg) -> list:
+        """Feed one record; returns the events it caused (already handed to the sinks)."""
+        monitor = self.monitor
+        if not monitor.accepts(rec):
+            return []
+        events = monitor.feed(rec)
+        if self.on_record is not None:
+            self.on_record(rec, monitor)
+        m = InputMessage(_t_of(rec, monitor), msg.get_type(), message_fields(msg))
+        if self.sinks is None:
+            if len(self._pending) < self.buffer_limit:
+                self._pending.append(m)
+            else:
+                self._dropped += 1
+        else:
+            for s in self.sinks:
+                s.message(m)
+        for ev in events:
+            if self.sinks is None:
+                self._open_sinks()
+            if isinstance(ev, Estimate):
+                self.builder.estimate(ev)
+                for s in self.sinks:
+                    s.estimate(ev)
+            elif isinstance(ev, Alert):
+                self.builder.alert(ev)
+                for s in self.sinks:
+                    s.alert(ev)
+            if self.on_event is not None:
+                self.on_event(ev, monitor)
+        return events
+
+    def _open_sinks(self) -> None:
+        monitor = self.monitor
+        self.sinks = self.make_sinks(monitor)
+        self.builder = SummaryBuilder(self.source_name, monitor.profile.name, monitor.filter_name,
+                                      monitor.profile.n_motors)
+        for p in self._pending:
+            for s in self.sinks:
+                s.message(p)
+        self._pending.clear()
+
+    def close(self, stats: InputStats) -> dict:
+        """The summary, handed to every sink's close (once; later calls return the same summary)."""
+        if self.summary is not None:
+            return self.summary
+        if self._dropped:
+            log.warning("%d input messages before the vehicle was identified were not logged", self._dropped)
+        self.summary = _summary(self.builder, stats, self.monitor, self.source_name)
+        for s in self.sinks or []:
+            try:
+                s.close(self.summary)
+            except Exception as exc:  # one sink failing to close must not keep the others open
+                log.error("closing %s failed: %s", type(s).__name__, exc)
+        return self.summary
+
+
 def run(source, monitor: HealthMonitor, make_sinks: Callable[[HealthMonitor], list],
         source_name: str, on_event: Callable | None = None, on_record: Callable | None = None,
         buffer_limit: int = 5000) -> dict:
     """Run to the end of ``source``; returns the summary dict (also handed to every sink's close)."""
-    sinks: list | None = None
-    pending: list[InputMessage] = []
-    dropped = 0
-    builder: SummaryBuilder | None = None
-    stats = source.stats
+    session = Session(monitor, make_sinks, source_name, on_event, on_record, buffer_limit)
     try:
         for rec, msg in source:
-            if not monitor.accepts(rec):
-                continue
-            events = monitor.feed(rec)
-            if on_record is not None:
-                on_record(rec, monitor)
-            m = InputMessage(_t_of(rec, monitor), msg.get_type(), message_fields(msg))
-            if sinks is None:
-                if len(pending) < buffer_limit:
-                    pending.append(m)
-                else:
-                    dropped += 1
-            else:
-                for s in sinks:
-                    s.message(m)
-            for ev in events:
-                if sinks is None:
-                    sinks = make_sinks(monitor)
-                    builder = SummaryBuilder(source_name, monitor.profile.name, monitor.filter_name,
-                                             monitor.profile.n_motors)
-                    for p in pending:
-                        for s in sinks:
-                            s.message(p)
-                    pending.clear()
-                if isinstance(ev, Estimate):
-                    builder.estimate(ev)
-                    for s in sinks:
-                        s.estimate(ev)
-                elif isinstance(ev, Alert):
-                    builder.alert(ev)
-                    for s in sinks:
-                        s.alert(ev)
-                if on_event is not None:
-                    on_event(ev, monitor)
+            session.push(rec, msg)
     finally:
-        if dropped:
-            log.warning("%d input messages before the vehicle was identified were not logged", dropped)
-        summary = _summary(builder, stats, monitor, source_name)
-        for s in sinks or []:
-            try:
-                s.close(summary)
-            except Exception as exc:  # one sink failing to close must not keep the others open
-                log.error("closing %s failed: %s", type(s).__name__, exc)
+        summary = session.close(source.stats)
     return summary
 
 
