@@ -28,11 +28,11 @@ from .pipeline import HealthMonitor, MonitorConfig
 from .vehicle import load_profile
 
 log = logging.getLogger("mavhealth")
-STREAM_RATES_HZ = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 25.0, "SERVO_OUTPUT_RAW": 25.0,
-                   "EXTENDED_SYS_STATE": 1.0, "SYS_STATUS": 1.0}
-PARAMS_WANTED = ["SIM_STUB", "MOT_THST_EXPO", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_PWM_MIN", "MOT_PWM_MAX",
-                 "MOT_BAT_VOLT_MAX", "MOT_BAT_VOLT_MIN", "FRAME_CLASS", "FRAME_TYPE",
-                 *[f"SERVO{i}_FUNCTION" for i in range(1, 9)]]
+
+
+# a live vehicle's parameters are asked for (again every 5 s) when it is seen; a vehicle already flying
+# sends steps before they arrive, and those wait for them this long
+LIVE_PARAM_WAIT_S = 30.0
 
 
 class _Terminate(KeyboardInterrupt):
@@ -105,11 +105,12 @@ def _outputs(args, stem: str) -> tuple[Path, Path]:
     return mcap, summary
 
 
-def _monitor(args, baseline=None, basis: str | None = None) -> HealthMonitor:
+def _monitor(args, baseline=None, basis: str | None = None, param_wait_s: float = 0.0) -> HealthMonitor:
     profile = load_profile(args.vehicle) if args.vehicle else None
     health = HealthConfig(warning=args.warning, critical=args.critical)
     return HealthMonitor(profile, MonitorConfig(filter_name=args.filter, health=health, sysid=args.sysid,
-                                                baseline=baseline, health_basis=basis or args.basis))
+                                                baseline=baseline, health_basis=basis or args.basis,
+                                                param_wait_s=param_wait_s))
 
 
 def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, gcs_links):
@@ -212,7 +213,7 @@ def _open(connection: str, **kw):
 
 
 def _live(args, connection: str, idle_timeout_s=None, out=None) -> int:
-    from .ingest.sources import LinkSource, request_params, request_streams
+    from .ingest.sources import PARAMS_WANTED, STREAM_RATES_HZ, LinkSource, request_params, request_streams
     from .runner import run
 
     out = out or sys.stdout  # looked up now, not at import: tests and wrappers replace sys.stdout
@@ -221,7 +222,7 @@ def _live(args, connection: str, idle_timeout_s=None, out=None) -> int:
     gcs = ([] if args.no_send else [link]) + [_open(c) for c in args.gcs]
     stem = args.name or f"live-{time.strftime('%Y%m%d-%H%M%S')}"
     mcap, summary_path = _outputs(args, stem)
-    monitor = _monitor(args, baseline=base)
+    monitor = _monitor(args, baseline=base, param_wait_s=LIVE_PARAM_WAIT_S)
     src = LinkSource(link, duration_s=args.duration, idle_timeout_s=idle_timeout_s)
     asked = {"t": None}
 

@@ -71,6 +71,9 @@ class MonitorConfig:
     # (mavhealth.steady); "auto": steady for a profile built from a log or with a baseline, else fast
     health_basis: str = "auto"
     steady_window_s: float = STEADY_WINDOW_S
+    # live links: how long (vehicle s) airborne steps wait for the parameters a profile is built from
+    # before the monitor gives up on them (0: not at all — a log has them all at the start)
+    param_wait_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.health_basis not in ("auto", "fast", "steady"):
@@ -182,6 +185,8 @@ class HealthMonitor:
         self._fast_loe: np.ndarray | None = None
         self._fast_std: np.ndarray | None = None
         self._last_frac: np.ndarray | None = None
+        self._wait_from_s: float | None = None
+        self._params_seen_s: float | None = None
 
     # -- vehicle identity ---------------------------------------------------------------------------
     def accepts(self, rec) -> bool:
@@ -362,7 +367,10 @@ class HealthMonitor:
                 self.profile_notes = (lv.taken, lv.assumed)
                 log.info("vehicle from the log: %s; assumed: %s", "; ".join(lv.taken), "; ".join(lv.assumed))
             else:
-                raise InputError("no vehicle profile: pass --vehicle NAME|PATH (built-in: uaf02e, sitl-quad)")
+                wait_s = self.cfg.param_wait_s
+                waited = f" (none arrived in {wait_s:g} s of flight)" if wait_s else ""
+                raise InputError(f"no vehicle profile: the vehicle's parameters are needed to build one"
+                                 f"{waited}; or pass --vehicle NAME|PATH (built-in: uaf02e, sitl-quad)")
         if self.profile.n_motors != self._n_motors:
             raise InputError(f"vehicle profile {self.profile.name!r} has {self.profile.n_motors} motors, the "
                              f"vehicle reports a {self.vehicle_type} ({self._n_motors})")
@@ -375,7 +383,22 @@ class HealthMonitor:
             self._loe = np.zeros(self.profile.n_motors)
             self._loe_std = np.zeros(self.profile.n_motors)
 
+    def _waiting_for_params(self, t_s: float) -> bool:
+        """On a live link the vehicle may fly before its parameters arrive: drop steps until they have
+        (and 1 s more, for the rest of the burst), or until ``param_wait_s`` has passed."""
+        if self.profile is not None or self.cfg.param_wait_s <= 0:
+            return False
+        if self._wait_from_s is None:
+            self._wait_from_s = t_s
+        if self.params:
+            if self._params_seen_s is None:
+                self._params_seen_s = t_s
+            return t_s - self._params_seen_s < 1.0
+        return t_s - self._wait_from_s < self.cfg.param_wait_s
+
     def _step(self, step: Step) -> list[Estimate | Alert]:
+        if self._waiting_for_params(step.t_s):
+            return []
         self._ensure_ready()
         if len(step.pwm_us) != self.profile.n_motors:
             return []
@@ -514,6 +537,8 @@ class HealthMonitor:
         """Why no estimate came out, naming what was missing (None if that is not the reason)."""
         if self.too_slow_hz is not None:
             return self.notes[0]
+        if self._wait_from_s is not None and self.profile is None:
+            return "waiting for the vehicle's parameters (to build its profile)"
         if self.sysid is None:
             return "no HEARTBEAT from an autopilot"
         need = {"Attitude": "ATTITUDE", "ServoOutput": "SERVO_OUTPUT_RAW"}

@@ -156,6 +156,14 @@ class LinkSource:
         return 0.0
 
 
+# what a live link is asked for (the estimator's inputs and what gates and calibrates it)
+STREAM_RATES_HZ = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 25.0, "SERVO_OUTPUT_RAW": 25.0,
+                   "EXTENDED_SYS_STATE": 1.0, "SYS_STATUS": 1.0}
+PARAMS_WANTED = ["SIM_STUB", "MOT_THST_EXPO", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_PWM_MIN", "MOT_PWM_MAX",
+                 "MOT_BAT_VOLT_MAX", "MOT_BAT_VOLT_MIN", "FRAME_CLASS", "FRAME_TYPE",
+                 *[f"SERVO{i}_FUNCTION" for i in range(1, 9)]]
+
+
 def request_streams(conn, target_system: int, target_component: int, rates_hz: dict[str, float]) -> None:
     """Ask the vehicle for the messages we need (MAV_CMD_SET_MESSAGE_INTERVAL); ArduPilot streams
     nothing by default, PX4 sends SERVO_OUTPUT_RAW at 1 Hz in its normal mode."""
