@@ -1,0 +1,179 @@
+"""The MAVProxy module: handed packets one at a time, health out to MAVProxy's outputs and console."""
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("MAVProxy")
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
+
+from mavhealth import mavproxy  # noqa: E402
+from sitl_stub.__main__ import main as sim_main  # noqa: E402
+
+
+class _Capture:
+    def __init__(self):
+        self.buf = bytearray()
+
+    def write(self, b):
+        self.buf += b
+
+
+class _Console:
+    def __init__(self):
+        self.lines = []
+
+    def writeln(self, text):
+        self.lines.append(text)
+
+
+class _Status:
+    def __init__(self, logdir):
+        self.logdir = str(logdir)
+
+
+class _State:
+    """What the module uses of MAVProxy's mpstate."""
+
+    def __init__(self, logdir):
+        self.command_map, self.completions = {}, {}
+        self.public_modules, self.multi_instance, self.instance_count = {}, {}, {}
+        self.out = _Capture()
+        self.mav_outputs = [self.out]
+        self.console = _Console()
+        self.status = _Status(logdir)
+        self.to_vehicle = _Capture()
+        self._master = type("M", (), {"mav": mavlink2.MAVLink(self.to_vehicle, srcSystem=255)})()
+
+    def master(self, target_sysid=-1):
+        return self._master
+
+
+def _packets(buf: bytes):
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    return [m for m in parser.parse_buffer(bytes(buf)) or [] if m.get_type() != "BAD_DATA"]
+
+
+@pytest.fixture(scope="module")
+def fault_tlog(tmp_path_factory):
+    path = tmp_path_factory.mktemp("mp") / "fault.tlog"
+    assert sim_main(["--fast", "--tlog", str(path), "-q", "--mission", "takeoff-hover-land", "--duration",
+                     "40", "--fault", "1:step:0.4@30", "--seed", "41"]) == 0
+    return path
+
+
+def test_the_module_turns_packets_into_health_on_every_output(fault_tlog, tmp_path):
+    state = _State(tmp_path)
+    module = mavproxy.init(state)
+    assert "mavhealth" in state.command_map
+    module.cmd_mavhealth([])
+    assert "no estimate yet" in state.console.lines[-1]
+    log = mavutil.mavlink_connection(str(fault_tlog))
+    while (m := log.recv_match()) is not None:
+        module.mavlink_packet(m)
+    module.cmd_mavhealth(["status"])
+    assert state.console.lines[-1].startswith("mavhealth t=") and "M1 0.4" in state.console.lines[-1]
+    module.unload()
+    sent = _packets(state.out.buf)
+    nvf = [m for m in sent if m.get_type() == "NAMED_VALUE_FLOAT"]
+    text = [m.text for m in sent if m.get_type() == "STATUSTEXT"]
+    assert {m.name for m in nvf} == {"LOE1", "LOE2", "LOE3", "LOE4"}
+    assert all(m.get_srcSystem() == 1 and m.get_srcComponent() == 191 for m in nvf)
+    assert text and text[0].startswith("Motor 1 LOE") and "WARNING" in text[0]
+    assert all(t.startswith("Motor 1 ") for t in text)
+    assert any(line.startswith("Motor 1 LOE") for line in state.console.lines)
+    summary = json.loads(next(tmp_path.glob("mavhealth-*.summary.json")).read_text())
+    assert summary["motors"][0]["first_warning_s"] is not None and 30.0 <= summary["motors"][0][
+        "first_warning_s"] <= 31.0
+    assert next(tmp_path.glob("mavhealth-*.mcap")).stat().st_size > 0
+    # it asked the vehicle for its streams and parameters
+    asked = {m.get_type() for m in _packets(state.to_vehicle.buf)}
+    assert {"COMMAND_LONG", "PARAM_REQUEST_READ"} <= asked
+
+
+def test_a_bad_baseline_is_refused_on_the_console(tmp_path):
+    state = _State(tmp_path)
+    module = mavproxy.init(state)
+    module.cmd_mavhealth(["baseline", str(tmp_path / "missing.bin")])
+    assert "baseline not taken" in state.console.lines[-1] and "missing.bin" in state.console.lines[-1]
+    module.cmd_mavhealth(["frobnicate"])
+    assert state.console.lines[-1].startswith("usage:")
+    module.unload()
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) is None,
+                    reason="mavproxy.py is not installed beside this Python")
+def test_in_a_real_mavproxy_between_the_simulator_and_a_gcs(tmp_path):
+    sim_port, gcs_port = _free_port(), _free_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
+    got, stop = [], threading.Event()
+
+    def receive():
+        while not stop.is_set():
+            m = gcs.recv_match(type=["NAMED_VALUE_FLOAT", "STATUSTEXT"], blocking=True, timeout=0.1)
+            if m is not None:
+                got.append(m)
+
+    rx = threading.Thread(target=receive, daemon=True)
+    rx.start()
+    proxy = subprocess.Popen([str(Path(sys.executable).parent / "mavproxy.py"),
+                              f"--master=udpin:127.0.0.1:{sim_port}", f"--out=udpout:127.0.0.1:{gcs_port}",
+                              "--daemon", "--non-interactive", "--default-modules=",
+                              "--cmd=module load mavhealth.mavproxy"], cwd=tmp_path,
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    time.sleep(1.0)  # MAVProxy up and listening before the vehicle talks
+    sim = subprocess.run([sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{sim_port}",
+                          "--mission", "takeoff-hover-land", "--duration", "36", "--speed", "4",
+                          "--fault", "1:step:0.4@30", "--seed", "42", "-q"], timeout=60)
+    proxy.terminate()
+    out, _ = proxy.communicate(timeout=20)
+    stop.set()
+    rx.join(timeout=2)
+    assert sim.returncode == 0
+    ours = [m for m in got if m.get_srcComponent() == 191]
+    names = {m.name for m in ours if m.get_type() == "NAMED_VALUE_FLOAT"}
+    texts = [m.text for m in ours if m.get_type() == "STATUSTEXT"]
+    assert {"LOE1", "LOE2", "LOE3", "LOE4"} <= names, out[-2000:]
+    assert texts and all(t.startswith("Motor 1 ") for t in texts) and any("WARNING" in t for t in texts)
+    assert "Motor 1 LOE" in out and "mavhealth: wrote" in out
+    assert list(tmp_path.glob("mavhealth-*.mcap"))
+
+
+def test_a_vehicle_already_flying_when_its_parameters_arrive_is_still_modelled(fault_tlog, tmp_path):
+    # MAVProxy attached to a vehicle in the air: the parameters come a moment after the first steps
+    state = _State(tmp_path)
+    module = mavproxy.init(state)
+    log = mavutil.mavlink_connection(str(fault_tlog))
+    held, released = [], False
+    while (m := log.recv_match()) is not None:
+        if m.get_type() == "PARAM_VALUE" and not released:
+            held.append(m)
+            continue
+        module.mavlink_packet(m)
+        if not released and m.get_type() == "ATTITUDE" and m.time_boot_ms > 15000:
+            released = True
+            for p in held:
+                module.mavlink_packet(p)
+    module.unload()
+    assert held and released
+    summary = json.loads(next(tmp_path.glob("mavhealth-*.summary.json")).read_text())
+    assert summary["vehicle"] == "sitl-quad" and summary["estimates"] > 500
+    assert [a["motor"] for a in summary["alerts"]] == [1]
