@@ -27,6 +27,10 @@ class Estimate:
     state: tuple[float, ...]
     nis: float = 0.0
     degraded: bool = False  # the filter diverged and was restarted at this step
+    # what ``loe`` is: "fast" (the filter's estimate this step) or "steady" (the 10 s median of
+    # mavhealth.steady); ``loe_step`` is the filter's estimate this step either way (None: = loe)
+    basis: str = "fast"
+    loe_step: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -186,6 +186,7 @@ class HealthMonitor:
         self._fast_std: np.ndarray | None = None
         self._last_frac: np.ndarray | None = None
         self._wait_from_s: float | None = None
+        self._loe_is_steady = False  # the reported LOE is the steady window's (else the filter's)
         self._params_seen_s: float | None = None
 
     # -- vehicle identity ---------------------------------------------------------------------------
@@ -432,7 +433,7 @@ class HealthMonitor:
             self._fast_loe = self._relative(self.loe_raw)
             self._fast_std = self.filter.loe_std * self._consistency(step)
             health_loe, health_std = self._health_input(step.t_s)
-            self._history.append((step.t_s, self._loe, self._loe_std))
+            self._history.append((step.t_s, self._loe, self._loe_std, self._fast_loe, self._loe_is_steady))
             while self._history and self._history[0][0] < step.t_s - self.cfg.rollback_s:
                 self._history.popleft()
             if step.t_s - self._segment_start_s >= self.cfg.settle_s:
@@ -440,15 +441,17 @@ class HealthMonitor:
             state = tuple(float(v) for v in self.filter.x)
         else:
             if self._history:  # the gate just closed: the last rollback_s may have touched the ground
-                _, self._loe, self._loe_std = self._history[0]
+                _, self._loe, self._loe_std, self._fast_loe, self._loe_is_steady = self._history[0]
                 self._history.clear()
             self._need_reset = True
             self._steady.reset()
             self.steady_raw = None
             state = tuple(float(v) for v in MAVLINK12.state_from(y0))
+        step_loe = self._loe if self._fast_loe is None else self._fast_loe
         est = Estimate(step.t_s, tuple(float(v) for v in self._loe), tuple(float(v) for v in self._loe_std),
                        float(self.filter.adapt) if self.filter is not None else 1.0, gate, state,
-                       float(self.filter.nis) if self.filter is not None else 0.0, degraded)
+                       float(self.filter.nis) if self.filter is not None else 0.0, degraded,
+                       "steady" if self._loe_is_steady else "fast", tuple(float(v) for v in step_loe))
         return [est, *out]
 
     def _choose_basis(self) -> None:
@@ -478,6 +481,7 @@ class HealthMonitor:
             return self._loe, self._loe_std
         med = self._steady.push(t_s, self.loe_raw)
         self.steady_raw = None if med is None else med.copy()
+        self._loe_is_steady = med is not None
         if med is None:  # not yet 10 s into the flight: report the fast value, judge nothing on it
             self._loe, self._loe_std = self._fast_loe, self._fast_std
         else:

@@ -83,6 +83,24 @@ def test_mcap_has_every_channel_with_schemas(fault_tlog, tmp_path):
         assert topics[t].encoding == "jsonschema" and json.loads(topics[t].data)
     assert topics["/mavhealth/alert"].name == "foxglove.Log"
     assert by_topic["/mavhealth/loe"] > 1000 and by_topic["/mavhealth/alert"] == 1
+    loe = _loe_messages(mcap)
+    assert all(m["basis"] == "fast" and m["loe1_step"] == m["loe1"] for m in loe)  # the simulator: fast
+
+
+def _loe_messages(mcap):
+    with mcap.open("rb") as fh:
+        reader = make_reader(fh)
+        return [json.loads(msg.data) for _, _, msg in reader.iter_messages(topics=["/mavhealth/loe"])]
+
+
+def test_on_the_steady_basis_the_mcap_has_the_median_and_the_step_estimate(fault_tlog, clean_tlog, tmp_path):
+    rc, mcap, _ = _replay(fault_tlog, tmp_path, "--baseline", str(clean_tlog))
+    loe = [m for m in _loe_messages(mcap) if m["gate"] == "airborne"]
+    steady = [m for m in loe if m["basis"] == "steady"]
+    assert rc == 0 and steady and loe[0]["basis"] == "fast"  # the first 10 s of flight: the step value
+    # right after the step at 30 s the median still lags the filter's own estimate
+    lag = [m for m in steady if 30.5 <= m["timestamp"]["sec"] + 1e-9 * m["timestamp"]["nsec"] <= 33.0]
+    assert lag and all(m["loe1_step"] > m["loe1"] + 0.1 for m in lag)
 
 
 def test_truncated_tlog_still_replays(fault_tlog, tmp_path):

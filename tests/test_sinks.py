@@ -283,7 +283,8 @@ def test_mavlink_values_truncation_and_nan(written):
     assert json.loads(written["read"]["schemas"]["/mavlink/ATTITUDE"].data)["properties"]["roll"] == {
         "type": "number"}
     assert written["counts"]["values_truncated"] == 2
-    assert written["counts"]["non_finite_omitted"] == 2  # the estimate's loe3 and one ATTITUDE roll
+    # the estimate's loe3, its loe3_step (= loe3 when the estimate gives none) and one ATTITUDE roll
+    assert written["counts"]["non_finite_omitted"] == 3
     assert written["counts"]["fields_omitted"] == 0
 
 

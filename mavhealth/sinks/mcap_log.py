@@ -4,8 +4,11 @@ Layout (JSON messages, ``jsonschema`` schemas, zstd chunks of 256 KiB, indexed, 
 
 ``/mavhealth/loe`` (schema ``mavhealth.Loe``)
     Flat numeric fields so Foxglove's Plot panel finds them by path (``/mavhealth/loe.loe1``):
-    ``loe1 … loeN``, ``loe1_std … loeN_std``, ``adapt``, ``gate`` (string), ``gate_code`` (0 disarmed,
-    1 ground, 2 airborne: the plottable form of ``gate``), ``nis``, ``degraded`` and ``timestamp``.
+    ``loe1 … loeN``, ``loe1_std … loeN_std``, ``loe1_step … loeN_step`` (the filter's estimate at this
+    step: equal to ``loeN`` on the fast basis, the unsmoothed value beside the 10 s median on the
+    steady one), ``adapt``, ``gate`` (string), ``gate_code`` (0 disarmed, 1 ground, 2 airborne: the
+    plottable form of ``gate``), ``nis``, ``degraded``, ``basis`` (``fast`` / ``steady``) and
+    ``timestamp``.
 ``/mavhealth/state`` (schema ``mavhealth.State``)
     The 12 values of :attr:`Estimate.state` by name (``n_m`` … ``yaw_rate_rad_s``) + ``timestamp``.
 ``/mavhealth/alert`` (schema ``foxglove.Log``, so Foxglove's Log panel shows it)
@@ -76,6 +79,7 @@ STATE_FIELDS = (
     "roll_rate_rad_s", "pitch_rate_rad_s", "yaw_rate_rad_s",
 )
 GATE_CODES = {gate: code for code, gate in enumerate(GATE_STATES)}  # disarmed 0, ground 1, airborne 2
+BASES = ("fast", "steady")
 FOXGLOVE_LOG_LEVELS = {"ok": 2, "warning": 3, "critical": 4}  # INFO, WARNING, ERROR (see module doc)
 MAX_MOTORS = 32
 
@@ -443,8 +447,10 @@ class McapSink:
         self._std_keys = tuple(f"loe{i}_std" for i in range(1, n_motors + 1))
         # Fixed-layout messages are printf'd: '%r' of a finite float is exactly what json writes, at
         # half the cost of the encoder walking a dict. Non-finite values take the json path (null).
-        self._loe_value_keys = (*self._loe_keys, *self._std_keys, "adapt", "nis")
-        self._loe_template = _template(self._loe_value_keys, '"gate":"%s","gate_code":%d,"degraded":%s')
+        self._step_keys = tuple(f"loe{i}_step" for i in range(1, n_motors + 1))
+        self._loe_value_keys = (*self._loe_keys, *self._std_keys, *self._step_keys, "adapt", "nis")
+        self._loe_template = _template(self._loe_value_keys,
+                                       '"gate":"%s","gate_code":%d,"degraded":%s,"basis":"%s"')
         self._state_template = _template(STATE_FIELDS)
 
         if hasattr(output, "write"):
@@ -514,17 +520,20 @@ class McapSink:
         if self._closed:
             self._raise_closed("estimate")
         n = self.n_motors
-        if len(e.loe) != n or len(e.loe_std) != n:
-            raise ValueError(
-                f"Estimate.loe/loe_std: expected {n} values each, got {len(e.loe)}/{len(e.loe_std)}"
-            )
+        step = e.loe if e.loe_step is None else e.loe_step
+        if len(e.loe) != n or len(e.loe_std) != n or len(step) != n:
+            raise ValueError(f"Estimate.loe/loe_std/loe_step: expected {n} values each, got "
+                             f"{len(e.loe)}/{len(e.loe_std)}/{len(step)}")
+        if e.basis not in BASES:
+            raise ValueError(f"Estimate.basis: expected one of {BASES}, got {e.basis!r}")
         if len(e.state) != len(STATE_FIELDS):
             raise ValueError(f"Estimate.state: expected {len(STATE_FIELDS)} values, got {len(e.state)}")
         gate_code = GATE_CODES.get(e.gate)
         if gate_code is None:
             raise ValueError(f"Estimate.gate: expected one of {GATE_STATES}, got {e.gate!r}")
         try:  # float() also turns numpy scalars into what '%r' prints as JSON
-            loe_values = (*map(float, e.loe), *map(float, e.loe_std), float(e.adapt), float(e.nis))
+            loe_values = (*map(float, e.loe), *map(float, e.loe_std), *map(float, step), float(e.adapt),
+                          float(e.nis))
             state_values = tuple(map(float, e.state))
         except (TypeError, ValueError) as exc:
             raise ValueError(f"Estimate: loe, loe_std, adapt, nis, state: expected numbers ({exc})") from None
@@ -535,12 +544,12 @@ class McapSink:
         degraded = "true" if e.degraded else "false"
         total = sum(loe_values)
         if total - total == 0.0:  # all finite (an overflow to inf only costs the slow path)
-            loe = self._loe_template % (sec, nsec, *loe_values, e.gate, gate_code, degraded)
+            loe = self._loe_template % (sec, nsec, *loe_values, e.gate, gate_code, degraded, e.basis)
         else:
             loe = _encode_strict({
                 "timestamp": {"sec": sec, "nsec": nsec},
                 **self._finite_only(self._loe_value_keys, loe_values),
-                "gate": e.gate, "gate_code": gate_code, "degraded": bool(e.degraded),
+                "gate": e.gate, "gate_code": gate_code, "degraded": bool(e.degraded), "basis": e.basis,
             })
         total = sum(state_values)
         if total - total == 0.0:
@@ -693,16 +702,21 @@ class McapSink:
             props[key] = {**_NUMBER, "description": f"loss of effectiveness of motor {i} (0 healthy, 1 dead)"}
         for i, key in enumerate(self._std_keys, 1):
             props[key] = {**_NUMBER, "description": f"standard deviation of loe{i}"}
+        for i, key in enumerate(self._step_keys, 1):
+            props[key] = {**_NUMBER, "description": f"the filter's estimate of motor {i} at this step "
+                          f"(= loe{i} on the fast basis; loe{i} is the 10 s median on the steady basis)"}
         props["adapt"] = {**_NUMBER, "description": "adaptive factor of the filter"}
         props["gate"] = {"type": "string", "enum": list(GATE_STATES)}
         props["gate_code"] = {"type": "integer", "enum": list(GATE_CODES.values()),
                               "description": "0 disarmed, 1 ground, 2 airborne"}
         props["nis"] = {**_NUMBER, "description": "normalised innovation squared"}
         props["degraded"] = {"type": "boolean", "description": "the filter diverged and was restarted"}
+        props["basis"] = {"type": "string", "enum": list(BASES), "description":
+                          "what loeN is: the filter's estimate (fast) or its 10 s median (steady)"}
         return {"title": "mavhealth.Loe", "description": "Per-motor loss of effectiveness estimate; "
                 "a number that is not finite is left out of its message",
                 "type": "object", "properties": props,
-                "required": ["timestamp", "gate", "gate_code", "degraded"]}
+                "required": ["timestamp", "gate", "gate_code", "degraded", "basis"]}
 
     def _state_schema(self) -> dict:
         props: dict = {"timestamp": _TIME_SCHEMA}
