@@ -144,6 +144,10 @@ def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
     if not summary.get("estimates"):
         out.write("no health estimate: the vehicle never flew (or never sent ATTITUDE and "
                   "SERVO_OUTPUT_RAW)\n")
+    else:
+        _final_loe(summary, out)
+    if not summary.get("estimates"):
+        pass
     elif alerts:
         worst = max(alerts, key=lambda a: ("ok", "warning", "critical").index(a["level"]))
         loe = f" (LOE {worst['loe']:.2f})" if worst["loe"] is not None else ""
@@ -154,6 +158,20 @@ def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
     inp = summary.get("input", {})
     if inp.get("bad"):
         out.write(f"input: {inp['bad']} bad messages skipped\n")
+
+
+def _final_loe(summary: dict, out) -> None:
+    finals = [m.get("loe_final") for m in summary.get("motors", [])]
+    if not finals or any(v is None for v in finals):
+        return
+    failed = {}  # output failures: the LOE of a motor commanded to its floor says nothing
+    for a in summary.get("alerts", []):
+        if a.get("loe") is None and a.get("text"):
+            failed.setdefault(a["motor"], a["text"].split(" ", 2)[-1])
+    basis = summary.get("health_basis") or "fast"
+    out.write(f"final LOE ({basis} basis): " + "  ".join(
+        f"motor {i + 1} {v:.2f}" + (f" ({failed[i + 1]})" if i + 1 in failed else "")
+        for i, v in enumerate(finals)) + "\n")
 
 
 def baseline_of(args):

@@ -1,6 +1,7 @@
 """End to end on the real logs in ../shared/data/real (skipped where the folder is absent)."""
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -66,8 +67,10 @@ def test_rflymad_motor_1_is_named_first_within_a_second_of_the_injection(tmp_pat
 @pytest.mark.slow
 @pytest.mark.parametrize("log, change_s, drop_s",
                          [("quad-x_m1.bin", 70.67, 71.97), ("hexa-x_m1.bin", 79.78, 80.98)])
-def test_sitl_motor_off_is_named_after_the_change(tmp_path, log, change_s, drop_s):
+def test_sitl_motor_off_is_named_after_the_change(tmp_path, capsys, log, change_s, drop_s):
     rc = main(["replay", str(REAL / "rrc_ftc" / "sim" / log), "--mcap", str(tmp_path / "q.mcap")])
+    final = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("final LOE"))
+    assert re.search(r"motor 1 \d\.\d\d \(OUTPUT AT MIN\)", final) and final.count("OUTPUT") == 1
     s = json.loads((tmp_path / "q.summary.json").read_text())
     alerts = [a for a in s["alerts"] if a["level"] != "ok"]
     assert rc == 0 and alerts and {a["motor"] for a in alerts} == {1}

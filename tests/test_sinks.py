@@ -532,8 +532,8 @@ def test_summary_schema_exact():
     assert (m3["first_warning_s"], m4["first_critical_s"]) == (None, None)
     # airborne for 50 <= i < 280: the larger disarmed values after it do not count; the NaN is skipped
     assert m3["loe_max"] == round(0.02 + 1e-4 * 279, 4) and m3["loe_final"] == round(0.02 + 1e-4 * 299, 4)
-    assert s["alerts"][2] == {"t_s": 16.0, "motor": 1, "level": "warning", "loe": 0.3012}
-    assert [list(a) for a in s["alerts"]] == [["t_s", "motor", "level", "loe"]] * 5
+    assert s["alerts"][2] == {"t_s": 16.0, "motor": 1, "level": "warning", "loe": 0.3012, "text": "M1 WARN"}
+    assert [list(a) for a in s["alerts"]] == [["t_s", "motor", "level", "loe", "text"]] * 5
     assert s["input"] == {"messages": 1234, "bad": 5, "gaps": 2}
     assert json.loads(json.dumps(s, allow_nan=False)) == s
 

@@ -100,7 +100,8 @@ class SummaryBuilder:
         if a.level == "critical" and self._first_critical_s[i] is None:
             self._first_critical_s[i] = a.t_s
         if len(self._alerts) < MAX_ALERTS:
-            self._alerts.append({"t_s": _r4(a.t_s), "motor": a.motor, "level": a.level, "loe": _r4(a.loe)})
+            self._alerts.append({"t_s": _r4(a.t_s), "motor": a.motor, "level": a.level, "loe": _r4(a.loe),
+                                 "text": a.text})
         else:
             if self._alerts_dropped == 0:
                 log.warning("summary: more than %d alerts; keeping the first %d in the list",
