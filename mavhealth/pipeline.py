@@ -464,6 +464,9 @@ class HealthMonitor:
             if b is not None and len(b.loe) != self.profile.n_motors:
                 raise InputError(f"the baseline {b.source} has {len(b.loe)} motors, this vehicle "
                                  f"{self.profile.n_motors}: a baseline must be a flight of the same vehicle")
+            if b is not None and b.vehicle and b.vehicle != self.profile.name:
+                raise InputError(f"the baseline {b.source} was modelled as {b.vehicle!r}, this flight as "
+                                 f"{self.profile.name!r}: a baseline must be a flight of the same vehicle")
             self._hold_until = np.full(self.profile.n_motors, -np.inf)
             self._steady_sigma = np.full(self.profile.n_motors, AIRFRAME_SIGMA) if b is None \
                 else np.asarray(b.sigma, dtype=float)

@@ -164,4 +164,5 @@ def baseline_from_log(source, monitor: HealthMonitor, source_name: str, spread: 
     dt = np.diff(times)
     span_s = float(dt[(dt > 0) & (dt < 1.0)].sum()) if len(times) > 1 else 0.0
     return Baseline.from_windows(windows, source_name, span_s=span_s, spread=spread,
-                                 window_s=monitor.cfg.steady_window_s)
+                                 window_s=monitor.cfg.steady_window_s,
+                                 vehicle=monitor.profile.name if monitor.profile is not None else "")

@@ -114,10 +114,11 @@ class Baseline:
     sigma: tuple[float, ...]
     windows: int
     source: str = ""
+    vehicle: str = ""  # the profile the baseline flight was modelled with ("" : not checked)
 
     @classmethod
     def from_windows(cls, windows, source: str = "", span_s: float | None = None, spread: str = "rms",
-                     window_s: float = STEADY_WINDOW_S) -> Baseline:
+                     window_s: float = STEADY_WINDOW_S, vehicle: str = "") -> Baseline:
         """``windows``: the steady estimates of the healthy flight, ``span_s`` the flight time they cover
         (at least ``MIN_BASELINE_S``; None: not checked). ``spread``: "rms" (the default: the truth is 0,
         so the RMS is the error) or "std" (about the mean, smaller; for the sensitivity rows of
@@ -133,4 +134,4 @@ class Baseline:
         rel = relative_loe(w, ref)
         err = np.sqrt(np.mean(rel ** 2, axis=0)) if spread == "rms" else np.std(rel, axis=0)
         sigma = np.maximum(err, MIN_SIGMA)
-        return cls(tuple(float(v) for v in ref), tuple(float(v) for v in sigma), len(w), source)
+        return cls(tuple(float(v) for v in ref), tuple(float(v) for v in sigma), len(w), source, vehicle)

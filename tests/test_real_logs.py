@@ -76,3 +76,15 @@ def test_sitl_motor_off_is_named_after_the_change(tmp_path, capsys, log, change_
     assert rc == 0 and alerts and {a["motor"] for a in alerts} == {1}
     # after the SERVOn_FUNCTION change, at most 1 s after the output drops
     assert change_s <= alerts[0]["t_s"] <= drop_s + 1.0
+
+
+@pytest.mark.slow
+def test_a_baseline_of_another_vehicle_model_is_refused(tmp_path, capsys):
+    from sitl_stub.__main__ import main as sim_main
+
+    sim = tmp_path / "sim.tlog"  # the simulator's quad (profile sitl-quad), not this ArduCopter
+    assert sim_main(["--fast", "--tlog", str(sim), "-q", "--mission", "hover", "--duration", "30"]) == 0
+    rc = main(["replay", str(REAL / "rrc_ftc" / "sim" / "quad-x_m1.bin"), "--baseline", str(sim),
+               "--mcap", str(tmp_path / "x.mcap")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "'sitl-quad'" in err[0] and "same vehicle" in err[0]
