@@ -187,6 +187,7 @@ class HealthMonitor:
         self._last_frac: np.ndarray | None = None
         self._wait_from_s: float | None = None
         self._loe_is_steady = False  # the reported LOE is the steady window's (else the filter's)
+        self._lost_motor: int | None = None  # a quad's motor found critical this flight (0-based)
         self._params_seen_s: float | None = None
 
     # -- vehicle identity ---------------------------------------------------------------------------
@@ -433,6 +434,7 @@ class HealthMonitor:
             self._fast_loe = self._relative(self.loe_raw)
             self._fast_std = self.filter.loe_std * self._consistency(step)
             health_loe, health_std = self._health_input(step.t_s)
+            health_loe = self._judged_motors(step.t_s, self._observable(health_loe))
             self._history.append((step.t_s, self._loe, self._loe_std, self._fast_loe, self._loe_is_steady))
             while self._history and self._history[0][0] < step.t_s - self.cfg.rollback_s:
                 self._history.popleft()
@@ -446,6 +448,7 @@ class HealthMonitor:
             self._need_reset = True
             self._steady.reset()
             self.steady_raw = None
+            self._lost_motor = None
             state = tuple(float(v) for v in MAVLINK12.state_from(y0))
         step_loe = self._loe if self._fast_loe is None else self._fast_loe
         est = Estimate(step.t_s, tuple(float(v) for v in self._loe), tuple(float(v) for v in self._loe_std),
@@ -497,6 +500,40 @@ class HealthMonitor:
             t_s, None if med is None else self._loe, self._steady_sigma, self._fast_loe, self._fast_std,
             at_top, self._hold_until, h.critical, h.sigma_k, self.cfg.steady_window_s)
         return loe, std
+
+    def _judged_motors(self, t_s: float, loe: np.ndarray) -> np.ndarray:
+        """A quad needs all four motors for attitude control: once one is critical on its LOE, the vehicle
+        tumbles out of what the model describes, and the others' LOE follows the tumble (on the simulator
+        the two motors beside a dead one read 0.3-1.0 within a second). So for a quad the other motors
+        are held (NaN) for the rest of the flight, and the summary says so. Hexa- and octocopters keep
+        control after one loss and keep being judged."""
+        if self.profile.n_motors != 4 or self._health is None:
+            return loe
+        if self._lost_motor is None:
+            crit = [i for i, m in enumerate(self._health.motors) if m.level == 2]
+            if not crit:
+                return loe
+            self._lost_motor = crit[0]
+            self.notes.append(f"motor {crit[0] + 1} critical at t = {t_s:.2f} s: a quad that lost a motor "
+                              "is outside the model, so the other motors were not judged for the rest of "
+                              "that flight")
+        loe = np.array(loe, dtype=float)
+        loe[np.arange(len(loe)) != self._lost_motor] = np.nan
+        return loe
+
+    def _observable(self, loe: np.ndarray) -> np.ndarray:
+        """NaN (hold the level) for motors commanded to the bottom of their thrust range: thrust × (1 − γ)
+        with no thrust says nothing about γ, so the filter's LOE of such a motor is unobservable (a quad
+        losing motor 1 drives the opposite motor to its floor, and the filter then puts LOE 1 on it
+        too)."""
+        if self._last_frac is None:
+            return loe
+        low = self._last_frac <= (self._anomalies.bottom_fraction if self._anomalies is not None else 0.01)
+        if not low.any():
+            return loe
+        loe = np.array(loe, dtype=float)
+        loe[low] = np.nan
+        return loe
 
     def _announced(self, alerts: list[Alert]) -> list[Alert]:
         """LOE alerts, less those that would understate an output failure already announced for that

@@ -218,3 +218,17 @@ def test_a_baseline_too_short_or_of_another_frame_is_refused_in_one_line(tmp_pat
     rc, _, _ = _replay(fault_tlog, tmp_path, "--baseline", str(hexa))
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "6 motors" in err[0] and "same vehicle" in err[0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("motor, seed", [(1, 51), (4, 52)])
+def test_a_quad_that_loses_a_motor_names_that_motor_and_no_other(tmp_path_factory, tmp_path, motor, seed):
+    # the opposite motor is driven to its floor (its LOE unobservable) and the vehicle tumbles: neither
+    # may be taken for a second failure
+    tlog = _tlog(tmp_path_factory, f"off{motor}", "--mission", "box", "--duration", "50", "--seed", str(seed),
+                 "--fault", f"{motor}:off@40")
+    rc, _, s = _replay(tlog, tmp_path)
+    named = [a for a in s["alerts"] if a["level"] != "ok"]
+    assert rc == 0 and named and {a["motor"] for a in named} == {motor}
+    assert named[0]["level"] == "critical" and 40.0 <= named[0]["t_s"] <= 40.5
+    assert any("outside the model" in n for n in s["notes"])
