@@ -177,14 +177,25 @@ def _final_loe(summary: dict, out) -> None:
 def baseline_of(args):
     """The --baseline flight's steady LOE per motor and the σ of a steady estimate on this vehicle
     (:class:`~mavhealth.steady.Baseline`), with the same vehicle and filter."""
-    from .ingest.sources import open_log
-    from .runner import baseline_from_log
+    from .runner import read_baseline
 
-    monitor = _monitor(args, baseline=None, basis="steady")
-    base = baseline_from_log(open_log(args.baseline), monitor, str(args.baseline))
+    base = read_baseline(args.baseline, lambda: _monitor(args, baseline=None, basis="steady"))
     print(f"baseline from {args.baseline}: steady LOE " + " ".join(f"{v:+.3f}" for v in base.loe)
           + "; σ " + " ".join(f"{v:.3f}" for v in base.sigma))
     return base
+
+
+def cmd_baseline(args) -> int:
+    """Measure a healthy flight once and keep it as a small JSON file for --baseline."""
+    from .runner import write_baseline
+
+    args.baseline = args.log
+    base = baseline_of(args)
+    out = Path(args.output) if args.output else Path(args.logs) / f"{Path(args.log).stem}.baseline.json"
+    write_baseline(out, base)
+    print(f"wrote {out} ({base.windows} steady estimates, vehicle {base.vehicle or '?'}, "
+          f"window {base.window_s:g} s)")
+    return 0
 
 
 def cmd_replay(args) -> int:
@@ -336,16 +347,24 @@ def build_parser() -> argparse.ArgumentParser:
     listen.add_argument("--duration", type=float, help="stop after this many seconds")
     listen.add_argument("--no-send", action="store_true", help="do not send health back over the link")
     listen.add_argument("--name", help="name of the default outputs (default live-<time>)")
-    listen.add_argument("--baseline", metavar="LOG",
-                        help="a healthy flight of the same vehicle (a log): LOE is reported against its "
-                        "steady state")
+    listen.add_argument("--baseline", metavar="LOG|JSON",
+                        help="a healthy flight of the same vehicle (its log, or the file 'mavhealth "
+                        "baseline' wrote): LOE is reported against its steady state")
     listen.set_defaults(func=cmd_listen)
     replay = sub.add_parser("replay", help="a recorded log: tlog, ArduPilot DataFlash .bin or PX4 .ulg")
     replay.add_argument("log")
     _common(replay)
-    replay.add_argument("--baseline", metavar="LOG",
-                        help="a healthy flight of the same vehicle: LOE is reported against its steady state")
+    replay.add_argument("--baseline", metavar="LOG|JSON",
+                        help="a healthy flight of the same vehicle (its log, or the file 'mavhealth "
+                        "baseline' wrote): LOE is reported against its steady state")
     replay.set_defaults(func=cmd_replay)
+    baseline = sub.add_parser("baseline", help="measure a healthy flight once, for --baseline (a JSON file)")
+    baseline.add_argument("log", help="a healthy flight of the vehicle: tlog, DataFlash .bin or .ulg")
+    baseline.add_argument("-o", "--output", help="the baseline file (default logs/<log name>.baseline.json)")
+    baseline.add_argument("--vehicle", help="vehicle profile, as for replay (default: from the log)")
+    baseline.add_argument("--filter", choices=sorted(FILTERS), default=DEFAULT_FILTER)
+    baseline.add_argument("--logs", default="logs", help="folder for the default output (default logs/)")
+    baseline.set_defaults(func=cmd_baseline, sysid=None, warning=0.2, critical=0.5, basis="steady")
     demo = sub.add_parser("demo", help="the bundled simulator with a motor fault, over UDP loopback")
     _common(demo)
     demo.add_argument("--fault", action="append", default=None,

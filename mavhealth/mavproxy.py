@@ -15,10 +15,10 @@ through a :class:`~mavhealth.runner.Session`. Health goes
   module is unloaded or MAVProxy exits.
 
 Commands: ``mavhealth`` (or ``mavhealth status``) prints the per-motor LOE and level;
-``mavhealth baseline LOG`` measures a healthy flight of this vehicle and judges the next flights
-against it (see the README's steady basis). The module asks the vehicle for the streams it needs, as
-``mavhealth listen`` does; MAVProxy's own ``streamrate`` requests may slow them again (``set
-streamrate -1`` leaves the rates to mavhealth).
+``mavhealth baseline LOG`` takes a healthy flight of this vehicle (its log, or the file ``mavhealth
+baseline`` wrote) and judges the next flights against it (see the README's steady basis). The module
+asks the vehicle for the streams it needs, as ``mavhealth listen`` does; MAVProxy's own ``streamrate``
+requests may slow them again (``set streamrate -1`` leaves the rates to mavhealth).
 """
 
 from __future__ import annotations
@@ -33,9 +33,9 @@ from .cli import LIVE_PARAM_WAIT_S
 from .errors import MavhealthError
 from .events import Alert, Estimate, InputStats
 from .ingest.decode import BadMessage, decode
-from .ingest.sources import PARAMS_WANTED, STREAM_RATES_HZ, mavlink, open_log, request_params, request_streams
+from .ingest.sources import PARAMS_WANTED, STREAM_RATES_HZ, mavlink, request_params, request_streams
 from .pipeline import HealthMonitor, MonitorConfig
-from .runner import Session, baseline_from_log
+from .runner import Session, read_baseline
 
 log = logging.getLogger(__name__)
 OWN_COMPID = 191
@@ -151,8 +151,7 @@ class HealthModule(mp_module.MPModule):
         """Measure the healthy flight in ``path``; the current session is closed and a new one judges
         against it (a baseline changes what the LOE means, so one file does not mix the two)."""
         try:
-            steady = HealthMonitor(None, MonitorConfig(health_basis="steady"))
-            base = baseline_from_log(open_log(path), steady, str(path))
+            base = read_baseline(path, lambda: HealthMonitor(None, MonitorConfig(health_basis="steady")))
         except MavhealthError as exc:
             self._say(f"mavhealth: baseline not taken: {exc}")
             return

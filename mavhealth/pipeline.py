@@ -467,6 +467,9 @@ class HealthMonitor:
             if b is not None and len(b.loe) != self.profile.n_motors:
                 raise InputError(f"the baseline {b.source} has {len(b.loe)} motors, this vehicle "
                                  f"{self.profile.n_motors}: a baseline must be a flight of the same vehicle")
+            if b is not None and abs(b.window_s - self.cfg.steady_window_s) > 1e-9:
+                raise InputError(f"the baseline {b.source} was measured with a {b.window_s:g} s steady "
+                                 f"window, this run uses {self.cfg.steady_window_s:g} s")
             if b is not None and b.vehicle and b.vehicle != self.profile.name:
                 raise InputError(f"the baseline {b.source} was modelled as {b.vehicle!r}, this flight as "
                                  f"{self.profile.name!r}: a baseline must be a flight of the same vehicle")

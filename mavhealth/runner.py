@@ -145,6 +145,33 @@ def _result(builder, total: InputStats, monitor: HealthMonitor, source_name: str
     return builder.result(total)
 
 
+def read_baseline(path, make_monitor: Callable[[], HealthMonitor]) -> Baseline:
+    """A baseline from ``path``: a JSON file written by ``mavhealth baseline`` (recognised by its first
+    byte), or a healthy flight's log, measured with ``make_monitor()`` (no baseline, steady basis)."""
+    import json
+    from pathlib import Path
+
+    from .errors import InputError
+    from .ingest.magic import file_starts_with
+    from .ingest.sources import open_log
+
+    p = Path(path)
+    if p.is_file() and file_starts_with(p, b"{"):
+        try:
+            d = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"baseline {p}: not a readable baseline file: {exc}") from None
+        return Baseline.from_json(d, str(p))
+    return baseline_from_log(open_log(p), make_monitor(), str(p))
+
+
+def write_baseline(path, baseline: Baseline) -> None:
+    """The baseline as JSON at ``path``, written atomically (as the summary is)."""
+    from .sinks.summary import write_summary
+
+    write_summary(path, baseline.to_json())
+
+
 def baseline_from_log(source, monitor: HealthMonitor, source_name: str, spread: str = "rms") -> Baseline:
     """A healthy flight's :class:`~mavhealth.steady.Baseline`: ``monitor`` (same vehicle and filter, no
     baseline) is run on the steady basis over ``source`` and every steady window estimate is kept."""

@@ -21,6 +21,7 @@ harder than the others for as long as it is weak. So on the *steady* basis:
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -115,6 +116,45 @@ class Baseline:
     windows: int
     source: str = ""
     vehicle: str = ""  # the profile the baseline flight was modelled with ("" : not checked)
+    window_s: float = STEADY_WINDOW_S  # the steady window it was measured with
+
+    FORMAT = 1  # the "mavhealth_baseline" version of to_json
+
+    def to_json(self) -> dict:
+        return {"mavhealth_baseline": self.FORMAT, "source": self.source, "vehicle": self.vehicle,
+                "window_s": self.window_s, "windows": self.windows, "loe": list(self.loe),
+                "sigma": list(self.sigma)}
+
+    @classmethod
+    def from_json(cls, d, name: str = "") -> Baseline:
+        """A baseline saved by :meth:`to_json`; anything else is refused naming the field."""
+        def bad(field: str, expected: str, got) -> InputError:
+            return InputError(f"baseline {name}: {field}: expected {expected}, got {got!r}"[:300])
+
+        if not isinstance(d, dict) or d.get("mavhealth_baseline") != cls.FORMAT:
+            raise bad("mavhealth_baseline", f"{cls.FORMAT} (a file written by 'mavhealth baseline')",
+                      d.get("mavhealth_baseline") if isinstance(d, dict) else type(d).__name__)
+        loe, sigma = d.get("loe"), d.get("sigma")
+        for field, v in (("loe", loe), ("sigma", sigma)):
+            if not (isinstance(v, list) and 1 <= len(v) <= 16 and all(
+                    isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+                raise bad(field, "a list of 1-16 finite numbers", v)
+        if len(loe) != len(sigma):
+            raise bad("sigma", f"{len(loe)} values, one per motor as in loe", sigma)
+        if not all(-1.0 <= x < 1.0 for x in loe):
+            raise bad("loe", "values in [-1, 1)", loe)
+        if not all(x > 0 for x in sigma):
+            raise bad("sigma", "values > 0", sigma)
+        window_s, windows = d.get("window_s"), d.get("windows")
+        if not (isinstance(window_s, int | float) and math.isfinite(window_s) and window_s > 0):
+            raise bad("window_s", "a number of seconds > 0", window_s)
+        if not (isinstance(windows, int) and windows > 0):
+            raise bad("windows", "a count > 0", windows)
+        for field in ("source", "vehicle"):
+            if not isinstance(d.get(field, ""), str):
+                raise bad(field, "a string", d.get(field))
+        return cls(tuple(float(x) for x in loe), tuple(float(x) for x in sigma), windows,
+                   d.get("source", "") or name, d.get("vehicle", ""), float(window_s))
 
     @classmethod
     def from_windows(cls, windows, source: str = "", span_s: float | None = None, spread: str = "rms",
@@ -134,4 +174,5 @@ class Baseline:
         rel = relative_loe(w, ref)
         err = np.sqrt(np.mean(rel ** 2, axis=0)) if spread == "rms" else np.std(rel, axis=0)
         sigma = np.maximum(err, MIN_SIGMA)
-        return cls(tuple(float(v) for v in ref), tuple(float(v) for v in sigma), len(w), source, vehicle)
+        return cls(tuple(float(v) for v in ref), tuple(float(v) for v in sigma), len(w), source, vehicle,
+                   float(window_s))

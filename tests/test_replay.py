@@ -232,3 +232,20 @@ def test_a_quad_that_loses_a_motor_names_that_motor_and_no_other(tmp_path_factor
     assert rc == 0 and named and {a["motor"] for a in named} == {motor}
     assert named[0]["level"] == "critical" and 40.0 <= named[0]["t_s"] <= 40.5
     assert any("outside the model" in n for n in s["notes"])
+
+
+@pytest.mark.slow
+def test_a_baseline_kept_as_json_judges_as_the_flight_it_came_from(fault_tlog, clean_tlog, tmp_path,
+                                                                    capsys):
+    base = tmp_path / "quad.baseline.json"
+    assert main(["baseline", str(clean_tlog), "-o", str(base)]) == 0
+    assert f"wrote {base}" in capsys.readouterr().out
+    _, _, from_log = _replay(fault_tlog, tmp_path / "a", "--baseline", str(clean_tlog))
+    _, _, from_json = _replay(fault_tlog, tmp_path / "b", "--baseline", str(base))
+    assert from_json["alerts"] and from_json["alerts"] == from_log["alerts"]
+    assert from_json["baseline"]["sigma"] == from_log["baseline"]["sigma"]
+    broken = tmp_path / "broken.json"
+    broken.write_text(base.read_text()[:-20])
+    rc, _, _ = _replay(fault_tlog, tmp_path / "c", "--baseline", str(broken))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "broken.json" in err[0] and "baseline" in err[0]

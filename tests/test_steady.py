@@ -61,3 +61,19 @@ def test_the_judgement_uses_the_fast_estimate_only_when_the_output_confirms_it_t
     # once the window has covered it, the steady median decides
     loe, _, _ = steady_judgement(15.5, steady, 0.1, np.zeros(3), fast_std, top, hold, 0.5, 2.0, 10.0)
     assert np.allclose(loe, steady)
+
+
+def test_a_baseline_survives_its_json_and_a_bad_one_is_refused_naming_the_field():
+    b = Baseline((0.1, -0.2, 0.0, 0.05), (0.03, 0.02, 0.02, 0.04), 400, "healthy.bin", "from-log", 10.0)
+    assert Baseline.from_json(b.to_json(), "b.json") == b
+    good = b.to_json()
+    for field, value, words in (("mavhealth_baseline", 2, "written by"),
+                                ("loe", [0.1, float("nan")], "finite"), ("sigma", [0.1], "one per motor"),
+                                ("sigma", [0.1, 0.0, 0.1, 0.1], "> 0"),
+                                ("loe", [1.5, 0, 0, 0], "[-1, 1)"), ("window_s", "10", "seconds"),
+                                ("windows", 0, "count"), ("vehicle", 3, "string")):
+        with pytest.raises(InputError, match=field) as err:
+            Baseline.from_json({**good, field: value}, "b.json")
+        assert words in str(err.value) and "b.json" in str(err.value)
+    with pytest.raises(InputError, match="mavhealth_baseline"):
+        Baseline.from_json([1, 2], "b.json")
