@@ -118,3 +118,24 @@ def test_listen_with_a_baseline_judges_on_the_steady_basis(tmp_path):
     s = json.loads((tmp_path / "b.summary.json").read_text())
     assert rc == 0 and s["health_basis"] == "steady" and s["baseline"]["source"] == str(base)
     assert texts and all(t.startswith("Motor 2 ") for t in texts) and any("WARNING" in t for t in texts)
+
+
+@pytest.mark.slow
+def test_listen_over_tcp(tmp_path):
+    port = _free_port()
+    sim = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--out", f"tcpin:127.0.0.1:{port}",
+                            "--mission", "hover", "--duration", "16", "--speed", "2", "--seed", "33",
+                            "--fault", "1:step:0.4@10", "-q"])
+    try:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:  # the simulator listens once it has started
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.1)
+        rc = main(["listen", f"tcp:127.0.0.1:{port}", "--duration", "8", "--mcap", str(tmp_path / "t.mcap")])
+    finally:
+        sim.terminate()
+        sim.wait(timeout=10)
+    s = json.loads((tmp_path / "t.summary.json").read_text())
+    assert rc == 0 and s["estimates"] > 100 and [a["motor"] for a in s["alerts"]] == [1]
