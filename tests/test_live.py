@@ -139,3 +139,51 @@ def test_listen_over_tcp(tmp_path):
         sim.wait(timeout=10)
     s = json.loads((tmp_path / "t.summary.json").read_text())
     assert rc == 0 and s["estimates"] > 100 and [a["motor"] for a in s["alerts"]] == [1]
+
+
+@pytest.mark.slow
+def test_listen_on_a_serial_port(tmp_path):
+    """A pseudo-terminal stands in for the USB/telemetry radio serial port: a recorded flight is written
+    into its master side (20× real time) while mavhealth listens on the device; what mavhealth sends
+    back (stream requests, health) is drained."""
+    import pty
+    import select
+
+    tlog = tmp_path / "fault.tlog"
+    assert subprocess.run([sys.executable, "-m", "sitl_stub", "--fast", "--tlog", str(tlog), "--mission",
+                           "takeoff-hover-land", "--duration", "40", "--seed", "34", "--fault",
+                           "1:step:0.4@30", "-q"]).returncode == 0
+    data = tlog.read_bytes()
+    master, slave = pty.openpty()
+    stop = threading.Event()
+
+    def vehicle():
+        time.sleep(0.5)  # mavhealth opens the port (opening may flush what is already there)
+        pos, t0_us, start = 0, None, time.monotonic()
+        while pos + 8 <= len(data) and not stop.is_set():
+            t_us = int.from_bytes(data[pos:pos + 8], "big")
+            n = 8 + data[pos + 9] + (12 if data[pos + 8] == 0xFD else 8) + (13 if data[pos + 8] == 0xFD
+                                                                          and data[pos + 10] & 1 else 0)
+            t0_us = t_us if t0_us is None else t0_us
+            while time.monotonic() - start < (t_us - t0_us) / 20e6 and not stop.is_set():
+                if select.select([master], [], [], 0.005)[0]:
+                    os.read(master, 4096)
+            os.write(master, data[pos + 8:pos + n])
+            pos += n
+        while not stop.is_set():  # keep draining what mavhealth sends
+            if select.select([master], [], [], 0.05)[0]:
+                os.read(master, 4096)
+
+    tx = threading.Thread(target=vehicle, daemon=True)
+    tx.start()
+    try:
+        # the recorded vehicle does not answer parameter requests: its profile is given
+        rc = main(["listen", os.ttyname(slave), "--vehicle", "sitl-quad", "--duration", "5",
+                   "--mcap", str(tmp_path / "s.mcap")])
+    finally:
+        stop.set()
+        tx.join(timeout=2)
+        os.close(master)
+        os.close(slave)
+    s = json.loads((tmp_path / "s.summary.json").read_text())
+    assert rc == 0 and s["estimates"] > 500 and [a["motor"] for a in s["alerts"]] == [1]
