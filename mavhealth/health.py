@@ -142,6 +142,14 @@ class OutputAnomalies:
         self._window: deque = deque()
         self.active: list[set[str]] = [set() for _ in range(self.n)]
 
+    def at_top(self, fraction) -> np.ndarray:
+        """Per motor: the thrust fraction is at the top of its range."""
+        return np.asarray(fraction, dtype=float) >= self.top_fraction
+
+    def at_bottom(self, fraction) -> np.ndarray:
+        """Per motor: the thrust fraction is at the bottom of its range (no thrust to speak of)."""
+        return np.asarray(fraction, dtype=float) <= self.bottom_fraction
+
     def update(self, t_s: float, pwm_us, fraction, explained=None) -> list[Alert]:
         pwm = np.asarray(pwm_us, dtype=float)
         explained = np.zeros(self.n, dtype=bool) if explained is None else np.asarray(explained, dtype=bool)
@@ -152,14 +160,15 @@ class OutputAnomalies:
         span_s = t_s - self._window[0][0]
         stack = np.array([p for _, p in self._window])
         ranges = stack.max(axis=0) - stack.min(axis=0)
+        top, bottom = self.at_top(frac), self.at_bottom(frac)
         out = []
         for i in range(self.n):
             others = np.arange(self.n) != i
             conds = {
                 "bottom": not explained[i] and (
                     (self.floor_us is not None and pwm[i] <= self.floor_us + 10.0)
-                    or (frac[i] <= self.bottom_fraction and frac[others].min() > self.bottom_fraction)),
-                "top": frac[i] >= self.top_fraction and frac[others].max() < self.top_fraction,
+                    or (bottom[i] and not bottom[others].any())),
+                "top": top[i] and not top[others].any(),
                 "frozen": span_s >= self.hold["frozen"] - 1e-6 and ranges[i] == 0
                 and ranges[others].max() > self.moving_us
                 and self.bottom_fraction < frac[i] < self.top_fraction,  # else: bottom / top

@@ -334,8 +334,7 @@ class HealthMonitor:
             return None
         weak = (self._fast_loe >= self.cfg.health.critical) | \
             np.array([m.level == 2 for m in self._health.motors])
-        n = len(weak)
-        return np.array([weak[np.arange(n) != i].any() for i in range(n)])
+        return weak.sum() - weak > 0  # another motor than this one is weak
 
     def _too_slow(self, a: Attitude) -> bool:
         """Refuse streams too slow to estimate from (once, with a note): the mean ATTITUDE rate over the
@@ -495,9 +494,9 @@ class HealthMonitor:
             self._loe, self._loe_std = self._fast_loe, self._fast_std
         else:
             self._loe, self._loe_std = self._relative(med), self._steady_sigma
-        top = self._anomalies.top_fraction if self._anomalies is not None else 0.98
-        n = len(self._loe)
-        at_top = self._last_frac >= top if self._last_frac is not None else np.zeros(n, dtype=bool)
+        # _last_frac is only set once the output detector exists (see _outputs)
+        at_top = np.zeros(len(self._loe), dtype=bool) if self._last_frac is None \
+            else self._anomalies.at_top(self._last_frac)
         h = self.cfg.health
         loe, std, self._hold_until = steady_judgement(
             t_s, None if med is None else self._loe, self._steady_sigma, self._fast_loe, self._fast_std,
@@ -531,7 +530,7 @@ class HealthMonitor:
         too)."""
         if self._last_frac is None:
             return loe
-        low = self._last_frac <= (self._anomalies.bottom_fraction if self._anomalies is not None else 0.01)
+        low = self._anomalies.at_bottom(self._last_frac)
         if not low.any():
             return loe
         loe = np.array(loe, dtype=float)
@@ -597,6 +596,10 @@ class HealthMonitor:
     @property
     def input_gaps(self) -> int:
         return self._aligner.gaps
+
+    def levels(self) -> list[str]:
+        """Each motor's health level now (empty until the vehicle is known and flying)."""
+        return self._health.levels() if self._health is not None else []
 
     @property
     def gate_state(self) -> str:
