@@ -67,7 +67,7 @@ class Table:
                                                          for i in range(len(ev.loe))) + "   health\n")
         if self._next is None or ev.t_s >= self._next or ev.t_s < self._next - 10 * self.every_s:
             self._next = ev.t_s + self.every_s
-            levels = monitor._health.levels() if monitor._health else []
+            levels = monitor.levels()
             self.out.write(f"  {ev.t_s:7.2f}  {ev.gate:8s}  " + " ".join(f"{v:8.3f}" for v in ev.loe)
                            + "   " + " ".join(levels) + "\n")
             self.out.flush()
@@ -114,22 +114,9 @@ def _monitor(args, baseline=None, basis: str | None = None, param_wait_s: float 
 
 
 def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, gcs_links):
-    from .sinks.gcs import GcsSink
-    from .sinks.mcap_log import McapSink
-    from .sinks.summary import SummarySink
+    from .sinks import run_sinks
 
-    def make(monitor: HealthMonitor) -> list:
-        n = monitor.profile.n_motors
-        sinks = [McapSink(mcap_path, n, source=source_name, vehicle=monitor.profile.name,
-                          filter_name=monitor.filter_name),
-                 SummarySink(summary_path, source_name, monitor.profile.name, monitor.filter_name, n)]
-        if gcs_links:
-            gcs = GcsSink(gcs_links, n, rate_hz=args.rate)
-            gcs.set_source_system(monitor.sysid)
-            sinks.append(gcs)
-        return sinks
-
-    return make
+    return run_sinks(mcap_path, summary_path, source_name, gcs_links, rate_hz=args.rate)
 
 
 def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:

@@ -32,10 +32,17 @@ from MAVProxy.modules.lib import mp_module
 from .cli import LIVE_PARAM_WAIT_S
 from .errors import MavhealthError
 from .events import Alert, Estimate, InputStats
-from .ingest.decode import BadMessage, decode
-from .ingest.sources import PARAMS_WANTED, STREAM_RATES_HZ, mavlink, request_params, request_streams
+from .ingest.sources import (
+    PARAMS_WANTED,
+    STREAM_RATES_HZ,
+    decode_stream,
+    mavlink,
+    request_params,
+    request_streams,
+)
 from .pipeline import HealthMonitor, MonitorConfig
 from .runner import Session, read_baseline
+from .sinks import run_sinks
 
 log = logging.getLogger(__name__)
 OWN_COMPID = 191
@@ -66,7 +73,6 @@ class HealthModule(mp_module.MPModule):
         super().__init__(mpstate, "mavhealth", "per-motor health (loss of effectiveness)")
         self._logdir = Path(logdir) if logdir is not None else None
         self._baseline = None
-        self.stats = InputStats()
         self.session: Session | None = None
         self._asked_s: float | None = None
         self._start()
@@ -80,24 +86,13 @@ class HealthModule(mp_module.MPModule):
         return folder / f"{stem}.mcap", folder / f"{stem}.summary.json"
 
     def _start(self) -> None:
-        from .sinks.gcs import GcsSink
-        from .sinks.mcap_log import McapSink
-        from .sinks.summary import SummarySink
-
         self.monitor = HealthMonitor(None, MonitorConfig(baseline=self._baseline, own_compid=OWN_COMPID,
                                                          param_wait_s=LIVE_PARAM_WAIT_S))
         self.stats = InputStats()
         mcap_path, summary_path = self._paths()
         self.mcap_path, self.summary_path = mcap_path, summary_path
 
-        def make_sinks(mon: HealthMonitor) -> list:
-            n = mon.profile.n_motors
-            gcs = GcsSink([_OutputLink(self.mpstate)], n, source_component=OWN_COMPID)
-            gcs.set_source_system(mon.sysid)
-            return [McapSink(mcap_path, n, source="mavproxy", vehicle=mon.profile.name,
-                             filter_name=mon.filter_name),
-                    SummarySink(summary_path, "mavproxy", mon.profile.name, mon.filter_name, n), gcs]
-
+        make_sinks = run_sinks(mcap_path, summary_path, "mavproxy", [_OutputLink(self.mpstate)])
         self.session = Session(self.monitor, make_sinks, "mavproxy", on_event=self._on_event)
 
     def _stop(self) -> dict | None:
@@ -111,26 +106,14 @@ class HealthModule(mp_module.MPModule):
     def mavlink_packet(self, m) -> None:
         if self.session is None:
             return
-        try:
-            rec = decode(m)
-        except BadMessage as exc:
-            self.stats.bad += 1
-            if self.stats.bad <= 3:
-                log.warning("%s", exc)
-            return
-        if rec is None:
-            return
-        self.stats.messages += 1
-        try:
-            self.session.push(rec, m)
-        except MavhealthError as exc:  # a vehicle we cannot model: say so once and stop listening
-            self._say(f"mavhealth: {exc}")
-            self._stop()
-            return
-        self._ask_for_streams()
-
-    def idle_task(self) -> None:
-        pass
+        for rec, msg in decode_stream((m,), self.stats):  # counts the bad ones, skips unused types
+            try:
+                self.session.push(rec, msg)
+            except MavhealthError as exc:  # a vehicle we cannot model: say so once and stop listening
+                self._say(f"mavhealth: {exc}")
+                self._stop()
+                return
+            self._ask_for_streams()
 
     def unload(self) -> None:
         summary = self._stop()
@@ -165,8 +148,8 @@ class HealthModule(mp_module.MPModule):
         if mon.profile is None or mon.t_s is None:
             why = mon.why_no_estimate() or "waiting for the vehicle to fly"
             return f"mavhealth: no estimate yet ({why})"
-        levels = mon._health.levels() if mon._health is not None else ["ok"] * mon.profile.n_motors
-        loe = mon._loe if mon._loe is not None else [0.0] * mon.profile.n_motors
+        # t_s is set: the monitor has taken a step, so its levels and reported LOE exist
+        levels, loe = mon.levels(), mon._loe
         cells = "  ".join(f"M{i + 1} {v:.2f} {lv}" for i, (v, lv) in enumerate(zip(loe, levels, strict=True)))
         return f"mavhealth t={mon.t_s:.1f}s {mon.gate_state} ({mon.basis}): {cells}"
 

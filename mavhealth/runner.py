@@ -9,15 +9,19 @@ MCAP and the summary JSON written so far stay complete and readable.
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
 from .events import Alert, Estimate, InputMessage, InputStats
-from .ingest.sources import message_fields
+from .ingest.magic import file_starts_with
+from .ingest.sources import message_fields, open_log
 from .pipeline import HealthMonitor
-from .sinks.summary import SummaryBuilder
+from .sinks.summary import SummaryBuilder, write_summary
 from .steady import Baseline
 
 log = logging.getLogger(__name__)
@@ -148,13 +152,6 @@ def _result(builder, total: InputStats, monitor: HealthMonitor, source_name: str
 def read_baseline(path, make_monitor: Callable[[], HealthMonitor]) -> Baseline:
     """A baseline from ``path``: a JSON file written by ``mavhealth baseline`` (recognised by its first
     byte), or a healthy flight's log, measured with ``make_monitor()`` (no baseline, steady basis)."""
-    import json
-    from pathlib import Path
-
-    from .errors import InputError
-    from .ingest.magic import file_starts_with
-    from .ingest.sources import open_log
-
     p = Path(path)
     if p.is_file() and file_starts_with(p, b"{"):
         try:
@@ -167,8 +164,6 @@ def read_baseline(path, make_monitor: Callable[[], HealthMonitor]) -> Baseline:
 
 def write_baseline(path, baseline: Baseline) -> None:
     """The baseline as JSON at ``path``, written atomically (as the summary is)."""
-    from .sinks.summary import write_summary
-
     write_summary(path, baseline.to_json())
 
 

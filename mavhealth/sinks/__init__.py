@@ -7,4 +7,24 @@ package must stay free of that side effect.
 from mavhealth.sinks.mcap_log import McapLimits, McapSink
 from mavhealth.sinks.summary import SummaryBuilder, SummarySink, write_summary
 
-__all__ = ["McapLimits", "McapSink", "SummaryBuilder", "SummarySink", "write_summary"]
+__all__ = ["McapLimits", "McapSink", "SummaryBuilder", "SummarySink", "run_sinks", "write_summary"]
+
+
+def run_sinks(mcap_path, summary_path, source_name: str, gcs_links=(), rate_hz: float = 5.0):
+    """The ``make_sinks(monitor)`` of a run (:class:`mavhealth.runner.Session`): the MCAP log, the
+    summary JSON and, if there are links to a ground station, the GCS sink, sent as the vehicle."""
+
+    def make(monitor) -> list:
+        n = monitor.profile.n_motors
+        sinks = [McapSink(mcap_path, n, source=source_name, vehicle=monitor.profile.name,
+                          filter_name=monitor.filter_name),
+                 SummarySink(summary_path, source_name, monitor.profile.name, monitor.filter_name, n)]
+        if gcs_links:
+            from mavhealth.sinks.gcs import GcsSink  # imports pymavlink: only when there is a GCS
+
+            gcs = GcsSink(list(gcs_links), n, rate_hz=rate_hz)
+            gcs.set_source_system(monitor.sysid)
+            sinks.append(gcs)
+        return sinks
+
+    return make
