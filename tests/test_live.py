@@ -11,44 +11,27 @@ import time
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
+from loopback import GcsReceiver, free_port  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from mavhealth.cli import main  # noqa: E402
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.slow
 def test_listen_sends_loe_and_a_warning_to_the_gcs(tmp_path):
-    sim_port, gcs_port = _free_port(), _free_port()
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
-    received = []  # (host time, message)
-    stop = threading.Event()
-
-    def receive():
-        while not stop.is_set():
-            m = gcs.recv_match(type=["NAMED_VALUE_FLOAT", "STATUSTEXT"], blocking=True, timeout=0.1)
-            if m is not None:
-                received.append(m)
-
-    rx = threading.Thread(target=receive, daemon=True)
-    rx.start()
+    sim_port = free_port()
     fault_at = 12.0
-    sim = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{sim_port}",
-                            "--mission", "hover", "--duration", "18", "--speed", "2", "--seed", "21",
-                            "--fault", f"1:step:0.4@{fault_at:g}", "-q"])
-    try:
-        rc = main(["listen", f"udpin:127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}",
-                   "--duration", "12", "--mcap", str(tmp_path / "live.mcap")])
-    finally:
-        stop.set()
-        sim.terminate()
-        sim.wait(timeout=10)
-        rx.join(timeout=2)
+    with GcsReceiver(["NAMED_VALUE_FLOAT", "STATUSTEXT"]) as gcs:
+        sim = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{sim_port}",
+                                "--mission", "hover", "--duration", "18", "--speed", "2", "--seed", "21",
+                                "--fault", f"1:step:0.4@{fault_at:g}", "-q"])
+        try:
+            rc = main(["listen", f"udpin:127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{gcs.port}",
+                       "--duration", "12", "--mcap", str(tmp_path / "live.mcap")])
+        finally:
+            sim.terminate()
+            sim.wait(timeout=10)
+    received = gcs.messages
     assert rc == 0
     nvf = [m for m in received if m.get_type() == "NAMED_VALUE_FLOAT"]
     names = {m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode() for m in nvf}
@@ -80,7 +63,7 @@ def test_port_in_use_is_one_clear_line(capsys):
 
 def test_a_bad_baseline_is_refused_before_listening(tmp_path, capsys):
     missing = tmp_path / "healthy.bin"
-    rc = main(["listen", f"udpin:127.0.0.1:{_free_port()}", "--baseline", str(missing), "--duration", "1",
+    rc = main(["listen", f"udpin:127.0.0.1:{free_port()}", "--baseline", str(missing), "--duration", "1",
                "--mcap", str(tmp_path / "l.mcap")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and str(missing) in err[0]
@@ -92,29 +75,18 @@ def test_listen_with_a_baseline_judges_on_the_steady_basis(tmp_path):
     base = tmp_path / "healthy.tlog"
     assert subprocess.run([sys.executable, "-m", "sitl_stub", "--fast", "--tlog", str(base), "--mission",
                            "hover", "--duration", "25", "--seed", "31", "-q"]).returncode == 0
-    sim_port, gcs_port = _free_port(), _free_port()
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
-    texts, stop = [], threading.Event()
-
-    def receive():
-        while not stop.is_set():
-            m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=0.1)
-            if m is not None:
-                texts.append(m.text)
-
-    rx = threading.Thread(target=receive, daemon=True)
-    rx.start()
-    sim = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{sim_port}",
-                            "--mission", "hover", "--duration", "34", "--speed", "3", "--seed", "32",
-                            "--fault", "2:step:0.4@18", "-q"])
-    try:
-        rc = main(["listen", f"udpin:127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}",
-                   "--baseline", str(base), "--duration", "11", "--mcap", str(tmp_path / "b.mcap")])
-    finally:
-        stop.set()
-        sim.terminate()
-        sim.wait(timeout=10)
-        rx.join(timeout=2)
+    sim_port = free_port()
+    with GcsReceiver(["STATUSTEXT"]) as gcs:
+        sim = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{sim_port}",
+                                "--mission", "hover", "--duration", "34", "--speed", "3", "--seed", "32",
+                                "--fault", "2:step:0.4@18", "-q"])
+        try:
+            rc = main(["listen", f"udpin:127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{gcs.port}",
+                       "--baseline", str(base), "--duration", "11", "--mcap", str(tmp_path / "b.mcap")])
+        finally:
+            sim.terminate()
+            sim.wait(timeout=10)
+    texts = [m.text for m in gcs.messages]
     s = json.loads((tmp_path / "b.summary.json").read_text())
     assert rc == 0 and s["health_basis"] == "steady" and s["baseline"]["source"] == str(base)
     assert texts and all(t.startswith("Motor 2 ") for t in texts) and any("WARNING" in t for t in texts)
@@ -122,7 +94,7 @@ def test_listen_with_a_baseline_judges_on_the_steady_basis(tmp_path):
 
 @pytest.mark.slow
 def test_listen_over_tcp(tmp_path):
-    port = _free_port()
+    port = free_port()
     sim = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--out", f"tcpin:127.0.0.1:{port}",
                             "--mission", "hover", "--duration", "16", "--speed", "2", "--seed", "33",
                             "--fault", "1:step:0.4@10", "-q"])

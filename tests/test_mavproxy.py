@@ -3,10 +3,8 @@
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -14,6 +12,7 @@ import pytest
 
 pytest.importorskip("MAVProxy")
 os.environ.setdefault("MAVLINK20", "1")
+from loopback import GcsReceiver, free_port  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
@@ -112,43 +111,26 @@ def test_a_bad_baseline_is_refused_on_the_console(tmp_path):
     module.unload()
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) is None,
                     reason="mavproxy.py is not installed beside this Python")
 def test_in_a_real_mavproxy_between_the_simulator_and_a_gcs(tmp_path):
-    sim_port, gcs_port = _free_port(), _free_port()
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
-    got, stop = [], threading.Event()
-
-    def receive():
-        while not stop.is_set():
-            m = gcs.recv_match(type=["NAMED_VALUE_FLOAT", "STATUSTEXT"], blocking=True, timeout=0.1)
-            if m is not None:
-                got.append(m)
-
-    rx = threading.Thread(target=receive, daemon=True)
-    rx.start()
-    proxy = subprocess.Popen([str(Path(sys.executable).parent / "mavproxy.py"),
-                              f"--master=udpin:127.0.0.1:{sim_port}", f"--out=udpout:127.0.0.1:{gcs_port}",
-                              "--daemon", "--non-interactive", "--default-modules=",
-                              "--cmd=module load mavhealth.mavproxy"], cwd=tmp_path,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    time.sleep(1.0)  # MAVProxy up and listening before the vehicle talks
-    sim = subprocess.run([sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{sim_port}",
-                          "--mission", "takeoff-hover-land", "--duration", "36", "--speed", "4",
-                          "--fault", "1:step:0.4@30", "--seed", "42", "-q"], timeout=60)
-    proxy.terminate()
-    out, _ = proxy.communicate(timeout=20)
-    stop.set()
-    rx.join(timeout=2)
+    sim_port = free_port()
+    with GcsReceiver(["NAMED_VALUE_FLOAT", "STATUSTEXT"]) as gcs:
+        proxy = subprocess.Popen([str(Path(sys.executable).parent / "mavproxy.py"),
+                                  f"--master=udpin:127.0.0.1:{sim_port}",
+                                  f"--out=udpout:127.0.0.1:{gcs.port}",
+                                  "--daemon", "--non-interactive", "--default-modules=",
+                                  "--cmd=module load mavhealth.mavproxy"], cwd=tmp_path,
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        time.sleep(1.0)  # MAVProxy up and listening before the vehicle talks
+        sim = subprocess.run([sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{sim_port}",
+                              "--mission", "takeoff-hover-land", "--duration", "36", "--speed", "4",
+                              "--fault", "1:step:0.4@30", "--seed", "42", "-q"], timeout=60)
+        proxy.terminate()
+        out, _ = proxy.communicate(timeout=20)
     assert sim.returncode == 0
-    ours = [m for m in got if m.get_srcComponent() == 191]
+    ours = [m for m in gcs.messages if m.get_srcComponent() == 191]
     names = {m.name for m in ours if m.get_type() == "NAMED_VALUE_FLOAT"}
     texts = [m.text for m in ours if m.get_type() == "STATUSTEXT"]
     assert {"LOE1", "LOE2", "LOE3", "LOE4"} <= names, out[-2000:]
