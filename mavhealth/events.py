@@ -11,6 +11,13 @@ from typing import Protocol
 GATE_STATES = ("disarmed", "ground", "airborne")
 LEVELS = ("ok", "warning", "critical")
 
+# why a motor is not judged at a step (Estimate.not_judged)
+NOT_JUDGED_SETTLING = "filter settling after a (re)start"
+NOT_JUDGED_WINDOW = "steady window not yet full"
+NOT_JUDGED_FLOOR = "output at its floor: LOE unobservable"
+NOT_JUDGED_LOST = "another motor of this quad was lost"
+NOT_JUDGED_HELD = "held after a confirmed critical"
+
 
 @dataclass(frozen=True, slots=True)
 class Estimate:
@@ -31,6 +38,10 @@ class Estimate:
     # mavhealth.steady); ``loe_step`` is the filter's estimate this step either way (None: = loe)
     basis: str = "fast"
     loe_step: tuple[float, ...] | None = None
+    # per motor, why it is not judged at this step ("" where it is); ``loe`` and ``loe_std`` are NaN
+    # there. Empty tuple: every motor judged (or the gate is not airborne: ``loe`` is then the frozen
+    # last airborne value). Reasons are the NOT_JUDGED_* strings below.
+    not_judged: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)

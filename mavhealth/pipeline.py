@@ -148,6 +148,7 @@ class HealthMonitor:
         self.sysid: int | None = self.cfg.sysid
         self.compid: int | None = None
         self.vehicle_type: str | None = None
+        self.autopilot: int | None = None  # MAV_AUTOPILOT of the vehicle's first autopilot HEARTBEAT
         self.params: dict[str, float] = {}
         self.armed = False
         self.landed_state: int | None = None
@@ -209,6 +210,8 @@ class HealthMonitor:
     def _heartbeat(self, hb: Heartbeat) -> None:
         if hb.autopilot == MAV_AUTOPILOT_INVALID:
             return
+        if self.autopilot is None:
+            self.autopilot = hb.autopilot
         if self.vehicle_type is None:
             if hb.mav_type not in MODELLED_TYPES:
                 name = TYPE_NAMES.get(hb.mav_type, "UNKNOWN")
