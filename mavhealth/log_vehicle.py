@@ -43,10 +43,12 @@ class LogVehicle:
 
 
 def profile_from_params(params: dict[str, float], name: str = "from-log",
-                        hover_fraction: float | None = None, n_motors: int | None = None) -> LogVehicle:
+                        hover_fraction: float | None = None, n_motors: int | None = None,
+                        autopilot: int | None = None) -> LogVehicle:
     """Build the profile; ``hover_fraction`` (measured in flight) is used when no parameter gives it;
     ``n_motors`` (from the vehicle's MAV_TYPE) lets a log that names no frame fall back to an X frame
-    of that many motors in ArduPilot/PX4 order, which is then listed as assumed."""
+    of that many motors in ArduPilot/PX4 order, which is then listed as assumed. ``autopilot`` (the
+    HEARTBEAT's MAV_AUTOPILOT) picks whose thrust curve the parameters describe (:func:`autopilot_of`)."""
     taken, assumed = [], []
     try:
         motors = _motors(params, taken)
@@ -57,7 +59,7 @@ def profile_from_params(params: dict[str, float], name: str = "from-log",
         motors = tuple(Motor.from_arm(a, ASSUMED_ARM_M, s) for a, s in FRAME_LAYOUTS[layout])
         assumed.append(f"frame {layout} (the log names none; its MAV_TYPE has {n_motors} motors)")
     n = len(motors)
-    thrust = _thrust(params, taken)
+    thrust = _thrust(params, taken, autopilot_of(params, autopilot))
     hover = None
     for pname in ("MOT_THST_HOVER", "MPC_THR_HOVER"):
         v = params.get(pname)
@@ -111,11 +113,33 @@ def _motors(params: dict[str, float], taken: list[str]) -> tuple[Motor, ...]:
     raise InputError("the log names no frame (FRAME_CLASS or CA_ROTOR_COUNT); pass --vehicle")
 
 
-def _thrust(params: dict[str, float], taken: list[str]) -> ThrustCurve:
-    if any(k.startswith("MOT_") for k in params):
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+# parameters only ArduPilot has (PX4 has MOT_ORDERING, MOT_SLEW_MAX, … but none of these)
+ARDUPILOT_THRUST_PARAMS = ("MOT_THST_EXPO", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_SPIN_ARM", "MOT_PWM_MIN",
+                           "MOT_PWM_MAX", "MOT_THST_HOVER", "MOT_BAT_VOLT_MAX")
+
+
+def autopilot_of(params: dict[str, float], autopilot: int | None = None) -> str | None:
+    """"ardupilot", "px4" or None: from the HEARTBEAT's MAV_AUTOPILOT when it names one of the two,
+    else from parameters only one of them has (ArduPilot's MOT_THST_EXPO / MOT_SPIN_* / MOT_PWM_*,
+    PX4's THR_MDL_FAC / MPC_* / CA_*). Any ``MOT_`` name is not enough: PX4 has MOT_ORDERING too."""
+    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return "ardupilot"
+    if autopilot == MAV_AUTOPILOT_PX4:
+        return "px4"
+    if any(k in params for k in ARDUPILOT_THRUST_PARAMS):
+        return "ardupilot"
+    if any(k == "THR_MDL_FAC" or k.startswith(("MPC_", "CA_")) for k in params):
+        return "px4"
+    return None
+
+
+def _thrust(params: dict[str, float], taken: list[str], autopilot: str | None) -> ThrustCurve:
+    if autopilot == "ardupilot":
         taken.append("ArduPilot thrust curve (MOT_THST_EXPO, MOT_SPIN_*, MOT_PWM_*)")
         return ThrustCurve.ardupilot()  # the pipeline applies the MOT_* values over these defaults
-    if "THR_MDL_FAC" in params:
+    if autopilot == "px4" and "THR_MDL_FAC" in params:
         lo = params.get("PWM_MAIN_MIN1", params.get("PWM_MAIN_MIN", params.get("PWM_MIN", 1000.0)))
         hi = params.get("PWM_MAIN_MAX1", params.get("PWM_MAIN_MAX", params.get("PWM_MAX", 2000.0)))
         fac = float(params["THR_MDL_FAC"])

@@ -30,7 +30,7 @@ from .filters import DEFAULT_FILTER, FilterConfig, make_filter
 from .health import HealthConfig, HealthTracker, OutputAnomalies
 from .ingest.align import Aligner, Step
 from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, ServoOutput
-from .log_vehicle import profile_from_params
+from .log_vehicle import autopilot_of, profile_from_params
 from .model import MAVLINK12, ModelParams
 from .steady import AIRFRAME_SIGMA, STEADY_WINDOW_S, Baseline, SteadyWindow, relative_loe, steady_judgement
 from .thrust import MotorLag, ThrustCurve
@@ -255,6 +255,8 @@ class HealthMonitor:
             base = self.profile.thrust
             p = self.params
             over = {}
+            if autopilot_of(p, self.autopilot) != "ardupilot":
+                p = {}  # MOT_* of another autopilot (PX4's MOT_ORDERING, …) say nothing of this curve
             for name, key, ok in (("MOT_THST_EXPO", "expo", lambda v: -1 < v <= 1),
                                   ("MOT_SPIN_MIN", "spin_min", lambda v: 0 <= v < 1),
                                   ("MOT_SPIN_MAX", "spin_max", lambda v: 0 < v <= 1),
@@ -366,7 +368,7 @@ class HealthMonitor:
     def _ensure_ready(self) -> None:
         if self.profile is None:
             if self.params:
-                lv = profile_from_params(self.params, n_motors=self._n_motors)
+                lv = profile_from_params(self.params, n_motors=self._n_motors, autopilot=self.autopilot)
                 self.profile, self.profile_from = lv.profile, "the log's parameters"
                 self.profile_notes = (lv.taken, lv.assumed)
                 log.info("vehicle from the log: %s; assumed: %s", "; ".join(lv.taken), "; ".join(lv.assumed))
