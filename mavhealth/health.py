@@ -112,9 +112,15 @@ class OutputAnomalies:
       autopilot never commands to a working motor — a motor switched off), or a thrust fraction ≤ 1 %
       while every other motor is above it, for ``bottom_s``;
     - top: ≥ 98 % for ``top_s`` while every other motor is below it;
-    - frozen: exactly the same PWM for ``frozen_s`` while another motor's PWM spans more than
-      ``moving_us`` in the same time (integer PWM in a steady hover can sit still for a while; a
-      controller that is working moves its outputs by tens of µs).
+    - frozen: exactly the same PWM for ``frozen_s`` (and at least ``frozen_samples`` outputs) while
+      the controller's demand kept moving throughout that time: every other motor inside its range
+      changed its PWM in at least half of the sample intervals, and one of them spans more than
+      ``moving_us``. A working controller's demand carries broadband noise (sensors, vibration, gusts)
+      into every motor through the mixer, so a working motor moves with the others; a flat command is
+      not a frozen output — in a still hover every motor sits at the same integer PWM for seconds, and
+      when the others then jump (a fault on one of them) a demand along the diagonal through this motor
+      leaves it still. "The others spanned 20 µs somewhere in the last second" is not enough: that
+      named a healthy motor frozen 0.04 s after another motor's fault.
 
     ``update(t_s, pwm_us, fraction, explained)`` takes each new SERVO_OUTPUT_RAW while airborne and
     returns the alerts (level critical, LOE NaN), one per motor and kind until the condition clears,
@@ -128,13 +134,14 @@ class OutputAnomalies:
 
     def __init__(self, n_motors: int, bottom_s: float = 0.3, top_s: float = 1.0, frozen_s: float = 1.0,
                  bottom_fraction: float = 0.01, top_fraction: float = 0.98, moving_us: float = 20.0,
-                 floor_us: float | None = None, min_interval_s: float = 5.0):
+                 floor_us: float | None = None, min_interval_s: float = 5.0, frozen_samples: int = 5):
         self.n = n_motors
         self.floor_us = floor_us
         self.min_interval_s = min_interval_s
         self._last_sent = [dict.fromkeys(self.WORDS, -math.inf) for _ in range(n_motors)]
         self.hold = {"bottom": bottom_s, "top": top_s, "frozen": frozen_s}
         self.bottom_fraction, self.top_fraction, self.moving_us = bottom_fraction, top_fraction, moving_us
+        self.frozen_samples = frozen_samples
         self.reset()
 
     def reset(self) -> None:
@@ -161,6 +168,10 @@ class OutputAnomalies:
         stack = np.array([p for _, p in self._window])
         ranges = stack.max(axis=0) - stack.min(axis=0)
         top, bottom = self.at_top(frac), self.at_bottom(frac)
+        inside = ~top & ~bottom
+        # the share of sample intervals in which each motor's PWM changed: how busy its command is
+        busy = (np.diff(stack, axis=0) != 0).mean(axis=0) if len(stack) > 1 else np.zeros(self.n)
+        long_enough = span_s >= self.hold["frozen"] - 1e-6 and len(stack) >= self.frozen_samples
         out = []
         for i in range(self.n):
             others = np.arange(self.n) != i
@@ -169,9 +180,9 @@ class OutputAnomalies:
                     (self.floor_us is not None and pwm[i] <= self.floor_us + 10.0)
                     or (bottom[i] and not bottom[others].any())),
                 "top": top[i] and not top[others].any(),
-                "frozen": span_s >= self.hold["frozen"] - 1e-6 and ranges[i] == 0
+                "frozen": long_enough and ranges[i] == 0 and inside[i]  # else: bottom / top
                 and ranges[others].max() > self.moving_us
-                and self.bottom_fraction < frac[i] < self.top_fraction,  # else: bottom / top
+                and bool((busy[others & inside] >= 0.5).all()) and (others & inside).any(),
             }
             for kind, on in conds.items():
                 since = self._since[i]

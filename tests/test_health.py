@@ -147,3 +147,33 @@ def test_an_output_saturating_on_and_off_is_one_alert_not_many():
     # due at 3, 5, 7, 9, 11 s (after the 1 s hold); said at 3 s and again only 5 s later
     assert [(round(a.t_s, 1), a.text) for a in alerts] == [(3.0, "Motor 1 OUTPUT AT MAX"),
                                                             (9.0, "Motor 1 OUTPUT AT MAX")]
+
+
+def test_a_still_hover_then_a_jump_of_other_motors_is_not_a_frozen_output():
+    """Every motor at the same integer PWM for seconds, then another motor's fault: the controller's
+    answer along the diagonal through motor 1 leaves it still for a moment. Not a frozen output."""
+    from mavhealth.health import OutputAnomalies
+
+    def pwm(t):
+        if t < 3.0:
+            return np.array([1525.0, 1525.0, 1525.0, 1525.0])
+        k = min(t - 3.0, 0.3) / 0.3
+        return np.round(np.array([1525.0, 1525.0, 1525 + 70 * k, 1525 - 50 * k]))
+
+    assert _feed_outputs(OutputAnomalies(4), pwm, t_end=6.0) == []
+
+
+def test_a_motor_frozen_while_the_others_keep_moving_is_named_once_the_window_has_seen_it():
+    from mavhealth.health import OutputAnomalies
+
+    rng = np.random.default_rng(4)
+
+    def pwm(t):
+        p = np.round(1500 + 25 * rng.standard_normal(4))
+        if t >= 2.0:
+            p[1] = 1512.0
+        return p
+
+    alerts = _feed_outputs(OutputAnomalies(4), pwm, t_end=5.0)
+    assert [(a.motor, a.text) for a in alerts] == [(2, "Motor 2 OUTPUT FROZEN")]
+    assert 3.0 - 1e-9 <= alerts[0].t_s <= 3.1
