@@ -140,8 +140,11 @@ def _thrust(params: dict[str, float], taken: list[str], autopilot: str | None) -
         taken.append("ArduPilot thrust curve (MOT_THST_EXPO, MOT_SPIN_*, MOT_PWM_*)")
         return ThrustCurve.ardupilot()  # the pipeline applies the MOT_* values over these defaults
     if autopilot == "px4" and "THR_MDL_FAC" in params:
-        lo = params.get("PWM_MAIN_MIN1", params.get("PWM_MAIN_MIN", params.get("PWM_MIN", 1000.0)))
-        hi = params.get("PWM_MAIN_MAX1", params.get("PWM_MAIN_MAX", params.get("PWM_MAX", 2000.0)))
+        # PWM_MAIN_MIN1 = -1 means "PWM_MAIN_MIN" (PX4 1.x): the first positive value of each
+        lo = next((params[k] for k in ("PWM_MAIN_MIN1", "PWM_MAIN_MIN", "PWM_MIN") if params.get(k, 0) > 0),
+                  1000.0)
+        hi = next((params[k] for k in ("PWM_MAIN_MAX1", "PWM_MAIN_MAX", "PWM_MAX") if params.get(k, 0) > lo),
+                  max(2000.0, lo + 1.0))
         fac = float(params["THR_MDL_FAC"])
         taken.append(f"PX4 thrust model THR_MDL_FAC {fac:.2f}, PWM {lo:.0f}–{hi:.0f}")
         return ThrustCurve.px4(fac, float(lo), float(hi))

@@ -34,3 +34,10 @@ def test_a_px4_vehicle_ignores_mot_parameters_in_the_monitor():
     mon._ensure_ready()
     assert mon.thrust_curve().kind == "px4"
     assert mon.thrust_curve().pwm_min_us == 1100.0
+
+
+def test_px4_per_output_pwm_limits_of_minus_one_mean_the_common_ones():
+    params = {**PX4, "PWM_MAIN_MIN1": -1.0, "PWM_MAIN_MAX1": -1.0, "PWM_MAIN_MIN": 1075.0,
+              "PWM_MAIN_MAX": 1950.0}
+    curve = profile_from_params(params, n_motors=4, autopilot=12).profile.thrust
+    assert (curve.pwm_min_us, curve.pwm_max_us) == (1075.0, 1950.0)
