@@ -25,7 +25,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import ConfigError, FilterDivergence, InputError
-from .events import Alert, Estimate
+from .events import (
+    NOT_JUDGED_FLOOR,
+    NOT_JUDGED_LOST,
+    NOT_JUDGED_SETTLING,
+    NOT_JUDGED_WINDOW,
+    Alert,
+    Estimate,
+)
 from .filters import DEFAULT_FILTER, FilterConfig, make_filter
 from .health import HealthConfig, HealthTracker, OutputAnomalies
 from .ingest.align import Aligner, Step
@@ -50,6 +57,9 @@ SIM_PARAM = "SIM_STUB"  # the bundled simulator announces itself with this param
 # Slowest ATTITUDE / SERVO_OUTPUT_RAW rate the estimator is used at: bench/rates.py (simulator box flight)
 # warns within 0.75 s at 4 Hz, 1.5 s at 2 Hz, and not at all at 1 Hz.
 MIN_RATE_HZ = 4.0
+# a critical on the steady basis is confirmed by the output at its top within this long (see
+# HealthMonitor._at_top_recently)
+TOP_MEMORY_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -189,6 +199,7 @@ class HealthMonitor:
         self._wait_from_s: float | None = None
         self._loe_is_steady = False  # the reported LOE is the steady window's (else the filter's)
         self._lost_motor: int | None = None  # a quad's motor found critical this flight (0-based)
+        self._top_seen_s: np.ndarray | None = None  # per motor, when its output was last at its top
         self._params_seen_s: float | None = None
 
     # -- vehicle identity ---------------------------------------------------------------------------
@@ -333,12 +344,19 @@ class HealthMonitor:
         return self._anomalies.update(t_s, pwm, frac, self._explained_low())
 
     def _explained_low(self) -> np.ndarray | None:
-        """Motors whose output at the floor is explained by another motor's loss: some other motor's LOE
-        is at the critical level (its estimate now, or its health level)."""
-        if self._fast_loe is None or self._health is None:
+        """Motors whose output at the floor is the controller's answer to another motor's loss, as the
+        model sees it: another motor, itself not at its floor, whose loss the filter estimates at the
+        critical level, or at the warning level while the controller asks all it has of it (its output
+        at the top within TOP_MEMORY_S), or whose level is critical. A motor at its floor cannot explain
+        another one: its own LOE is unobservable there (the filter often reads 1.0 on it), and a
+        motor switched off drives its opposite to the floor too."""
+        if self._fast_loe is None or self._health is None or self._last_frac is None:
             return None
-        weak = (self._fast_loe >= self.cfg.health.critical) | \
-            np.array([m.level == 2 for m in self._health.motors])
+        h = self.cfg.health
+        floor = self._anomalies.at_bottom(self._last_frac)
+        top = self._at_top_recently(self.t_s) if self.t_s is not None else np.zeros(len(floor), dtype=bool)
+        loss = (self._fast_loe >= h.critical) | ((self._fast_loe >= h.warning) & top)
+        weak = (loss & ~floor) | np.array([m.level == 2 for m in self._health.motors])
         return weak.sum() - weak > 0  # another motor than this one is weak
 
     def _too_slow(self, a: Attitude) -> bool:
@@ -420,6 +438,7 @@ class HealthMonitor:
             self._steady.reset()
         out: list[Estimate | Alert] = []
         degraded = False
+        not_judged: tuple[str, ...] = ()
         y0 = np.where(step.mask, step.y, 0.0)
         if gate == "airborne":
             if self.filter is None or self._need_reset:
@@ -438,7 +457,9 @@ class HealthMonitor:
             self._fast_loe = self._relative(self.loe_raw)
             self._fast_std = self.filter.loe_std * self._consistency(step)
             health_loe, health_std = self._health_input(step.t_s)
+            held = self._held(step.t_s, health_loe)
             health_loe = self._judged_motors(step.t_s, self._observable(health_loe))
+            not_judged = self._report(step.t_s, health_loe, health_std, held)
             self._history.append((step.t_s, self._loe, self._loe_std, self._fast_loe, self._loe_is_steady))
             while self._history and self._history[0][0] < step.t_s - self.cfg.rollback_s:
                 self._history.popleft()
@@ -453,13 +474,45 @@ class HealthMonitor:
             self._steady.reset()
             self.steady_raw = None
             self._lost_motor = None
+            self._top_seen_s = None
             state = tuple(float(v) for v in MAVLINK12.state_from(y0))
         step_loe = self._loe if self._fast_loe is None else self._fast_loe
         est = Estimate(step.t_s, tuple(float(v) for v in self._loe), tuple(float(v) for v in self._loe_std),
                        float(self.filter.adapt) if self.filter is not None else 1.0, gate, state,
                        float(self.filter.nis) if self.filter is not None else 0.0, degraded,
-                       "steady" if self._loe_is_steady else "fast", tuple(float(v) for v in step_loe))
+                       "steady" if self._loe_is_steady else "fast", tuple(float(v) for v in step_loe),
+                       not_judged)
         return [est, *out]
+
+    def _held(self, t_s: float, health_loe: np.ndarray) -> np.ndarray:
+        """Motors whose level the steady basis holds after a confirmed critical (judged: critical)."""
+        if self.basis != "steady":
+            return np.zeros(len(health_loe), dtype=bool)
+        return (t_s < self._hold_until) & ~np.isfinite(health_loe)
+
+    def _report(self, t_s: float, health_loe, health_std, held) -> tuple[str, ...]:
+        """Sets the reported LOE and σ to what the health levels judge — the fast estimate of a motor
+        held critical — and NaN with a reason for every motor not judged at this step (a 0.00 there
+        would read as healthy). Returns the reasons ("" where judged; empty when all are)."""
+        n = len(health_loe)
+        reasons = [""] * n
+        low = self._anomalies.at_bottom(self._last_frac) if self._last_frac is not None \
+            else np.zeros(n, dtype=bool)
+        for i in range(n):
+            if self._lost_motor is not None and n == 4 and i != self._lost_motor:
+                reasons[i] = NOT_JUDGED_LOST
+            elif low[i]:
+                reasons[i] = NOT_JUDGED_FLOOR
+            elif t_s - self._segment_start_s < self.cfg.settle_s:
+                reasons[i] = NOT_JUDGED_SETTLING
+            elif not held[i] and not math.isfinite(float(health_loe[i])):
+                reasons[i] = NOT_JUDGED_WINDOW if self.basis == "steady" else NOT_JUDGED_SETTLING
+        judged = np.array([r == "" for r in reasons])
+        loe = np.where(held, self._fast_loe, health_loe)
+        std = np.where(held, self._fast_std, health_std)
+        self._loe = np.where(judged, loe, np.nan)
+        self._loe_std = np.where(judged, std, np.nan)
+        return () if judged.all() else tuple(reasons)
 
     def _choose_basis(self) -> None:
         basis = self.cfg.health_basis
@@ -500,13 +553,24 @@ class HealthMonitor:
         else:
             self._loe, self._loe_std = self._relative(med), self._steady_sigma
         # _last_frac is only set once the output detector exists (see _outputs)
-        at_top = np.zeros(len(self._loe), dtype=bool) if self._last_frac is None \
-            else self._anomalies.at_top(self._last_frac)
+        at_top = self._at_top_recently(t_s)
         h = self.cfg.health
         loe, std, self._hold_until = steady_judgement(
             t_s, None if med is None else self._loe, self._steady_sigma, self._fast_loe, self._fast_std,
             at_top, self._hold_until, h.critical, h.sigma_k, self.cfg.steady_window_s)
         return loe, std
+
+    def _at_top_recently(self, t_s: float) -> np.ndarray:
+        """Per motor: its output was at the top of its range within the last ``TOP_MEMORY_S``. After a
+        loss the controller's demand on the weak motor oscillates about its top (RflyMAD HIL: at the
+        top for 0.17 s, off it for 0.15 s, back), so "at the top at this very step" would let the
+        confirmation of a critical lapse on every swing."""
+        n = self.profile.n_motors
+        if self._top_seen_s is None or len(self._top_seen_s) != n:
+            self._top_seen_s = np.full(n, -np.inf)
+        if self._last_frac is not None:
+            self._top_seen_s[self._anomalies.at_top(self._last_frac)] = t_s
+        return t_s - self._top_seen_s <= TOP_MEMORY_S + 1e-9
 
     def _judged_motors(self, t_s: float, loe: np.ndarray) -> np.ndarray:
         """A quad needs all four motors for attitude control: once one is critical on its LOE, the vehicle
