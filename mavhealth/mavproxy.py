@@ -15,8 +15,12 @@ through a :class:`~mavhealth.runner.Session`. Health goes
   module is unloaded or MAVProxy exits.
 
 Commands: ``mavhealth`` (or ``mavhealth status``) prints the per-motor LOE and level;
-``mavhealth baseline LOG`` takes a healthy flight of this vehicle (its log, or the file ``mavhealth
-baseline`` wrote) and judges the next flights against it (see the README's steady basis). The module
+``mavhealth baseline LOG [--accept-outlier]`` takes a healthy flight of this vehicle (its log, or the
+file ``mavhealth baseline`` wrote) and judges the next flights against it (see the README's steady
+basis). A baseline is checked before anything changes: one of another vehicle (when the vehicle is
+already known) or a flight in which a motor stands out is refused on the console and the running
+session goes on untouched; one found to be of another vehicle only once the vehicle is known is dropped,
+and health goes on without it. A bad command never stops the health output. The module
 asks the vehicle for the streams it needs, as ``mavhealth listen`` does; MAVProxy's own ``streamrate``
 requests may slow them again (``set streamrate -1`` leaves the rates to mavhealth).
 """
@@ -32,6 +36,8 @@ from MAVProxy.modules.lib import mp_module
 from .cli import LIVE_PARAM_WAIT_S
 from .errors import MavhealthError
 from .events import Alert, Estimate, InputStats
+from .identity import check_baseline, vehicle_identity
+from .ingest.records import Heartbeat, ParamValue
 from .ingest.sources import (
     PARAMS_WANTED,
     STREAM_RATES_HZ,
@@ -46,6 +52,7 @@ from .sinks import run_sinks
 
 log = logging.getLogger(__name__)
 OWN_COMPID = 191
+MAX_KEPT_PARAMS = 5000  # parameters of the vehicle kept to tell a new session what the vehicle is
 
 
 class _Outputs:
@@ -75,14 +82,21 @@ class HealthModule(mp_module.MPModule):
         self._baseline = None
         self.session: Session | None = None
         self._asked_s: float | None = None
+        self._sessions = 0
+        # what the vehicle said about itself (its last HEARTBEAT, its parameters): handed to a new
+        # session, which would otherwise wait for parameters the vehicle sent once, long ago
+        self._vehicle_heartbeat: tuple | None = None
+        self._vehicle_params: dict[str, tuple] = {}
         self._start()
         self.add_command("mavhealth", self.cmd_mavhealth, "per-motor health",
-                         ["status", "baseline (FILENAME)"])
+                         ["status", "baseline (FILENAME) --accept-outlier"])
 
     # -- the session -----------------------------------------------------------------------------------
     def _paths(self) -> tuple[Path, Path]:
         folder = self._logdir or Path(getattr(self, "logdir", None) or ".")
-        stem = f"mavhealth-{time.strftime('%Y%m%d-%H%M%S')}"
+        self._sessions += 1  # a session restarted within the same second must not overwrite the last
+        stem = f"mavhealth-{time.strftime('%Y%m%d-%H%M%S')}" + (f"-{self._sessions}" if self._sessions > 1
+                                                                 else "")
         return folder / f"{stem}.mcap", folder / f"{stem}.summary.json"
 
     def _start(self) -> None:
@@ -94,6 +108,41 @@ class HealthModule(mp_module.MPModule):
 
         make_sinks = run_sinks(mcap_path, summary_path, "mavproxy", [_OutputLink(self.mpstate)])
         self.session = Session(self.monitor, make_sinks, "mavproxy", on_event=self._on_event)
+        kept = [self._vehicle_heartbeat] if self._vehicle_heartbeat is not None else []
+        for rec, msg in kept + list(self._vehicle_params.values()):
+            if not self._push(rec, msg):
+                break
+
+    def _keep(self, rec, msg) -> None:
+        """Remember what the vehicle says about itself, for the next session."""
+        mon = self.monitor
+        if rec.sysid != mon.sysid or rec.compid == OWN_COMPID:
+            return
+        if isinstance(rec, Heartbeat) and rec.compid == mon.compid:
+            self._vehicle_heartbeat = (rec, msg)
+        elif isinstance(rec, ParamValue) and (rec.name in self._vehicle_params
+                                              or len(self._vehicle_params) < MAX_KEPT_PARAMS):
+            self._vehicle_params[rec.name] = (rec, msg)
+
+    def _push(self, rec, msg) -> bool:
+        """One record into the session; False if the session had to stop. A baseline the monitor refuses
+        once it knows the vehicle is dropped and a new session goes on without it: a bad baseline never
+        stops the health output. Any other error (a vehicle that cannot be modelled) is said once and
+        stops the session."""
+        try:
+            self.session.push(rec, msg)
+            return True
+        except MavhealthError as exc:
+            if self._baseline is None:  # a vehicle we cannot model: say so once and stop listening
+                self._say(f"mavhealth: {exc}")
+                self._stop()
+                return False
+            self._say(f"mavhealth: baseline {self._baseline.source} dropped: {exc}; health goes on "
+                      "without a baseline")
+        self._baseline = None
+        self._stop()
+        self._start()
+        return self.session is not None
 
     def _stop(self) -> dict | None:
         if self.session is None:
@@ -107,12 +156,9 @@ class HealthModule(mp_module.MPModule):
         if self.session is None:
             return
         for rec, msg in decode_stream((m,), self.stats):  # counts the bad ones, skips unused types
-            try:
-                self.session.push(rec, msg)
-            except MavhealthError as exc:  # a vehicle we cannot model: say so once and stop listening
-                self._say(f"mavhealth: {exc}")
-                self._stop()
+            if not self._push(rec, msg):
                 return
+            self._keep(rec, msg)
             self._ask_for_streams()
 
     def unload(self) -> None:
@@ -125,16 +171,23 @@ class HealthModule(mp_module.MPModule):
     def cmd_mavhealth(self, args) -> None:
         if not args or args[0] == "status":
             self._say(self.status_text())
-        elif args[0] == "baseline" and len(args) == 2:
-            self.set_baseline(args[1])
+        elif args[0] == "baseline" and len(args) in (2, 3) and args[2:] in ([], ["--accept-outlier"]):
+            self.set_baseline(args[1], allow_outlier=len(args) == 3)
         else:
-            self._say("usage: mavhealth [status | baseline LOG]")
+            self._say("usage: mavhealth [status | baseline LOG [--accept-outlier]]")
 
-    def set_baseline(self, path: str) -> None:
-        """Measure the healthy flight in ``path``; the current session is closed and a new one judges
-        against it (a baseline changes what the LOE means, so one file does not mix the two)."""
+    def set_baseline(self, path: str, allow_outlier: bool = False) -> None:
+        """Measure the healthy flight in ``path`` and check it against the vehicle (if it is known yet);
+        only then is the current session closed and a new one started that judges against it (a
+        baseline changes what the LOE means, so one file does not mix the two). A baseline that cannot
+        be read, is of another vehicle or has a motor that stands out (unless ``allow_outlier``) is
+        refused on the console and the current session goes on as it was."""
         try:
-            base = read_baseline(path, lambda: HealthMonitor(None, MonitorConfig(health_basis="steady")))
+            base = read_baseline(path, lambda: HealthMonitor(None, MonitorConfig(health_basis="steady")),
+                                 allow_outlier=allow_outlier)
+            notes = []
+            if self.session is not None and self.monitor.vehicle_type is not None:
+                notes = check_baseline(base, vehicle_identity(self.monitor), self.monitor.cfg.steady_window_s)
         except MavhealthError as exc:
             self._say(f"mavhealth: baseline not taken: {exc}")
             return
@@ -142,6 +195,8 @@ class HealthModule(mp_module.MPModule):
         self._stop()
         self._start()
         self._say(f"mavhealth: baseline {path}: steady LOE " + " ".join(f"{v:+.3f}" for v in base.loe))
+        for note in notes:
+            self._say(f"mavhealth: note: {note}")
 
     def status_text(self) -> str:
         mon = self.monitor

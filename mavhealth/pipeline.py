@@ -35,6 +35,7 @@ from .events import (
 )
 from .filters import DEFAULT_FILTER, FilterConfig, make_filter
 from .health import HealthConfig, HealthTracker, OutputAnomalies
+from .identity import check_baseline, vehicle_identity
 from .ingest.align import Aligner, Step
 from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, ServoOutput
 from .log_vehicle import autopilot_of, profile_from_params
@@ -521,6 +522,8 @@ class HealthMonitor:
         self.basis = basis
         if basis == "steady":
             b = self.cfg.baseline
+            if b is not None:
+                self.notes.extend(check_baseline(b, vehicle_identity(self), self.cfg.steady_window_s))
             if b is not None and len(b.loe) != self.profile.n_motors:
                 raise InputError(f"the baseline {b.source} has {len(b.loe)} motors, this vehicle "
                                  f"{self.profile.n_motors}: a baseline must be a flight of the same vehicle")

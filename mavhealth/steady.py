@@ -11,9 +11,14 @@ harder than the others for as long as it is weak. So on the *steady* basis:
   made relative to the baseline and to the strongest motor (:func:`relative_loe`);
 - its σ is not the filter's: with a baseline flight it is how far that healthy flight's own 10 s
   estimates strayed from zero (RMS, per motor, at least ``MIN_SIGMA``); without one it is
-  ``AIRFRAME_SIGMA`` = 0.1, the spread of a healthy but uncalibrated airframe (motors' steady thrust
-  differ by up to ±0.1 from centre of gravity, motor and propeller spread), so a warning then needs
-  LOE ≥ 0.2 + 2 × 0.1;
+  ``AIRFRAME_SIGMA`` = 0.15, the spread of a healthy but uncalibrated airframe, so a warning then
+  needs LOE ≥ 0.2 + 2 × 0.15 = 0.5. Motors' steady thrust differ by up to ±0.1 from centre of
+  gravity, motor and propeller spread, and the LOE relative to the strongest of four such motors
+  spreads further: healthy flights of the rrc_ftc prototype reached 0.368 (good-propeller hover,
+  motor 4, bench/real_logs.py) and, on a good-propeller straight-line flight we do not have, 0.42 —
+  so the 0.4 bar that σ 0.1 gave raised false warnings on a healthy airframe. Without a baseline the
+  steady basis therefore warns only on a clear loss (≥ 0.5 vs the strongest motor); a baseline is
+  what makes smaller losses visible;
 - the fast estimate still raises a critical when it is confirmed by the outputs: LOE − 2σ above the
   critical level while that motor's output is at the top of its range (the controller asking all it
   has of a motor that does not deliver). A dead motor is named in a fraction of a second that way.
@@ -21,6 +26,7 @@ harder than the others for as long as it is weak. So on the *steady* basis:
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -28,11 +34,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
+from .identity import VehicleIdentity
+
+log = logging.getLogger(__name__)
 
 STEADY_WINDOW_S = 10.0
-AIRFRAME_SIGMA = 0.1
+AIRFRAME_SIGMA = 0.15
 MIN_SIGMA = 0.02
 MIN_BASELINE_S = 5.0  # of steady estimates, i.e. after the first window of each segment
+OUTLIER_LOE = 0.2  # a baseline flight's motor this far below the strongest is a fault (baseline_outlier)
 
 
 def relative_loe(loe_raw, base_loe=None, to_strongest: bool = True) -> np.ndarray:
@@ -109,7 +119,10 @@ class SteadyWindow:
 class Baseline:
     """A healthy flight of the same vehicle: its steady raw LOE per motor (the reference) and the σ of a
     steady estimate on this vehicle (the RMS of that flight's own window estimates, made relative to
-    the reference — the truth there is 0 on every motor)."""
+    the reference — the truth there is 0 on every motor); ``identity``, what identifies the vehicle it
+    was flown by (:mod:`mavhealth.identity`; None: a format-1 file, which did not store it, so a flight
+    cannot be checked against it); ``outlier``, what its maker accepted with ``allow_outlier`` ("" if
+    nothing stood out)."""
 
     loe: tuple[float, ...]
     sigma: tuple[float, ...]
@@ -117,23 +130,31 @@ class Baseline:
     source: str = ""
     vehicle: str = ""  # the profile the baseline flight was modelled with ("" : not checked)
     window_s: float = STEADY_WINDOW_S  # the steady window it was measured with
+    identity: VehicleIdentity | None = None
+    outlier: str = ""
 
-    FORMAT = 1  # the "mavhealth_baseline" version of to_json
+    FORMAT = 2  # the "mavhealth_baseline" version of to_json (1: without identity and outlier)
+    FORMATS_READ = (1, 2)
 
     def to_json(self) -> dict:
         return {"mavhealth_baseline": self.FORMAT, "source": self.source, "vehicle": self.vehicle,
                 "window_s": self.window_s, "windows": self.windows, "loe": list(self.loe),
-                "sigma": list(self.sigma)}
+                "sigma": list(self.sigma),
+                "identity": self.identity.to_json() if self.identity is not None else None,
+                "accepted_outlier": self.outlier}
 
     @classmethod
     def from_json(cls, d, name: str = "") -> Baseline:
-        """A baseline saved by :meth:`to_json`; anything else is refused naming the field."""
+        """A baseline saved by :meth:`to_json`; anything else is refused naming the field. A format-1 file
+        (no identity), or one whose identity is null, is read with a warning that it cannot be checked to
+        be of the flight's vehicle."""
         def bad(field: str, expected: str, got) -> InputError:
             return InputError(f"baseline {name}: {field}: expected {expected}, got {got!r}"[:300])
 
-        if not isinstance(d, dict) or d.get("mavhealth_baseline") != cls.FORMAT:
-            raise bad("mavhealth_baseline", f"{cls.FORMAT} (a file written by 'mavhealth baseline')",
-                      d.get("mavhealth_baseline") if isinstance(d, dict) else type(d).__name__)
+        version = d.get("mavhealth_baseline") if isinstance(d, dict) else None
+        if not isinstance(d, dict) or isinstance(version, bool) or version not in cls.FORMATS_READ:
+            raise bad("mavhealth_baseline", f"{' or '.join(map(str, cls.FORMATS_READ))} (a file written by "
+                      "'mavhealth baseline')", version if isinstance(d, dict) else type(d).__name__)
         loe, sigma = d.get("loe"), d.get("sigma")
         for field, v in (("loe", loe), ("sigma", sigma)):
             if not (isinstance(v, list) and 1 <= len(v) <= 16 and all(
@@ -150,19 +171,34 @@ class Baseline:
             raise bad("window_s", "a number of seconds > 0", window_s)
         if not (isinstance(windows, int) and windows > 0):
             raise bad("windows", "a count > 0", windows)
-        for field in ("source", "vehicle"):
+        for field in ("source", "vehicle", "accepted_outlier"):
             if not isinstance(d.get(field, ""), str):
                 raise bad(field, "a string", d.get(field))
+        identity = None
+        if version > 1 and d.get("identity") is not None:
+            if not isinstance(d.get("identity"), dict):
+                raise bad("identity", "an object (what identifies the vehicle) or null", d.get("identity"))
+            identity = VehicleIdentity.from_json(d["identity"], name)
+            if identity.motors is not None and identity.motors != len(loe):
+                raise bad("identity.motors", f"{len(loe)}, one per value of loe", identity.motors)
+        else:
+            log.warning("baseline %s: a %s which does not say which vehicle it was made on: a flight "
+                        "cannot be checked against it (remake it with 'mavhealth baseline')", name,
+                        "format-1 file," if version == 1 else "file")
         return cls(tuple(float(x) for x in loe), tuple(float(x) for x in sigma), windows,
-                   d.get("source", "") or name, d.get("vehicle", ""), float(window_s))
+                   d.get("source", "") or name, d.get("vehicle", ""), float(window_s), identity,
+                   d.get("accepted_outlier", "") if version > 1 else "")
 
     @classmethod
     def from_windows(cls, windows, source: str = "", span_s: float | None = None, spread: str = "rms",
-                     window_s: float = STEADY_WINDOW_S, vehicle: str = "") -> Baseline:
+                     window_s: float = STEADY_WINDOW_S, vehicle: str = "",
+                     identity: VehicleIdentity | None = None, allow_outlier: bool = False,
+                     outlier_loe: float = OUTLIER_LOE) -> Baseline:
         """``windows``: the steady estimates of the healthy flight, ``span_s`` the flight time they cover
         (at least ``MIN_BASELINE_S``; None: not checked). ``spread``: "rms" (the default: the truth is 0,
         so the RMS is the error) or "std" (about the mean, smaller; for the sensitivity rows of
-        bench/real_logs.py)."""
+        bench/real_logs.py). A flight in which one motor stands out is refused (:func:`baseline_outlier`)
+        unless ``allow_outlier``, which keeps it with a warning and says so in ``outlier``."""
         if spread not in ("rms", "std"):
             raise ValueError(f"spread: rms or std, not {spread!r}")
         w = np.asarray(windows, dtype=float)
@@ -171,8 +207,60 @@ class Baseline:
                              + (f" over {span_s:.1f} s" if span_s is not None else "") + "; a baseline needs "
                              f"a healthy flight of at least {window_s + MIN_BASELINE_S:g} s without landing")
         ref = np.median(w, axis=0)
+        outlier = baseline_outlier(ref, outlier_loe)
+        if outlier and not allow_outlier:
+            raise InputError(f"baseline {source}: {outlier}; a baseline must be a healthy flight (a fault "
+                             "in it would be taken as normal and hidden) — use a flight without the fault, "
+                             "or accept it on purpose (allow_outlier, --accept-outlier)")
+        if outlier:
+            outlier = f"{outlier}, accepted on purpose (--accept-outlier): a loss there is hidden"
+            log.warning("baseline %s: %s", source, outlier)
         rel = relative_loe(w, ref)
         err = np.sqrt(np.mean(rel ** 2, axis=0)) if spread == "rms" else np.std(rel, axis=0)
         sigma = np.maximum(err, MIN_SIGMA)
         return cls(tuple(float(v) for v in ref), tuple(float(v) for v in sigma), len(w), source, vehicle,
-                   float(window_s))
+                   float(window_s), identity, outlier)
+
+
+def baseline_outlier(ref_loe, outlier_loe: float = OUTLIER_LOE) -> str:
+    """Why a baseline flight's steady raw LOE ``ref_loe`` (per motor) is not a healthy flight's, or "".
+
+    The rule: a motor whose steady LOE relative to the strongest motor (:func:`relative_loe`, what the
+    steady basis reports for that flight without a baseline) exceeds ``outlier_loe``, the warning level
+    (0.2 by default: the level a calibrated vehicle, σ → 0, is warned at). Not the uncalibrated
+    warning bar 0.2 + 2 × ``AIRFRAME_SIGMA`` = 0.5: that bar allows for the airframe spread the baseline
+    is there to measure, and the 25 mm cut never reaches it. Measured (the median of each flight's 10 s
+    window estimates, ``python -m sitl_stub --fast`` flights replayed with their own profile and with
+    the one built from their parameters, and the real logs in ../shared/data/real):
+
+    ====================================================  =========================  ==========
+    flight                                                largest LOE vs strongest   rule
+    ====================================================  =========================  ==========
+    simulator, fault-free (13 flights, 18 replays: box     0.000-0.001                kept
+    10/50 Hz, hover, take-off-hover-land; quad and hexa)
+    rrc_ftc good prop, hover / straight line               0.147 (motor 3) / 0.063    kept
+    erlerobot erlebrain APM 7 (healthy)                    0.061                      kept
+    rrc_ftc 20 mm cut, hover / straight line               0.150 / 0.247 (motor 1)    kept / refused
+    rrc_ftc 25 mm cut, hover / straight line               0.238 / 0.314 (motor 1)    refused
+    rrc_ftc 5 mm / 10 mm cut, hover                        0.239 / 0.281 (motor 4)    refused
+    rrc_ftc 5 mm / 10 mm cut, straight line                0.137 / 0.272 (motor 4)    kept / refused
+    simulator, one motor stepped to LOE s at 5 s           s (0.15, 0.2 = the bar:    from 0.25
+      (quad 10/50 Hz; s = 0.15, 0.2, 0.25, 0.35)           kept; 0.25, 0.35: refused)
+    simulator hexa, motor 4 at 0.35                        0.35                       refused
+    ArduPilot SITL quad-x_m1, RflyMAD TestCase_1_1         0.000 / 0.002              kept
+      (a motor lost late in the flight; see the limits)
+    ====================================================  =========================  ==========
+
+    So the healthy flights pass with a margin of 0.05 (the hover, whose motor 4 and 3 wander most) to
+    0.14, and a loss of more than the warning level is caught on the simulator exactly and on the real
+    quad from the 25 mm cut (and the 20 mm one on the straight line). Its limits: a loss below the
+    warning level passes (the 20 mm hover, 0.15); only the flight's median is judged, so a fault over
+    less than half of the baseline flight passes too (it inflates that motor's σ instead); the 5 and
+    10 mm hovers are refused on motor 4, not on the cut motor 1."""
+    rel = relative_loe(np.asarray(ref_loe, dtype=float))
+    worst = int(np.argmax(rel))
+    if rel[worst] <= outlier_loe:
+        return ""
+    others = ", ".join(f"{v:.2f}" for i, v in enumerate(rel) if i != worst)
+    return (f"motor {worst + 1} stands out: its steady LOE is {rel[worst]:.2f} relative to the strongest "
+            f"motor (the others {others}), more than the warning level {outlier_loe:g}")

@@ -159,3 +159,63 @@ def test_a_vehicle_already_flying_when_its_parameters_arrive_is_still_modelled(f
     summary = json.loads(next(tmp_path.glob("mavhealth-*.summary.json")).read_text())
     assert summary["vehicle"] == "sitl-quad" and summary["estimates"] > 500
     assert [a["motor"] for a in summary["alerts"]] == [1]
+
+
+def _baseline_file(path, motors, profile):
+    from mavhealth.identity import VehicleIdentity
+    from mavhealth.runner import write_baseline
+    from mavhealth.steady import Baseline
+
+    frame = (("FRAME_CLASS", 1.0 if motors == 4 else 2.0), ("FRAME_TYPE", 1.0))
+    write_baseline(path, Baseline((0.0,) * motors, (0.05,) * motors, 100, path.name, profile, 10.0,
+                                  VehicleIdentity(autopilot=3, profile=profile, motors=motors, frame=frame)))
+    return path
+
+
+def _feed(module, log, until_ms=None):
+    while (m := log.recv_match()) is not None:
+        module.mavlink_packet(m)
+        if until_ms is not None and m.get_type() == "ATTITUDE" and m.time_boot_ms > until_ms:
+            return
+
+
+def test_a_baseline_of_another_vehicle_leaves_the_running_session_and_its_output_alone(fault_tlog, tmp_path):
+    state = _State(tmp_path)
+    module = mavproxy.init(state)
+    log = mavutil.mavlink_connection(str(fault_tlog))
+    _feed(module, log, until_ms=15000)  # flying, vehicle known (the simulator's quad)
+    session, sent_before = module.session, len(state.out.buf)
+    assert session is not None and len(_packets(state.out.buf)) > 0
+    module.cmd_mavhealth(["baseline", str(_baseline_file(tmp_path / "hexa.json", 6, "from-log"))])
+    said = state.console.lines[-1]
+    assert "baseline not taken" in said and "hexa.json" in said and "motors 6 there, 4 here" in said
+    module.cmd_mavhealth(["baseline", str(tmp_path / "missing.json")])  # and one that is not there
+    assert "baseline not taken" in state.console.lines[-1]
+    assert module.session is session and module.monitor.cfg.baseline is None
+    _feed(module, log)
+    module.unload()
+    after = _packets(state.out.buf[sent_before:])
+    assert {m.name for m in after if m.get_type() == "NAMED_VALUE_FLOAT"} == {"LOE1", "LOE2", "LOE3", "LOE4"}
+    assert any(m.text.startswith("Motor 1 LOE") for m in after if m.get_type() == "STATUSTEXT")
+    summaries = list(tmp_path.glob("mavhealth-*.summary.json"))
+    assert len(summaries) == 1 and json.loads(summaries[0].read_text())["estimates"] > 1000
+
+
+def test_a_baseline_found_wrong_once_the_vehicle_is_known_is_dropped_and_health_goes_on(fault_tlog, tmp_path):
+    state = _State(tmp_path)
+    module = mavproxy.init(state)
+    # before the vehicle has said what it is, the baseline cannot be checked: it is taken for now
+    module.cmd_mavhealth(["baseline", str(_baseline_file(tmp_path / "other.json", 4, "from-log"))])
+    assert "baseline" in state.console.lines[-1] and "not taken" not in state.console.lines[-1]
+    _feed(module, mavutil.mavlink_connection(str(fault_tlog)))
+    module.unload()
+    dropped = [line for line in state.console.lines if "dropped" in line]
+    assert len(dropped) == 1 and "other.json" in dropped[0] and "sitl-quad" in dropped[0]
+    assert "without a baseline" in dropped[0]
+    sent = _packets(state.out.buf)
+    assert {m.name for m in sent if m.get_type() == "NAMED_VALUE_FLOAT"} == {"LOE1", "LOE2", "LOE3", "LOE4"}
+    assert any(m.text.startswith("Motor 1 LOE") for m in sent if m.get_type() == "STATUSTEXT")
+    # the session that went on knew the vehicle from what it had said before (its parameters)
+    summary = json.loads(max(tmp_path.glob("mavhealth-*.summary.json"), key=lambda p: p.stat().st_mtime)
+                         .read_text())
+    assert summary["vehicle"] == "sitl-quad" and summary["estimates"] > 1000 and "baseline" not in summary

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from mavhealth.errors import ConfigError, InputError
+from mavhealth.identity import VehicleIdentity
 from mavhealth.pipeline import MonitorConfig
 from mavhealth.steady import MIN_SIGMA, Baseline, SteadyWindow, relative_loe
 
@@ -29,14 +30,17 @@ def test_the_window_reports_nothing_until_it_is_full_then_the_median():
 
 def test_a_baseline_sigma_is_the_rms_of_its_own_estimates_with_a_floor():
     rng = np.random.default_rng(0)
-    w = np.column_stack([0.1 + 0.05 * rng.standard_normal(400), np.full(400, -0.2)])
+    w = np.column_stack([0.1 + 0.05 * rng.standard_normal(400), np.full(400, -0.05)])
     b = Baseline.from_windows(w, "healthy.bin")
-    assert b.loe[0] == pytest.approx(0.1, abs=0.01) and b.loe[1] == pytest.approx(-0.2)
-    # motor 1 wanders by 0.05 (in effectiveness relative to motor 2 about 0.05/1.2, half of it above
+    assert b.loe[0] == pytest.approx(0.1, abs=0.01) and b.loe[1] == pytest.approx(-0.05)
+    # motor 1 wanders by 0.05 (in effectiveness relative to motor 2 about 0.05/1.05, half of it above
     # zero after clipping); motor 2 never wanders except when motor 1 is the stronger one
     assert 0.02 < b.sigma[0] < 0.05 and b.sigma[1] >= MIN_SIGMA
     with pytest.raises(InputError, match="at least 15 s"):
         Baseline.from_windows(w[:10], "short.bin", span_s=1.0)
+    # a motor 0.25 below the strongest is no healthy flight's (mavhealth.steady.baseline_outlier)
+    with pytest.raises(InputError, match="motor 1 stands out"):
+        Baseline.from_windows(np.column_stack([w[:, 0], np.full(400, -0.2)]), "cut.bin")
 
 
 def test_an_unknown_basis_is_refused():
@@ -64,16 +68,38 @@ def test_the_judgement_uses_the_fast_estimate_only_when_the_output_confirms_it_t
 
 
 def test_a_baseline_survives_its_json_and_a_bad_one_is_refused_naming_the_field():
-    b = Baseline((0.1, -0.2, 0.0, 0.05), (0.03, 0.02, 0.02, 0.04), 400, "healthy.bin", "from-log", 10.0)
+    b = Baseline((0.1, -0.2, 0.0, 0.05), (0.03, 0.02, 0.02, 0.04), 400, "healthy.bin", "from-log", 10.0,
+                 VehicleIdentity(autopilot=3, profile="from-log", motors=4, frame=(("FRAME_CLASS", 1.0),)))
     assert Baseline.from_json(b.to_json(), "b.json") == b
+    unknown = Baseline(b.loe, b.sigma, 400, "healthy.bin")  # made without an identity: read back as such
+    assert Baseline.from_json(unknown.to_json(), "b.json") == unknown
     good = b.to_json()
-    for field, value, words in (("mavhealth_baseline", 2, "written by"),
+    for field, value, words in (("mavhealth_baseline", 3, "written by"),
+                                ("mavhealth_baseline", True, "1 or 2"),
                                 ("loe", [0.1, float("nan")], "finite"), ("sigma", [0.1], "one per motor"),
                                 ("sigma", [0.1, 0.0, 0.1, 0.1], "> 0"),
                                 ("loe", [1.5, 0, 0, 0], "[-1, 1)"), ("window_s", "10", "seconds"),
-                                ("windows", 0, "count"), ("vehicle", 3, "string")):
+                                ("windows", 0, "count"), ("vehicle", 3, "string"),
+                                ("accepted_outlier", 1, "string"), ("identity", "quad", "an object")):
         with pytest.raises(InputError, match=field) as err:
             Baseline.from_json({**good, field: value}, "b.json")
         assert words in str(err.value) and "b.json" in str(err.value)
     with pytest.raises(InputError, match="mavhealth_baseline"):
         Baseline.from_json([1, 2], "b.json")
+
+
+def test_without_a_baseline_a_healthy_airframes_spread_is_not_a_warning():
+    """A healthy flight of the prop-cut quad we do not have reached a steady LOE of 0.42 on one motor
+    (relative to the strongest): with σ 0.1 (bar 0.4) that raised warnings. It must not; a clear loss
+    must still be warned."""
+    from mavhealth.health import HealthConfig, HealthTracker
+    from mavhealth.steady import AIRFRAME_SIGMA
+
+    def levels(loe):
+        tracker = HealthTracker(4, HealthConfig())
+        for k in range(30):
+            tracker.update(0.1 * k, loe, [AIRFRAME_SIGMA] * 4)
+        return tracker.levels()
+
+    assert levels([0.42, 0.0, 0.1, 0.2]) == ["ok"] * 4
+    assert levels([0.55, 0.0, 0.1, 0.2])[0] == "warning"

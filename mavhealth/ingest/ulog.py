@@ -160,6 +160,7 @@ class UlogInfo:
     file_corruption: bool
     dropouts: int
     truncated: bool
+    sys_uuid: str = ""  # the flight controller's unique id (info field sys_uuid), "" if the log has none
 
     @property
     def duration_s(self) -> float:
@@ -303,7 +304,8 @@ class UlogSource:
             t_start_us=int(ulog.start_timestamp), t_end_us=t_end, topics=rates, rate_source=rate_source,
             output_source=out_source, output_scale=out_scale, mav_type=mav_type,
             arming_changes=tuple(arming), fault_events=tuple(faults),
-            file_corruption=bool(ulog.file_corruption), dropouts=len(ulog.dropouts), truncated=cut)
+            file_corruption=bool(ulog.file_corruption), dropouts=len(ulog.dropouts), truncated=cut,
+            sys_uuid=str(msg_info.get("sys_uuid", ""))[:64])
         if self.skipped:
             log.info("%s: skipped %s", self.path.name,
                      ", ".join(f"{n} {why}" for why, n in sorted(self.skipped.items())))
