@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import re
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -64,13 +65,19 @@ def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict
     out = {"wall_s": round(time.perf_counter() - t0, 2), "size_mb": round(path.stat().st_size / 1e6, 2),
            "estimates": summary["estimates"], "basis": mon.basis, "notes": summary.get("notes", []),
            "alerts": summary["alerts"], "vehicle": summary["vehicle"], "why_none": mon.why_no_estimate()}
-    if raw:
-        out["loe_raw_median"] = np.round(np.median(raw, axis=0), 3).tolist()
-        out["loe_median"] = np.round(np.median(rep, axis=0), 3).tolist()
-        out["loe_max"] = np.round(np.max(rep, axis=0), 3).tolist()
-    if steady:
-        out["steady_min"] = np.round(np.min(steady, axis=0), 3).tolist()
-        out["steady_max"] = np.round(np.max(steady, axis=0), 3).tolist()
+    with warnings.catch_warnings():  # a motor never judged has an all-NaN column: NaN, said as null
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if raw:
+            out["loe_raw_median"] = _list(np.median(raw, axis=0))
+            out["loe_median"] = _list(np.nanmedian(rep, axis=0))
+            out["loe_max"] = _list(np.nanmax(rep, axis=0))
+        if steady:
+            out["steady_min"] = _list(np.nanmin(steady, axis=0))
+            out["steady_max"] = _list(np.nanmax(steady, axis=0))
+    out["verdict"] = summary.get("verdict")
+    out["judged_s"], out["airborne_s"] = summary.get("judged_s"), summary.get("airborne_s")
+    out["loe_flight"] = [m.get("loe_flight") for m in summary["motors"]]
+    out["motor_verdicts"] = [m.get("verdict") for m in summary["motors"]]
     if mon.basis == "steady":
         sigma = np.asarray(baseline.sigma) if baseline is not None else np.full(len(summary["motors"]),
                                                                                  AIRFRAME_SIGMA)
@@ -81,6 +88,11 @@ def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict
     out.update({k: v for k, v in truth.items() if v is not None})
     out["_trace"] = trace
     return out
+
+
+def _list(a) -> list:
+    """Rounded to 3 decimals, NaN (a motor never judged) as None."""
+    return [None if not np.isfinite(v) else round(float(v), 3) for v in a]
 
 
 def figure(r: dict, folder: Path) -> str | None:
@@ -139,11 +151,13 @@ def criteria(rows: list[dict]) -> list[tuple[str, bool, str]]:
                 return r
         return None
 
-    healthy = ["Hover_good_prop", "Straight_line_good_prop", "erlebrain", "pyulog_sample"]
-    counts = {h: len(_named(find(h))) for h in healthy if find(h)}
-    out.append(("healthy flights: no warning at all",
-                all(v == 0 for v in counts.values()) and len(counts) == 4,
-                ", ".join(f"{k} {v}" for k, v in counts.items())))
+    healthy = ["Hover_good_prop", "Straight_line_good_prop", "erlebrain", "pxf_copter_09-10-2014",
+               "pxf_copter_14-11-2014", "pyulog_sample"]
+    counts = {h: len(_named(find(h))) if "refused" not in find(h) else "refused" for h in healthy if find(h)}
+    out.append(("healthy flights (incl. the 2014 Erle logs): they decode and raise no alert at all",
+                all(v == 0 for v in counts.values()) and len(counts) == len(healthy),
+                ", ".join(f"{k} {v} ({find(k).get('verdict')}, judged {find(k).get('judged_s')} s of "
+                          f"{find(k).get('airborne_s')} s)" for k, v in counts.items())))
     for man in ("Hover", "Straight_line"):
         med = {c: find(f"{man}_{c}") for c in ("good_prop", "20_mm", "25_mm")}
         if not all(med.values()):
@@ -155,6 +169,10 @@ def criteria(rows: list[dict]) -> list[tuple[str, bool, str]]:
         raw1 = " < ".join(f"{med[c]['loe_raw_median'][0]:.3f}" for c in ("good_prop", "20_mm", "25_mm"))
         out.append((f"{man}: motor 1 steady LOE good < 20 mm < 25 mm", m1[0] < m1[1] < m1[2],
                     f"{m1[0]:.3f} < {m1[1]:.3f} < {m1[2]:.3f} (raw {raw1})"))
+        f1 = [med[c]["loe_flight"][0] for c in ("good_prop", "20_mm", "25_mm")]
+        ordered = None not in f1 and f1[0] < f1[1] < f1[2]
+        out.append((f"{man}: motor 1 loe_flight (the summary's per-flight health) good < 20 mm < 25 mm",
+                    ordered, " < ".join("—" if v is None else f"{v:.3f}" for v in f1)))
         b = find(f"{man}_25_mm", base=True)
         if b:
             motors = sorted({a["motor"] for a in _named(b)})
@@ -281,9 +299,10 @@ def main() -> int:
         cells = {x["log"][:24]: x["motors_warned"] for x in sens if (x["window_s"], x["sigma"]) == key}
         lines.append(f"| {key[0]:g} | {key[1]} | " + " | ".join(str(cells[k]) for k in sorted(cells)) + " |")
     lines += ["", "## Per log", "",
-              "| log | wall (s) | result | basis | LOE median reported / raw | LOE max | steady min … max "
-              "| warning bar | first alerts | truth |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "| log | wall (s) | result | verdict (judged / airborne s) | loe_flight | basis "
+              "| LOE median reported / raw | LOE max | steady min … max | warning bar | first alerts "
+              "| truth |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "refused" in r:
             lines.append(f"| {r['log']} | — | refused: {r['refused']} | | | | | |")
@@ -296,7 +315,8 @@ def main() -> int:
                                                                            "fault_injection_s"))
         slow = [n for n in r["notes"] if "Hz" in n]
         result = slow[0] if slow else (r["why_none"] or f"{r['estimates']} estimates")
-        lines.append(f"| {r['log']} | {r['wall_s']} | {result} | {r['basis'] or '—'} | "
+        lines.append(f"| {r['log']} | {r['wall_s']} | {result} | {r.get('verdict')} ({r.get('judged_s')} / "
+                     f"{r.get('airborne_s')}) | {r.get('loe_flight')} | {r['basis'] or '—'} | "
                      f"{r.get('loe_median', '—')} / {r.get('loe_raw_median', '—')} | "
                      f"{r.get('loe_max', '—')} | {r.get('steady_min', '—')} … {r.get('steady_max', '—')} | "
                      f"{r.get('warning_bar', '—')} | "

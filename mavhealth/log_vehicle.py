@@ -6,7 +6,8 @@ From the parameters:
   positive for a CCW rotor). SERVOn_FUNCTION (ArduPilot) maps outputs to motors in the pipeline.
 - **thrust curve**: MOT_THST_EXPO, MOT_SPIN_MIN/MAX, MOT_PWM_MIN/MAX, MOT_BAT_VOLT_MAX/MIN (ArduPilot,
   applied by the pipeline over this profile) or THR_MDL_FAC with PWM_MAIN_MIN/MAX (PX4);
-- **hover thrust**: MOT_THST_HOVER (ArduPilot, learned in flight) or MPC_THR_HOVER (PX4), the thrust
+- **hover thrust**: MOT_THST_HOVER (ArduPilot, learned in flight), THR_MID (ArduCopter ≤ 3.3's hover
+  throttle, in ‰) or MPC_THR_HOVER (PX4), the thrust
   fraction each motor gives at hover. It fixes K/m = g / (n · hover), which is all the translational
   dynamics need: the healthy baseline of the collective.
 
@@ -67,6 +68,11 @@ def profile_from_params(params: dict[str, float], name: str = "from-log",
             hover = float(v)
             taken.append(f"hover thrust {hover:.3f} ({pname})")
             break
+    thr_mid = params.get("THR_MID")  # ArduCopter <= 3.3: the hover throttle in 0..1000, before MOT_THST_HOVER
+    if hover is None and thr_mid is not None and 50 <= thr_mid <= 900:
+        hover = float(thr_mid) / 1000.0
+        taken.append(f"hover throttle {hover:.3f} (THR_MID, ArduCopter 3.x: a throttle, not a thrust)")
+        assumed.append("hover thrust = THR_MID's hover throttle")
     if hover is None:
         if hover_fraction is None:
             raise InputError("the log gives no hover thrust (MOT_THST_HOVER / MPC_THR_HOVER) and none was "
