@@ -71,6 +71,7 @@ class InputStats:
     messages: int = 0
     bad: int = 0
     gaps: int = 0
+    stopped: str | None = None  # why reading ended before the log's end (damage a reader could not pass)
 
 
 class Sink(Protocol):

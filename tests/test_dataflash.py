@@ -441,3 +441,45 @@ def test_a_prototype_hover_log_drives_the_health_monitor():
     assert monitor.params["FRAME_CLASS"] == 1 and "MOT_THST_HOVER" in monitor.params
     assert gates["airborne"] > 300  # ~75 s at 10 Hz between take-off and landing
     assert gates["disarmed"] > 0 and not monitor.armed  # disarmed at the end
+
+
+# -- ArduCopter 3.x logs: TimeMS, Ch1.., IMU rates, no FRAME_CLASS, EKF1 ---------------------------------
+
+OLD_ERLE = ["erlerobot/pxf_copter_09-10-2014_25.BIN", "erlerobot/pxf_copter_14-11-2014_118.BIN"]
+
+
+@pytest.mark.parametrize("name", OLD_ERLE)
+def test_an_arducopter_3_3_dev_log_with_timems_is_read(name):
+    """These logs have TimeMS (not TimeUS), RCOU Ch1..Ch12, no RATE, PARM and EV without a time field, no
+    FRAME_CLASS, and an EKF1 that did not fly the vehicle (AHRS_EKF_USE 0): this used to end in
+    ``AttributeError: TimeUS``."""
+    src = DataflashSource(real(name))
+    got = [r for r, _ in src]
+    assert isinstance(got[0], Heartbeat) and got[0].mav_type == 2  # QUAD
+    assert src.facts.rate_type == "IMU" and src.facts.position_type is None
+    atts = [r for r in got if isinstance(r, Attitude)]
+    assert len(atts) == count_messages(real(name), "ATT")
+    times = [a.t_boot_ms for a in atts]
+    assert times == sorted(times) and 60_000 < times[0] < times[-1] < 700_000  # ms, not µs or s
+    angles = np.array([(a.roll_rad, a.pitch_rad, a.yaw_rad) for a in atts])
+    rates = np.array([(a.rollspeed_rad_s, a.pitchspeed_rad_s, a.yawspeed_rad_s) for a in atts])
+    assert np.all(np.abs(angles) <= math.pi + 1e-9) and np.median(np.abs(angles[:, :2])) < 0.2  # rad
+    assert 0.01 < np.median(np.abs(rates)) < 1.0  # rad/s
+    motors = np.array([r.pwm_us[:4] for r in got if isinstance(r, ServoOutput)])
+    assert motors.min() >= 1000 and motors.max() <= 2000 and motors.max() > 1500  # µs, it flew
+    assert sum(isinstance(r, ParamValue) for r in got) == count_messages(real(name), "PARM")
+    assert [h.armed for h in got if isinstance(h, Heartbeat)].count(True) > 10
+    assert src.stats.bad == 0 and src.stats.stopped is None
+
+
+def test_a_log_whose_att_has_no_time_field_is_refused_in_one_line(tmp_path):
+    path = real(OLD_ERLE[0])
+    data = bytearray(path.read_bytes())
+    offs, _ = message_offsets(path, "FMT")
+    att = next(o for o in offs if data[o + 5:o + 9] == b"ATT\0")
+    assert bytes(data[att + 25:att + 31]) == b"TimeMS"
+    data[att + 25:att + 31] = b"TimeXX"
+    copy = tmp_path / "untimed.bin"
+    copy.write_bytes(bytes(data))
+    with pytest.raises(InputError, match="ATT without a TimeUS or TimeMS field"):
+        list(DataflashSource(copy))

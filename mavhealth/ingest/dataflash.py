@@ -1,34 +1,45 @@
 """ArduPilot DataFlash (``.bin``) logs → the project's records, read with pymavlink's ``DFReader``.
 
 A DataFlash log is what the autopilot writes to its SD card: no MAVLink, no HEARTBEAT, its own message
-types with ``TimeUS`` (µs since boot). :class:`DataflashSource` turns them into the records of
+types with ``TimeUS`` (µs since boot), or ``TimeMS`` (ms) in ArduCopter 3.1–3.3 logs, whose PARM and EV
+have no time field (they take the time of the message before them). A log whose ATT or RCOU has neither
+is refused with an :class:`InputError` naming what is missing, as is pymavlink's text ``.log`` format
+(not read). :class:`DataflashSource` turns them into the records of
 :mod:`mavhealth.ingest.records`, in vehicle-time order, as ``(record, raw)`` pairs like
 :class:`~mavhealth.ingest.sources.TlogSource` (``raw`` has ``get_type()`` and ``to_dict()``):
 
-* ``Attitude`` per ATT (Roll, Pitch, Yaw in degrees → rad, Yaw 0..360 wrapped to (−π, π]), with the
+* ``Attitude`` per ATT (Roll, Pitch, Yaw in degrees → rad — raw integer centidegrees where the format
+  has no multiplier —, Yaw 0..360 wrapped to (−π, π]), with the
   body rates of the RATE message (R, P, Y: the measured rates in deg/s; RDes… are the desired ones) or,
-  in a log without RATE, of IMU instance 0 (GyrX/Y/Z, rad/s). ArduCopter writes RATE right after ATT in
-  the same loop (11–160 µs later in the logs we have), so the rate sample used is the one *nearest* in
-  time among the latest before the ATT and the first after it (within 20 ms); "the latest" alone would
-  be one logging period (100 ms at the 10 Hz these logs have) stale. No rate sample yet: no Attitude.
-* ``LocalPosition`` per XKF1 of core 0 (EKF3), or NKF1 (EKF2) in a log without XKF1.
-* ``ServoOutput`` per RCOU (C1..C14 or whatever the log has, as 16 channels, missing ones 0).
+  in a log without RATE (3.x logs), of IMU instance 0 (GyrX/Y/Z, rad/s). ArduCopter writes RATE right
+  after ATT in the same loop (11–160 µs later in the logs we have), so the rate sample used is the one
+  *nearest* in time among the latest before the ATT and the first after it (within 20 ms); "the latest"
+  alone would be one logging period (100 ms at the 10 Hz these logs have) stale. No rate sample yet:
+  no Attitude.
+* ``LocalPosition`` per XKF1 of core 0 (EKF3), or NKF1 (EKF2) in a log without XKF1, or EKF1 (the
+  EKF of 3.1–3.3) unless AHRS_EKF_USE is 0 (that EKF then did not fly the vehicle and its estimate may
+  have diverged unnoticed, as in the 2014 Erle logs). None of them: no LocalPosition, and the aligner
+  makes attitude-only steps.
+* ``ServoOutput`` per RCOU (C1..C14, Ch1..Ch12 of 3.2/3.3 or Chan1..Chan8 of 3.0/3.1, as 16 channels,
+  missing ones 0; a non-motor channel outside 0..3000 µs — the uninitialised outputs of 3.x logs — is 0).
 * ``ParamValue`` per PARM, all of them in log order (mid-flight changes included).
-* ``Battery`` per BAT instance 0 (Volt), or CURR in older logs; 0 V means "not reported" (None).
+* ``Battery`` per BAT instance 0 (Volt), or CURR in older logs (int16 centivolts in 3.x); 0 V means
+  "not reported" (None).
 * ``Heartbeat``: synthesised, sysid 1 compid 1, autopilot 3 (ARDUPILOTMEGA); one before every other
   record, one at every arming change, one per second of log time. MAV_TYPE from FRAME_CLASS (1 QUAD →
   QUADROTOR, 2 HEXA → HEXAROTOR, 3 OCTA and 4 OCTAQUAD → OCTOROTOR, 5 Y6 → HEXAROTOR as ArduCopter itself
   reports it, though its coaxial pairs are not the flat hexa the model assumes; any other class →
   GENERIC, so the monitor refuses the vehicle with its clear message). FRAME_CLASS missing or 0: the
   number of motor outputs (SERVOn_FUNCTION 33..40, 4/6/8), else the "Frame: QUAD…" text message that
-  ArduCopter 3.x logs (it had no FRAME_CLASS parameter).
+  ArduCopter 3.x logs (it had no FRAME_CLASS parameter), else the number of leading RCOU channels at
+  exactly the spin-armed PWM (4/6/8) — armed at idle every motor outputs it.
 * Armed: from the arming events, ARM.ArmState (newer logs) and EV Id 10 ARMED / 11 DISARMED (both kinds
   are in newer logs, at the same time; either changes the state). A log whose first arming event is a
   disarm, or that has none, started armed (ArduPilot opens the log file at arming and the ARM record
   is often lost, as in the rrc_ftc logs): it counts as armed from the first RCOU in which every motor
   output is at or above the spin-when-armed PWM, ``MOT_PWM_MIN + MOT_SPIN_ARM·(MOT_PWM_MAX −
-  MOT_PWM_MIN)`` (RC3_MIN/RC3_MAX when MOT_PWM_MIN/MAX are 0, as ArduCopter does; 1 µs rounding
-  allowed), until a disarm event.
+  MOT_PWM_MIN)`` (RC3_MIN/RC3_MAX when MOT_PWM_MIN/MAX are 0, as ArduCopter does; 3.x: ``RC3_MIN +
+  MOT_SPIN_ARMED``; 1 µs rounding allowed), until a disarm event.
 * No ``LandedState``: DataFlash has no landed state (EV 17/18/28 are land-detector events; not used).
 
 The log is read twice: a first pass over PARM, MSG, ARM and EV only (about 1 % of a log) finds the frame
@@ -41,8 +52,15 @@ Order: DataFlash is written almost in time order (XKF1 arrives up to 2 ms late);
 reorder buffer of 0.1 s and come out sorted by ``TimeUS``; ties: ParamValue/Heartbeat/Battery, then
 ServoOutput, LocalPosition, Attitude. A record more than 0.1 s out of order is dropped and counted bad.
 
-Corrupt data: DFReader skips bytes that are not a message; the regions it skipped are counted in
-``stats.bad`` (from the gaps in its offset index), as are messages with NaN or infinite fields. A partial
+Corrupt data: DFReader skips bytes that are not a message, but its index *stops* at the first header
+with a type no FMT defined, and a corrupt FMT replaces a type's format (or makes its constructor raise);
+where its index skipped bytes or ends early, the index is rebuilt here (:func:`_index`: unknown types
+skipped, the first definition of a type kept). The regions skipped are counted in ``stats.bad``, as are
+messages with NaN, infinite or implausible fields (angles beyond ±180°/±90°, rates > 40 rad/s, motor PWM
+outside 0..3000 µs) and messages whose time jumps implausibly (:func:`_timed`: more than 1 s ahead and
+not confirmed by the next 3, or more than 0.1 s behind). Should pymavlink raise all the same, the
+records read are kept and ``stats.stopped`` says where and why; it also says so when the records span
+much less vehicle time than the file covers (``span_s`` vs ``file_span_s``). A partial
 last message is normal (logs are written in blocks) and not counted. pymavlink's indexer writes a line
 per skipped byte to the process's stderr (C ``fprintf``); that is silenced while the index is built.
 Memory: DFReader keeps an offset index of every message (≈ 40 bytes each, ~1 MB for a 2 MB log) — files
@@ -58,6 +76,7 @@ import io
 import logging
 import math
 import os
+import struct
 import sys
 import tempfile
 from collections import Counter
@@ -87,6 +106,12 @@ EV_ARMED, EV_DISARMED = 10, 11
 HEARTBEAT_PERIOD_US = 1_000_000
 REORDER_US = 100_000
 PAIR_US = 20_000  # the rate sample logged with an ATT is at most this far from it
+JUMP_US = 1_000_000  # a time this far ahead of the messages before it must be confirmed by those after
+CONFIRM = 3  # … by this many timed messages near it, else it is a corrupt time and the message is dropped
+LOST_MIN_S, LOST_FRACTION = 5.0, 0.05  # time not read beyond max(these) is reported in stats.stopped
+TAIL_BYTES = 528  # garbage shorter than this at the end of a log is normal (DFReader's convention)
+MAX_PWM_US = 3000
+MAX_RATE_RAD_S = 40.0  # gyros of these autopilots saturate at 2000 °/s ≈ 35 rad/s
 N_SERVO = 16
 
 # FRAME_CLASS → MAV_TYPE, as ArduCopter reports it in its HEARTBEAT, for the frames the monitor models
@@ -136,8 +161,13 @@ class LogFacts:
     rate_type: str | None  # "RATE" or "IMU"
     position_type: str | None  # "XKF1" or "NKF1"
     battery_type: str | None  # "BAT" or "CURR"
-    servo_fields: tuple[str, ...]  # RCOU's C1..Cn
+    servo_fields: tuple[str, ...]  # RCOU's C1..Cn (or Ch1..Chn, Chan1..Chann in 3.x logs)
     types: frozenset[str] = field(default_factory=frozenset)  # what the second pass reads
+    # per type read: its time field and µs per unit ("TimeUS", 1) or ("TimeMS", 1000); types without
+    # one (PARM, EV of 3.x logs) are not in it and take the time of the message before them
+    time_fields: dict = field(default_factory=dict)
+    angle_scale: float = 1.0  # ATT Roll/Pitch/Yaw → degrees (0.01 where they are raw centidegrees)
+    volt_scale: float = 1.0  # battery Volt → V (0.01 for the int16 centivolts of 3.x CURR)
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,6 +197,10 @@ class DataflashSource:
         self.stats = InputStats()
         self.facts: LogFacts | None = None
         self.counts: Counter = Counter()  # records yielded, by type
+        self.span_s: float | None = None  # vehicle time read: first to last data record yielded, s
+        self.file_span_s: float | None = None  # vehicle time the file covers (first to last message), s
+        self._t_first_us: int | None = None
+        self._t_last_us: int | None = None
         self._reader = None
         self._done = False
 
@@ -180,16 +214,23 @@ class DataflashSource:
 
     def __iter__(self) -> Iterator[tuple[Record, object]]:
         self._done = False
+        self.stats.stopped = None
+        self.span_s = self.file_span_s = None
+        self._t_first_us = self._t_last_us = None
         self._reader = reader = _open(self.path)
         try:
-            self.stats.bad += _corrupt_regions(reader, self.path)
+            self.stats.bad += _repair_index(reader, self.path)
             self.facts = facts = _first_pass(reader, self.path)
             log.info("%s: frame %s (from %s) → MAV_TYPE %d; %s; rates from %s, position from %s, "
                      "battery from %s", self.path.name, FRAME_CLASS_NAMES.get(facts.frame_class, "unknown"),
                      facts.frame_from, facts.mav_type, _arming_story(facts), facts.rate_type,
                      facts.position_type, facts.battery_type)
+            file_span = _file_span_us(reader, facts)
             reader.rewind()
-            yield from self._output(_ordered(_read(reader, facts, self.stats), self.stats), facts)
+            stopped: list[str] = []
+            msgs = _timed(_matching(reader, sorted(facts.types), stopped), facts, self.stats)
+            yield from self._output(_ordered(_read(msgs, facts, self.stats), self.stats), facts)
+            self._account(file_span, stopped)
         finally:
             self._done = True
             self._reader = None
@@ -197,6 +238,24 @@ class DataflashSource:
             log.info("%s: %s; %d bad", self.path.name,
                      ", ".join(f"{n} {t}" for t, n in sorted(self.counts.items())) or "no records",
                      self.stats.bad)
+
+    def _account(self, file_span: tuple[int, int] | None, stopped: list[str]) -> None:
+        """Compare the time span yielded with the one the file covers; set ``stats.stopped`` when reading
+        ended early (the reader failed) or much of the log's time could not be read."""
+        first, last = self._t_first_us, self._t_last_us
+        self.span_s = (last - first) / 1e6 if first is not None else 0.0
+        if file_span is not None:
+            self.file_span_s = (file_span[1] - file_span[0]) / 1e6
+        why = None
+        if stopped:
+            why = stopped[0]
+        lost_s = (self.file_span_s or 0.0) - self.span_s
+        if self.file_span_s and lost_s > max(LOST_MIN_S, LOST_FRACTION * self.file_span_s):
+            read = f"read {self.span_s:.0f} s of the {self.file_span_s:.0f} s the log covers"
+            why = f"{why}: {read}" if why else f"{read} (corrupt data)"
+        if why:
+            self.stats.stopped = why
+            log.warning("%s: %s", self.path.name, why)
 
     def _output(self, items, facts: LogFacts) -> Iterator[tuple[Record, object]]:
         """Sorted items → records, with the Heartbeats: first, at arming changes, once a second."""
@@ -236,17 +295,48 @@ class DataflashSource:
                 yield heartbeat("clock")
             self.stats.messages += 1
             self.counts[type(rec).__name__] += 1
+            if isinstance(rec, (Attitude, ServoOutput, LocalPosition)):
+                if self._t_first_us is None:
+                    self._t_first_us = t_us
+                self._t_last_us = t_us
             yield rec, raw
 
 
 # -- opening and the first pass --------------------------------------------------------------------
 
 
+class _TolerantReader(DFReader.DFReader_binary):
+    """DFReader_binary whose indexing may fail on a corrupt FMT (``Exception: Unsupported format char``
+    raised from its constructor, which would refuse the whole file): the index is then left empty, and
+    :func:`_repair_index` builds it."""
+
+    def init_arrays_fast(self, progress_callback=None):
+        try:
+            super().init_arrays_fast(progress_callback)
+        except Exception as exc:  # noqa: BLE001 - whatever pymavlink raises on a corrupt definition
+            self._empty_index(exc)
+
+    def init_arrays(self, progress_callback=None):
+        try:
+            super().init_arrays(progress_callback)
+        except Exception as exc:  # noqa: BLE001
+            self._empty_index(exc)
+
+    def _empty_index(self, exc: Exception) -> None:
+        log.debug("pymavlink's index failed (%s: %s): rebuilt by mavhealth", type(exc).__name__, exc)
+        self.formats = {0x80: self.formats[0x80]}
+        self.offsets = [[] for _ in range(256)]
+        self.counts = [0] * 256
+        self._count = 0
+        self.name_to_id, self.id_to_name = {"FMT": 0x80}, {0x80: "FMT"}
+        self.offset = 0
+
+
 def _open(path: Path):
     """DFReader_binary on ``path``, its indexer's per-byte complaints about corrupt data kept off stderr."""
     try:
         with _quiet_stderr():
-            return DFReader.DFReader_binary(str(path), zero_time_base=True)
+            return _TolerantReader(str(path), zero_time_base=True)
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
     except Exception as exc:  # pymavlink raises whatever its parsing hits on a broken file
@@ -267,7 +357,7 @@ def _quiet_stderr():
         os.dup2(sink.fileno(), 2)
         py = io.StringIO()
         try:
-            with contextlib.redirect_stderr(py):
+            with contextlib.redirect_stderr(py), contextlib.redirect_stdout(py):
                 yield
         finally:
             os.dup2(saved, 2)
@@ -278,27 +368,133 @@ def _quiet_stderr():
                 log.debug("pymavlink: %s", line)
 
 
-def _corrupt_regions(reader, path: Path) -> int:
-    """The number of byte ranges between messages that DFReader's index skipped (corrupt data)."""
+def _index_gaps(reader) -> tuple[int, int, int]:
+    """(bytes, regions) between the messages of DFReader's offset index, and the end of its last message."""
     lengths = {t: reader.formats[t].len for t in range(256) if reader.counts[t] and t in reader.formats}
-    covered = sum(reader.counts[t] * n for t, n in lengths.items())
-    tail = max((reader.offsets[t][-1] + n for t, n in lengths.items()), default=0) - reader.data_len
-    skipped = reader.data_len - (covered - max(tail, 0))
-    if skipped <= 0:
-        return 0
-    regions = 0
-    expect = 0
+    regions = skipped = end = 0
     for ofs, t in heapq.merge(*(_tagged(reader.offsets[t], t) for t in lengths)):
-        if ofs > expect:
+        if ofs > end:
             regions += 1
-        expect = max(expect, ofs + lengths[t])
-    log.warning("%s: skipped %d bytes of corrupt data in %d places", path.name, skipped, regions)
-    return regions
+            skipped += ofs - end
+        end = max(end, ofs + lengths[t])
+    return skipped, regions, end
 
 
 def _tagged(offsets: list[int], mtype: int):
     for ofs in offsets:
         yield ofs, mtype
+
+
+def _repair_index(reader, path: Path) -> int:
+    """Check DFReader's offset index and rebuild it where it is wrong; returns the corrupt regions.
+
+    DFReader's indexers (the C one and the Python one alike) *stop* at the first ``A3 95`` followed by a
+    type byte no FMT defined — one flipped byte can end the index there, and everything after it is
+    silently not read — and a corrupt FMT message for a type already defined replaces its format, so
+    that every later message of that type is parsed with the wrong layout. Where the index skipped
+    bytes, ends before the file or has more FMT messages than types, it is rebuilt here
+    (:func:`_index`): unknown types are skipped like any corrupt byte and the first definition of a
+    type is kept."""
+    skipped, regions, end = _index_gaps(reader)
+    n_types = len({f.type for f in reader.formats.values()})
+    cut = reader.data_len - end >= TAIL_BYTES
+    if not skipped and not cut and reader.counts[0x80] <= n_types:
+        return 0
+    skipped, regions, bad_fmt = _index(reader)
+    if skipped or bad_fmt:
+        log.warning("%s: skipped %d bytes of corrupt data in %d places%s", path.name, skipped, regions,
+                    f", and {bad_fmt} corrupt FMT messages" if bad_fmt else "")
+    return regions + bad_fmt
+
+
+def _index(reader) -> tuple[int, int, int]:
+    """Rebuild DFReader's offset index (``offsets``, ``counts``, ``formats``, ``name_to_id``) by a scan
+    of the whole file that skips what is not a message; returns (bytes skipped, regions, bad FMTs)."""
+    data, n = reader.data_map, reader.data_len
+    fmt_fmt = reader.formats[0x80]
+    old = {t: f for t, f in reader.formats.items()}
+    formats = {0x80: fmt_fmt}
+    offsets: list[list[int]] = [[] for _ in range(256)]
+    skipped = regions = bad_fmt = 0
+    ofs = 0
+    while ofs + 3 <= n:
+        t = data[ofs + 2]
+        if data[ofs] == 0xA3 and data[ofs + 1] == 0x95 and t in formats:
+            length = formats[t].len
+            if ofs + length > n:
+                break  # a partial last message
+            ok = True
+            if t == 0x80:
+                f = _fmt_of(data[ofs + 3:ofs + length], fmt_fmt)
+                if f is None:
+                    ok = False
+                elif f.type in formats:
+                    if not _same_format(formats[f.type], f):
+                        bad_fmt += 1  # a second, different definition: corrupt; the first is kept
+                else:
+                    prev = old.get(f.type)
+                    formats[f.type] = prev if prev is not None and _same_format(prev, f) else f
+            if ok:
+                offsets[t].append(ofs)
+                ofs += length
+                continue
+        nxt = data.find(b"\xa3\x95", ofs + 1)
+        nxt = n if nxt < 0 else nxt
+        if nxt < n or n - ofs >= TAIL_BYTES:
+            regions += 1
+            skipped += nxt - ofs
+        ofs = nxt
+    reader.formats = formats
+    reader.offsets = offsets
+    reader.counts = [len(o) for o in offsets]
+    reader._count = sum(reader.counts)
+    reader.name_to_id = {f.name: t for t, f in formats.items()}
+    reader.id_to_name = {t: f.name for t, f in formats.items()}
+    reader.unpackers = {}  # built from the formats DFReader had
+    return skipped, regions, bad_fmt
+
+
+def _fmt_of(body, fmt_fmt):
+    """The DFFormat a FMT message body defines, or None if it is not a plausible definition."""
+    try:
+        ftype, flen, name, fmt, cols = struct.unpack(fmt_fmt.msg_struct, body)
+        name, fmt, cols = (DFReader.null_term(v) for v in (name, fmt, cols))
+        if not (name.isascii() and name.isalnum() and fmt and cols.isascii()
+                and all(c in DFReader.FORMAT_TO_STRUCT for c in fmt)
+                and len(cols.split(",")) == len(fmt)
+                and 3 + struct.calcsize("<" + "".join(DFReader.FORMAT_TO_STRUCT[c][0] for c in fmt)) == flen):
+            return None
+        with _quiet_stderr():
+            return DFReader.DFFormat(ftype, name, flen, fmt, cols)
+    except Exception:  # noqa: BLE001 - whatever pymavlink raises on a garbage definition
+        return None
+
+
+def _same_format(a, b) -> bool:
+    return (a.name, a.len, a.format, list(a.columns)) == (b.name, b.len, b.format, list(b.columns))
+
+
+def _file_span_us(reader, facts: LogFacts) -> tuple[int, int] | None:
+    """(first, last) vehicle time of the file: the median, over the timed types read, of the time of
+    their first and of their last message (one corrupt time does not move it)."""
+    firsts, lasts = [], []
+    for name, (fname, scale) in facts.time_fields.items():
+        t = reader.name_to_id.get(name)
+        if t is None or not reader.counts[t]:
+            continue
+        for ofs, out in ((reader.offsets[t][0], firsts), (reader.offsets[t][-1], lasts)):
+            try:
+                reader.offset = ofs
+                m = reader._parse_next()
+                v = getattr(m, fname, None) if m is not None else None
+            except Exception:  # noqa: BLE001 - a corrupt message: left out of the median
+                v = None
+            if isinstance(v, int) and v >= 0:
+                out.append(v * scale)
+    if not firsts or not lasts:
+        return None
+    first, last = sorted(firsts)[len(firsts) // 2], sorted(lasts)[len(lasts) // 2]
+    return (first, last) if last >= first else None
 
 
 def _present(reader) -> set[str]:
@@ -311,14 +507,16 @@ def _first_pass(reader, path: Path) -> LogFacts:
     params: dict[str, float] = {}  # first value of each
     frame_msg: str | None = None
     first_arming: bool | None = None
-    for m in _matching(reader, ["PARM", "MSG", "ARM", "EV"]):
+    for m in _matching(reader, ["PARM", "MSG", "ARM", "EV"], []):
         t = m.get_type()
         if t == "PARM":
-            v = m.Value
+            v = getattr(m, "Value", None)
+            if not isinstance(getattr(m, "Name", None), str):
+                continue
             if isinstance(v, float) and math.isfinite(v):
                 params.setdefault(m.Name, v)
         elif t == "MSG":
-            text = m.Message
+            text = getattr(m, "Message", None)
             if frame_msg is None and isinstance(text, str) and text.startswith("Frame: "):
                 frame_msg = text[len("Frame: "):].split("/")[0].strip().upper()
         elif first_arming is None:
@@ -327,6 +525,8 @@ def _first_pass(reader, path: Path) -> LogFacts:
                       if name.startswith("SERVO") and name.endswith("_FUNCTION") and name[5:-9].isdigit()
                       and 33 <= v <= 40 and int(name[5:-9]) <= N_SERVO)
     frame_class, frame_from = _frame_class(params, channels, frame_msg)
+    if frame_class is None and "RCOU" in present:
+        frame_class, frame_from = _frame_from_idle_outputs(reader, _spin_arm_pwm(params))
     if frame_class in FRAME_MAV_TYPE:
         mav_type = FRAME_MAV_TYPE[frame_class]
         if frame_class == 5:
@@ -341,17 +541,58 @@ def _first_pass(reader, path: Path) -> LogFacts:
     motor_channels = tuple(c for _, c in channels) if channels else tuple(range(n_motors))
     rate_type = "RATE" if "RATE" in present else ("IMU" if "IMU" in present else None)
     position_type = "XKF1" if "XKF1" in present else ("NKF1" if "NKF1" in present else None)
+    if position_type is None and "EKF1" in present:  # ArduCopter 3.1–3.3: EKF1 is the only EKF
+        if params.get("AHRS_EKF_USE", 1.0) != 0:
+            position_type = "EKF1"
+        else:
+            log.info("%s: AHRS_EKF_USE is 0: the EKF of EKF1 did not fly the vehicle (its estimate may "
+                     "have diverged unnoticed); no local position: attitude-only steps", path.name)
     battery_type = "BAT" if "BAT" in present else ("CURR" if "CURR" in present else None)
     servo_fields: tuple[str, ...] = ()
     if "RCOU" in present:
-        cols = reader.formats[reader.name_to_id["RCOU"]].columns
-        servo_fields = tuple(f"C{i}" for i in range(1, N_SERVO + 1) if f"C{i}" in cols)
+        cols = _columns(reader, "RCOU")
+        for prefix in ("C", "Ch", "Chan"):  # 3.4+: C1..C14; 3.2/3.3: Ch1..Ch12; 3.0/3.1: Chan1..Chan8
+            servo_fields = tuple(f"{prefix}{i}" for i in range(1, N_SERVO + 1) if f"{prefix}{i}" in cols)
+            if servo_fields:
+                break
     types = {"PARM", "ARM", "EV", "ATT", "RCOU"} | {t for t in (rate_type, position_type, battery_type) if t}
     types &= present
     if not types & {"ATT", "RCOU", "PARM"}:
         raise InputError(f"{path}: a DataFlash log without ATT, RCOU or PARM messages")
+    time_fields = {}
+    for t in types:
+        cols = _columns(reader, t)
+        if "TimeUS" in cols:
+            time_fields[t] = ("TimeUS", 1)
+        elif "TimeMS" in cols:
+            time_fields[t] = ("TimeMS", 1000)
+    untimed = sorted(t for t in types & {"ATT", "RCOU"} if t not in time_fields)
+    if untimed:
+        raise InputError(f"{path}: {', '.join(untimed)} without a TimeUS or TimeMS field (a DataFlash log "
+                         "older than ArduCopter 3.1, or a corrupt FMT): no vehicle time to read it by")
+    if "RCOU" in types and not servo_fields:
+        raise InputError(f"{path}: RCOU without C1.., Ch1.. or Chan1.. fields: no motor outputs to read")
+    if "ATT" in types and not {"Roll", "Pitch", "Yaw"} <= set(_columns(reader, "ATT")):
+        raise InputError(f"{path}: ATT without Roll, Pitch and Yaw fields: no attitude to read")
     return LogFacts(frame_class, frame_from, mav_type, motor_channels, _spin_arm_pwm(params), first_arming,
-                    rate_type, position_type, battery_type, servo_fields, frozenset(types))
+                    rate_type, position_type, battery_type, servo_fields, frozenset(types), time_fields,
+                    _scale_of(reader, "ATT", "Roll", "hHiI"), _scale_of(reader, battery_type, "Volt", "hH"))
+
+
+def _columns(reader, name: str) -> list[str]:
+    t = reader.name_to_id.get(name)
+    return list(reader.formats[t].columns) if t in reader.formats else []
+
+
+def _scale_of(reader, name: str | None, column: str, centi_chars: str) -> float:
+    """0.01 where ``column`` of ``name`` is a raw integer in hundredths (no multiplier in the format):
+    ATT angles in centidegrees, the int16 centivolts of 3.x CURR; else 1."""
+    t = reader.name_to_id.get(name) if name else None
+    f = reader.formats.get(t) if t is not None else None
+    if f is None or column not in f.colhash:
+        return 1.0
+    i = f.colhash[column]
+    return 0.01 if f.format[i] in centi_chars and f.msg_mults[i] is None else 1.0
 
 
 def _frame_class(params: dict, channels: list, frame_msg: str | None) -> tuple[int | None, str]:
@@ -370,13 +611,44 @@ def _frame_class(params: dict, channels: list, frame_msg: str | None) -> tuple[i
     return None, "nothing in the log"
 
 
+def _frame_from_idle_outputs(reader, spin_pwm: float) -> tuple[int | None, str]:
+    """ArduCopter 3.x logs without FRAME_CLASS, motor SERVOn_FUNCTION or "Frame:" message (the frame was
+    chosen at build time): armed at idle every motor outputs exactly the spin-armed PWM, so the number
+    of leading RCOU channels at that value (±1 µs) in the first RCOU where 4, 6 or 8 are gives the frame."""
+    cols = _columns(reader, "RCOU")
+    fields = next((f for f in (tuple(f"{p}{i}" for i in range(1, N_SERVO + 1) if f"{p}{i}" in cols)
+                               for p in ("C", "Ch", "Chan")) if f), ())
+    reader.rewind()
+    try:
+        for k, m in enumerate(_matching(reader, ["RCOU"], [])):
+            if k >= 20_000:
+                break
+            n = 0
+            for f in fields:
+                v = getattr(m, f, None)
+                if not isinstance(v, int) or abs(v - spin_pwm) > 1:
+                    break
+                n += 1
+            if n in MOTORS_TO_CLASS:
+                log.info("no FRAME_CLASS, motor SERVOn_FUNCTION or frame message in the log: %d outputs at "
+                         "the spin-armed PWM (%.0f µs) → %s", n, spin_pwm,
+                         FRAME_CLASS_NAMES[MOTORS_TO_CLASS[n]])
+                return MOTORS_TO_CLASS[n], f"{n} RCOU outputs at the spin-armed PWM"
+    finally:
+        reader.rewind()
+    return None, "nothing in the log"
+
+
 def _spin_arm_pwm(params: dict) -> float:
-    """The PWM ArduCopter outputs armed at idle: MOT_PWM_MIN/MAX, or RC3_MIN/MAX when those are 0."""
+    """The PWM ArduCopter outputs armed at idle: MOT_PWM_MIN/MAX, or RC3_MIN/MAX when those are 0;
+    plus MOT_SPIN_ARM of the range (3.4+), or the MOT_SPIN_ARMED µs of 3.x above the minimum."""
     lo, hi = params.get("MOT_PWM_MIN", 0.0), params.get("MOT_PWM_MAX", 0.0)
     if not 0 < lo < hi:
         lo, hi = params.get("RC3_MIN", 1000.0), params.get("RC3_MAX", 2000.0)
         if not 0 < lo < hi:
             lo, hi = 1000.0, 2000.0
+    if "MOT_SPIN_ARM" not in params and "MOT_SPIN_ARMED" in params:
+        return lo + min(max(params["MOT_SPIN_ARMED"], 0.0), hi - lo)
     spin = params.get("MOT_SPIN_ARM", 0.1)
     return lo + min(max(spin, 0.0), 1.0) * (hi - lo)
 
@@ -397,9 +669,16 @@ def _arming_story(f: LogFacts) -> str:
     return f"{first}: armed once the motors are at the spin-arm PWM ({f.spin_arm_pwm_us:.0f} µs)"
 
 
-def _matching(reader, types: list[str]):
+def _matching(reader, types: list[str], stopped: list[str]):
+    """The messages of ``types`` in file order. Should pymavlink raise on damaged data, what was read
+    is kept, a one-line reason is appended to ``stopped`` and the messages end there."""
     while True:
-        m = reader.recv_match(type=types, strict=True)
+        try:
+            m = reader.recv_match(type=types, strict=True)
+        except Exception as exc:  # noqa: BLE001 - pymavlink raises whatever its parsing hits
+            stopped.append(f"reading stopped at byte {reader.offset} of {reader.data_len}: pymavlink "
+                           f"{type(exc).__name__}: {exc}")
+            return
         if m is None:
             return
         yield m
@@ -417,11 +696,86 @@ def _wrap_pi(a: float) -> float:
     return math.pi - (math.pi - a) % (2 * math.pi)
 
 
-def _read(reader, facts: LogFacts, stats: InputStats):
-    """Items ``(t_us, prio, record, raw)`` in file order; an ATT waits for its rate sample (≤ PAIR_US)."""
+def _timed(msgs, facts: LogFacts, stats: InputStats):
+    """``(t_us, message)`` in file order, the message's time checked against its neighbours.
+
+    DataFlash is written in time order, so a time more than :data:`JUMP_US` ahead of the messages
+    before it is either a real gap (logging paused) or a corrupt time field: it is held until
+    :data:`CONFIRM` timed messages after it agree (real: all are passed on) or one falls back near the
+    old time (corrupt: the held messages with a time are dropped and counted bad); at the end of the
+    log they are passed on. Messages more than
+    ``REORDER_US`` behind are dropped and counted bad too (the reorder stage would drop them anyway).
+    A message of a type without a time field (PARM, EV of 3.x logs) gets the time of the last one."""
+    time_fields = facts.time_fields
+    ref: int | None = None  # the latest accepted time
+    held: list[tuple[int | None, object]] = []  # after a jump ahead, waiting for confirmation
+    n_held = 0  # timed messages in ``held``
+    dropped = 0
+
+    def time_of(m) -> int | None | bool:
+        tf = time_fields.get(m.get_type())
+        if tf is None:
+            return None
+        v = getattr(m, tf[0], None)
+        return v * tf[1] if isinstance(v, int) and v >= 0 else False
+
+    for m in msgs:
+        try:
+            t = time_of(m)
+        except Exception:  # noqa: BLE001 - a field pymavlink cannot decode
+            t = False
+        if t is False:
+            stats.bad += 1
+            continue
+        if held:
+            if t is None:
+                held.append((None, m))
+                continue
+            if abs(t - held[0][0]) <= JUMP_US:
+                held.append((t, m))
+                n_held += 1
+                if n_held >= CONFIRM:  # a real gap
+                    for th, mh in held:
+                        ref = th if th is not None and th > ref else ref
+                        yield (ref if th is None else th), mh
+                    held, n_held = [], 0
+                continue
+            dropped += n_held  # the times after the jump were corrupt
+            stats.bad += n_held
+            for th, mh in held:
+                if th is None:
+                    yield ref, mh
+            held, n_held = [], 0
+        if t is None:
+            yield (ref or 0), m
+            continue
+        if ref is None:
+            ref = t
+        elif t > ref + JUMP_US:
+            held, n_held = [(t, m)], 1
+            continue
+        elif t < ref - REORDER_US:
+            dropped += 1
+            stats.bad += 1
+            continue
+        ref = max(ref, t)
+        yield t, m
+    for th, mh in held:  # after a jump at the very end of the log: nothing to tell, passed on
+        ref = th if th is not None and th > ref else ref
+        yield (ref if th is None else th), mh
+    if dropped:
+        log.warning("dropped %d messages whose time jumps implausibly (corrupt time fields)", dropped)
+
+
+def _read(msgs, facts: LogFacts, stats: InputStats):
+    """Items ``(t_us, prio, record, raw)`` in file order from ``(t_us, message)``; an ATT waits for its
+    rate sample (≤ PAIR_US). A message with a NaN/infinite or implausible value, or a field pymavlink
+    cannot decode, is skipped and counted bad."""
     rate_type, pos_type, bat_type = facts.rate_type, facts.position_type, facts.battery_type
     servo_fields = facts.servo_fields
+    motors = [c for c in facts.motor_channels if c < len(servo_fields)]
     pad = (0,) * (N_SERVO - len(servo_fields))
+    angle, volt_scale = facts.angle_scale, facts.volt_scale
     rate: tuple[int, tuple[float, float, float]] | None = None  # the latest (t_us, p, q, r)
     pending = None  # an ATT (t_us, roll, pitch, yaw, msg) waiting for the rate sample logged with it
     bad_names: Counter = Counter()
@@ -430,77 +784,89 @@ def _read(reader, facts: LogFacts, stats: InputStats):
         stats.bad += 1
         bad_names[what] += 1
         if stats.bad <= 5:
-            log.warning("skipped %s with a NaN or infinite field", what)
+            log.warning("skipped %s with a NaN, infinite or implausible field", what)
 
     def attitude(att, pqr):
         t_us, roll, pitch, yaw, msg = att
         return (t_us, PRIO_ATTITUDE, Attitude(t_us // 1000, roll, pitch, yaw, *pqr), msg)
 
-    for m in _matching(reader, sorted(facts.types)):
+    for t_us, m in msgs:
         t = m.get_type()
-        t_us = int(m.TimeUS)
         if pending is not None and (t_us - pending[0] > PAIR_US or t == "ATT"):
             if rate is not None:
                 yield attitude(pending, rate[1])
             pending = None
-        if t == "ATT":
-            roll, pitch, yaw = m.Roll, m.Pitch, m.Yaw
-            if not _finite(roll, pitch, yaw):
-                bad("ATT")
-                continue
-            pending = (t_us, math.radians(roll), math.radians(pitch), _wrap_pi(math.radians(yaw)), m)
-        elif t == rate_type:
-            if t == "RATE":
-                pqr = (m.R, m.P, m.Y)
-                if not _finite(*pqr):
+        try:
+            if t == "ATT":
+                roll, pitch, yaw = m.Roll, m.Pitch, m.Yaw
+                if not _finite(roll, pitch, yaw) or abs(roll * angle) > 180.5 or abs(pitch * angle) > 90.5 \
+                        or abs(yaw * angle) > 360.5:
+                    bad("ATT")
+                    continue
+                pending = (t_us, math.radians(roll * angle), math.radians(pitch * angle),
+                           _wrap_pi(math.radians(yaw * angle)), m)
+            elif t == rate_type:
+                if t == "RATE":
+                    pqr = (m.R, m.P, m.Y)
+                    if not _finite(*pqr):
+                        bad(t)
+                        continue
+                    pqr = tuple(math.radians(v) for v in pqr)
+                else:
+                    if getattr(m, "I", 0) != 0:
+                        continue
+                    pqr = (m.GyrX, m.GyrY, m.GyrZ)
+                    if not _finite(*pqr):
+                        bad(t)
+                        continue
+                if max(map(abs, pqr)) > MAX_RATE_RAD_S:
                     bad(t)
                     continue
-                pqr = tuple(math.radians(v) for v in pqr)
-            else:
-                if getattr(m, "I", 0) != 0:
-                    continue
-                pqr = (m.GyrX, m.GyrY, m.GyrZ)
-                if not _finite(*pqr):
+                if pending is not None:
+                    before = abs(pending[0] - rate[0]) if rate is not None else math.inf
+                    yield attitude(pending, pqr if abs(t_us - pending[0]) <= before else rate[1])
+                    pending = None
+                rate = (t_us, pqr)
+            elif t == "RCOU":
+                pwm = [int(getattr(m, c)) for c in servo_fields]
+                if not all(0 <= pwm[c] <= MAX_PWM_US for c in motors):
                     bad(t)
                     continue
-            if pending is not None:
-                before = abs(pending[0] - rate[0]) if rate is not None else math.inf
-                yield attitude(pending, pqr if abs(t_us - pending[0]) <= before else rate[1])
-                pending = None
-            rate = (t_us, pqr)
-        elif t == "RCOU":
-            pwm = tuple(int(getattr(m, c)) for c in servo_fields) + pad
-            yield (t_us, PRIO_SERVO, ServoOutput(t_us, pwm), m)
-        elif t == pos_type:
-            if getattr(m, "C", 0) != 0:
-                continue
-            ned = (m.PN, m.PE, m.PD, m.VN, m.VE, m.VD)
-            if not _finite(*ned):
-                bad(t)
-                continue
-            yield (t_us, PRIO_POSITION, LocalPosition(t_us // 1000, *map(float, ned)), m)
-        elif t == "PARM":
-            value = m.Value
-            if not _finite(value):
-                bad(f"PARM {m.Name}")
-                continue
-            yield (t_us, PRIO_STATE, ParamValue(m.Name, float(value)), m)
-        elif t == bat_type:
-            if getattr(m, "Instance", getattr(m, "I", 0)) != 0:
-                continue
-            volt = m.Volt
-            if not _finite(volt):
-                bad(t)
-                continue
-            yield (t_us, PRIO_STATE, Battery(float(volt) if volt > 0 else None), m)
-        elif t in ("ARM", "EV"):
-            armed = _arming_of(m)
-            if armed is not None:
-                yield (t_us, PRIO_STATE, _Arming(armed, t), m)
+                pwm = tuple(v if 0 <= v <= MAX_PWM_US else 0 for v in pwm) + pad
+                yield (t_us, PRIO_SERVO, ServoOutput(t_us, pwm), m)
+            elif t == pos_type:
+                if getattr(m, "C", 0) != 0:
+                    continue
+                ned = (m.PN, m.PE, m.PD, m.VN, m.VE, m.VD)
+                if not _finite(*ned):
+                    bad(t)
+                    continue
+                yield (t_us, PRIO_POSITION, LocalPosition(t_us // 1000, *map(float, ned)), m)
+            elif t == "PARM":
+                name, value = m.Name, m.Value
+                if not _finite(value) or not isinstance(name, str):
+                    bad(f"PARM {name}")
+                    continue
+                yield (t_us, PRIO_STATE, ParamValue(name, float(value)), m)
+            elif t == bat_type:
+                if getattr(m, "Instance", getattr(m, "I", 0)) != 0:
+                    continue
+                volt = m.Volt
+                if not _finite(volt):
+                    bad(t)
+                    continue
+                volt = float(volt) * volt_scale
+                yield (t_us, PRIO_STATE, Battery(volt if volt > 0 else None), m)
+            elif t in ("ARM", "EV"):
+                armed = _arming_of(m)
+                if armed is not None:
+                    yield (t_us, PRIO_STATE, _Arming(armed, t), m)
+        except (AttributeError, TypeError, ValueError, OverflowError, UnicodeError, struct.error):
+            bad(t)  # a field a corrupt format or body left undecodable
     if pending is not None and rate is not None:
         yield attitude(pending, rate[1])
     if bad_names:
-        log.warning("skipped for NaN/infinite fields: %s", dict(bad_names))
+        log.warning("skipped for NaN/infinite/implausible fields: %s", dict(bad_names))
 
 
 def _ordered(items, stats: InputStats):

@@ -11,6 +11,7 @@ is the pipeline's job. Corrupt frames (bad CRC, garbage bytes) and unusable fiel
 from __future__ import annotations
 
 import logging
+import mmap
 import os
 import time
 from collections.abc import Iterator
@@ -74,8 +75,15 @@ def decode_stream(msgs, stats: InputStats) -> Iterator[tuple[Record, object]]:
 class TlogSource:
     """A recorded tlog (8-byte big-endian µs timestamp + packet per record), read to its end.
 
-    A truncated last record, garbage and CRC-corrupt packets are skipped and counted. ``progress()``
-    is the fraction of the file read.
+    The records are framed here, not by pymavlink's log readers: those lose the rest of a file to one
+    corrupt byte (``mavmmaplog``'s index parses a packet at every offset where a marker byte appears
+    and crashes on ``None`` — ``AttributeError: '_instance_field'`` — and ``mavlogfile`` after a bad
+    packet scans for a timestamp within 3 days of the last one, which a corrupt stamp of a good record
+    makes it never find). Each packet is decoded (CRC checked) by pymavlink's ``MAVLink.decode``; where a
+    record is not a valid packet, the next position followed by a packet marker is tried, so reading
+    recovers past corrupt bytes. Each corrupt region (garbage, bad CRC, unknown message id) counts once
+    in ``stats.bad``; a truncated last record is not counted. Should reading fail all the same, what was
+    read is kept and ``stats.stopped`` says why. ``progress()`` is the fraction of the file read.
     """
 
     def __init__(self, path: str | Path):
@@ -86,32 +94,86 @@ class TlogSource:
         if self.size > MAX_LOG_BYTES:
             raise InputError(f"{self.path}: {self.size} bytes is larger than the {MAX_LOG_BYTES} we read")
         self.stats = InputStats()
-        self._conn = None
+        self.skipped_bytes = 0  # in corrupt regions
+        self._pos = 0
 
     def __iter__(self) -> Iterator[tuple[Record, object]]:
+        self._pos = 0
+        self.stats.stopped = None
         try:
-            self._conn = mavutil.mavlink_connection(str(self.path), dialect="ardupilotmega",
-                                                    notimestamps=False, robust_parsing=True)
+            fh = open(self.path, "rb")
         except OSError as exc:
             raise InputError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
-        try:
-            yield from decode_stream(_messages(self._conn), self.stats)
-        finally:
-            self.stats.bad += _receive_errors(self._conn)
-            self._conn.close()
+        with fh:
+            if self.size == 0:
+                return
+            try:
+                data = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+            except (OSError, ValueError) as exc:
+                raise InputError(f"{self.path}: cannot read: {exc}") from None
+            try:
+                yield from decode_stream(self._packets(data), self.stats)
+            finally:
+                data.close()
+                if self.skipped_bytes:
+                    log.warning("%s: skipped %d bytes of corrupt data (%d bad)", self.path.name,
+                                self.skipped_bytes, self.stats.bad)
+
+    def _packets(self, data) -> Iterator:
+        """pymavlink messages of the records of ``data``, resynchronising after corrupt bytes."""
+        mav = mavlink.MAVLink(None)
+        mav.robust_parsing = True
+        n = len(data)
+        pos = 0
+        bad_from: int | None = None  # start of the corrupt region we are in
+        while pos + 8 + 8 <= n:  # stamp + the smallest packet (MAVLink 1, no payload)
+            marker = data[pos + 8]
+            msg = None
+            if marker == MARKER_V2:
+                flags = data[pos + 10] if pos + 10 < n else 0
+                total = 12 + data[pos + 9] + (13 if flags & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+                ok_flags = not flags & ~mavlink.MAVLINK_IFLAG_SIGNED
+            elif marker == MARKER_V1:
+                total = 8 + data[pos + 9]
+                ok_flags = True
+            else:
+                total, ok_flags = 0, False
+            end = pos + 8 + total
+            if ok_flags and end > n and bad_from is None:
+                break  # a truncated last record
+            if ok_flags and end <= n:
+                try:
+                    msg = mav.decode(bytearray(data[pos + 8:end]))
+                except Exception:  # noqa: BLE001 - MAVError, or whatever a garbage packet raises
+                    msg = None
+            if msg is None:
+                if bad_from is None:
+                    bad_from = pos
+                    self.stats.bad += 1
+                pos = _next_marker(data, pos + 9, n) - 8
+                continue
+            if bad_from is not None:
+                self.skipped_bytes += pos - bad_from
+                bad_from = None
+            msg._timestamp = int.from_bytes(data[pos:pos + 8], "big") * 1e-6
+            pos = end
+            self._pos = pos
+            yield msg
+        if bad_from is not None:
+            self.skipped_bytes += n - bad_from
+        self._pos = n
 
     def progress(self) -> float:
-        f = getattr(self._conn, "f", None)
-        try:
-            return min(1.0, f.tell() / self.size) if f is not None and self.size else 0.0
-        except (OSError, ValueError):
-            return 1.0
+        return min(1.0, self._pos / self.size) if self.size else 1.0
 
 
-def _receive_errors(conn) -> int:
-    """CRC/sequence errors pymavlink counted while parsing (not returned as BAD_DATA)."""
-    mav = getattr(conn, "mav", None)
-    return int(getattr(mav, "total_receive_errors", 0) or 0) if mav is not None else 0
+MARKER_V1, MARKER_V2 = 0xFE, 0xFD
+
+
+def _next_marker(data, start: int, n: int) -> int:
+    """The offset of the first MAVLink packet marker at or after ``start`` (``n`` + 8 when none)."""
+    found = [i for i in (data.find(b"\xfd", start), data.find(b"\xfe", start)) if i >= 0]
+    return min(found) if found else n + 8
 
 
 class LinkSource:
@@ -187,7 +249,8 @@ def message_fields(msg) -> dict:
 
 
 def open_log(path: str | Path):
-    """The right reader for a log, chosen by its content: ULog, DataFlash (.bin) or tlog."""
+    """The right reader for a log, chosen by its content: ULog, DataFlash (.bin) or tlog; a DataFlash
+    text log (lines ``FMT, 128, 89, …``) is refused in one line."""
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: no such file")
@@ -198,4 +261,12 @@ def open_log(path: str | Path):
         return UlogSource(p)
     if looks_like_dataflash(p):
         return DataflashSource(p)
+    try:
+        with p.open("rb") as fh:
+            head = fh.read(16).lstrip()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    if head.startswith(b"FMT,"):
+        raise InputError(f"{p}: a DataFlash text log (.log): not read by mavhealth; use the binary .bin "
+                         "log the autopilot wrote")
     return TlogSource(p)
