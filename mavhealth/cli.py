@@ -6,7 +6,10 @@
 ``demo``               starts the bundled simulator with a motor fault, listens to it over UDP loopback,
                        shows the per-motor table as it flies and ends with the alert it raised.
 
-Every run writes an MCAP (Foxglove opens it) and a summary JSON, by default under ``logs/``.
+Every run writes an MCAP (Foxglove opens it) and a summary JSON, by default under ``logs/``, and ends
+with the per-flight verdict (:func:`_finish`). Exit codes (:data:`EPILOG`): ``replay`` 0 healthy, 1 a
+warning or critical, 2 not judged or an error; ``listen`` 0 once monitored to its end; ``demo`` 0 when it
+showed the fault it injected.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from .events import Alert, Estimate
 from .filters import DEFAULT_FILTER, FILTERS
 from .health import HealthConfig
 from .pipeline import HealthMonitor, MonitorConfig
+from .sinks.summary import JudgedTracker
 from .vehicle import load_profile
 
 log = logging.getLogger("mavhealth")
@@ -33,6 +37,7 @@ log = logging.getLogger("mavhealth")
 # a live vehicle's parameters are asked for (again every 5 s) when it is seen; a vehicle already flying
 # sends steps before they arrive, and those wait for them this long
 LIVE_PARAM_WAIT_S = 30.0
+NOT_JUDGED_MARK = "—"  # what the tables show for a motor not judged (never 0.00)
 
 
 class _Terminate(KeyboardInterrupt):
@@ -44,13 +49,15 @@ def _on_sigterm(signum, frame):
 
 
 class Table:
-    """The live per-motor table: one line per second of vehicle time, alerts as they happen."""
+    """The live per-motor table: one line per second of vehicle time, alerts as they happen. A motor not
+    judged at that step shows "—", and the line ends with why."""
 
     def __init__(self, out, every_s: float = 1.0):
         self.out = out
         self.every_s = every_s
         self._next = None
         self._header = False
+        self._judged: JudgedTracker | None = None
 
     def __call__(self, ev, monitor: HealthMonitor) -> None:
         if isinstance(ev, Alert):
@@ -59,6 +66,9 @@ class Table:
             return
         if not isinstance(ev, Estimate):
             return
+        if self._judged is None:
+            self._judged = JudgedTracker(len(ev.loe))
+        reasons = self._judged.reasons(ev)  # every estimate, not only those printed
         if not self._header:
             self._header = True
             self.out.write(f"vehicle {monitor.vehicle_type} sysid {monitor.sysid}, profile "
@@ -68,9 +78,22 @@ class Table:
         if self._next is None or ev.t_s >= self._next or ev.t_s < self._next - 10 * self.every_s:
             self._next = ev.t_s + self.every_s
             levels = monitor.levels()
-            self.out.write(f"  {ev.t_s:7.2f}  {ev.gate:8s}  " + " ".join(f"{v:8.3f}" for v in ev.loe)
-                           + "   " + " ".join(levels) + "\n")
+            cells = " ".join(f"{NOT_JUDGED_MARK:>8s}" if r else f"{v:8.3f}"
+                             for v, r in zip(ev.loe, reasons, strict=True))
+            self.out.write(f"  {ev.t_s:7.2f}  {ev.gate:8s}  {cells}   " + " ".join(levels)
+                           + _why_not_judged(reasons) + "\n")
             self.out.flush()
+
+
+def _why_not_judged(reasons) -> str:
+    """The end of a table line naming the motors not judged and why, or "" if every motor is judged."""
+    by: dict[str, list[int]] = {}
+    for i, r in enumerate(reasons):
+        if r:
+            by.setdefault(r, []).append(i + 1)
+    if not by:
+        return ""
+    return "   (not judged: " + "; ".join(",".join(map(str, ms)) + " " + r for r, ms in by.items()) + ")"
 
 
 class Progress:
@@ -120,7 +143,8 @@ def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, g
 
 
 def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
-    alerts = summary.get("alerts", [])
+    """The final lines: what was written, what was assumed, the per-motor verdicts, every alert and the
+    vehicle's verdict with how much of the flight was judged."""
     out.write(f"wrote {mcap} and {summary_path}\n")
     vfl = summary.get("vehicle_from_log")
     if vfl:
@@ -132,33 +156,57 @@ def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
         out.write("no health estimate: the vehicle never flew (or never sent ATTITUDE and "
                   "SERVO_OUTPUT_RAW)\n")
     else:
-        _final_loe(summary, out)
-    if not summary.get("estimates"):
-        pass
-    elif alerts:
-        worst = max(alerts, key=lambda a: ("ok", "warning", "critical").index(a["level"]))
-        loe = f" (LOE {worst['loe']:.2f})" if worst["loe"] is not None else ""
-        out.write(f"alerts: {len(alerts)}; worst: motor {worst['motor']} {worst['level'].upper()} "
-                  f"at t = {worst['t_s']:.2f} s{loe}\n")
-    else:
+        _verdict_table(summary, out)
+    alerts = summary.get("alerts", [])
+    if alerts:
+        out.write(f"alerts ({len(alerts)}):\n")
+        for a in alerts:
+            t = f"{a['t_s']:8.2f} s" if a.get("t_s") is not None else "       ? s"
+            out.write(f"  {t}  {a.get('text') or a['level']}\n")
+    elif summary.get("estimates"):
         out.write("no alert raised\n")
     inp = summary.get("input", {})
     if inp.get("bad"):
         out.write(f"input: {inp['bad']} bad messages skipped\n")
+    if inp.get("stopped"):
+        out.write(f"input: reading stopped early: {inp['stopped']}; the rest of the log was not read\n")
+    verdict = summary.get("verdict", "not judged")
+    airborne, judged = summary.get("airborne_s") or 0.0, summary.get("judged_s") or 0.0
+    out.write(f"verdict: {verdict.upper()} ({summary.get('verdict_reason', '')}); every motor judged "
+              f"{judged:.1f} s of {airborne:.1f} s airborne"
+              + (f" ({100 * judged / airborne:.0f} %)" if airborne > 0 else "") + "\n")
 
 
-def _final_loe(summary: dict, out) -> None:
-    finals = [m.get("loe_final") for m in summary.get("motors", [])]
-    if not finals or any(v is None for v in finals):
-        return
-    failed = {}  # output failures: the LOE of a motor commanded to its floor says nothing
-    for a in summary.get("alerts", []):
-        if a.get("loe") is None and a.get("text"):
-            failed.setdefault(a["motor"], a["text"].split(" ", 2)[-1])
+def _verdict_table(summary: dict, out) -> None:
+    """One line per motor: verdict, the flight's LOE (median over its judged estimates) and interval, the
+    last judged LOE, judged / airborne seconds and, where it was not judged for part of the flight, the
+    main reasons with their seconds."""
+    motors = summary.get("motors", [])
+    airborne = summary.get("airborne_s") or 0.0
     basis = summary.get("health_basis") or "fast"
-    out.write(f"final LOE ({basis} basis): " + "  ".join(
-        f"motor {i + 1} {v:.2f}" + (f" ({failed[i + 1]})" if i + 1 in failed else "")
-        for i, v in enumerate(finals)) + "\n")
+    out.write(f"motor  verdict     LOE flight [interval]   last   judged / airborne   ({basis} basis)\n")
+    for m in motors:
+        verdict = m.get("verdict", "not judged")
+        verdict = verdict.upper() if verdict in ("warning", "critical") else verdict
+        lf, ci, last = m.get("loe_flight"), m.get("loe_flight_ci"), m.get("loe_last_judged")
+        loe = f"{lf:4.2f} [{ci[0]:.2f}, {ci[1]:.2f}]" if lf is not None and ci else f"{NOT_JUDGED_MARK:>4s}"
+        last = f"{last:4.2f}" if last is not None else f"{NOT_JUDGED_MARK:>4s}"
+        judged = m.get("judged_s") or 0.0
+        line = f"  {m['motor']:<4d} {verdict:<11s} {loe:<22s}  {last}  {judged:7.1f} s / {airborne:.1f} s"
+        reasons = list((m.get("not_judged") or {}).items())
+        if reasons:
+            line += "   not judged: " + "; ".join(f"{r} {sec:.1f} s" for r, sec in reasons[:2])
+            if len(reasons) > 2:
+                line += f"; {len(reasons) - 2} more"
+        out.write(line + "\n")
+
+
+EXIT_CODES = {"healthy": 0, "warning": 1, "critical": 1, "not judged": 2}
+
+
+def _exit_code(summary: dict) -> int:
+    """replay's exit code from the vehicle's verdict: 0 healthy, 1 warning or critical, 2 not judged."""
+    return EXIT_CODES.get(summary.get("verdict", "not judged"), 2)
 
 
 def baseline_of(args):
@@ -211,7 +259,7 @@ def cmd_replay(args) -> int:
     if not summary.get("estimates") and not mcap.exists():
         _write_missing_summary(summary_path, summary)
     _finish(summary, mcap, summary_path, sys.stdout)
-    return 0
+    return _exit_code(summary)
 
 
 def _write_missing_summary(path: Path, summary: dict) -> None:
@@ -228,7 +276,9 @@ def _open(connection: str, **kw):
     return open_link(connection, **kw)
 
 
-def _live(args, connection: str, idle_timeout_s=None, out=None) -> int:
+def _live(args, connection: str, idle_timeout_s=None, out=None, judge=None) -> int:
+    """Listen on ``connection`` until it ends; the exit code is 0 once the run was monitored to its end
+    (the verdict is in the final lines and the summary), or ``judge(summary)`` if given (the demo)."""
     from .ingest.sources import PARAMS_WANTED, STREAM_RATES_HZ, LinkSource, request_params, request_streams
     from .runner import run
 
@@ -265,7 +315,7 @@ def _live(args, connection: str, idle_timeout_s=None, out=None) -> int:
         print(f"mavhealth: {connection}: cannot estimate: {monitor.why_no_estimate()}", file=sys.stderr)
         return 2
     _finish(summary, mcap, summary_path, out)
-    return 0
+    return 0 if judge is None else judge(summary, out)
 
 
 def cmd_listen(args) -> int:
@@ -281,7 +331,7 @@ def _free_udp_port() -> int:
 def cmd_demo(args) -> int:
     from sitl_stub import parse_faults  # the demo's vehicle; checked here for a clear error
 
-    parse_faults(args.fault, 4)
+    schedule = parse_faults(args.fault, 4)
     port = args.port or _free_udp_port()
     cmd = [sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{port}", "--mission", args.mission,
            "--duration", str(args.duration), "--seed", str(args.seed), "--speed", str(args.speed), "-q"]
@@ -296,7 +346,9 @@ def cmd_demo(args) -> int:
             print("mavhealth: the simulator did not start", file=sys.stderr)
             return 2
         args.name = args.name or "demo"
-        return _live(args, f"udpin:127.0.0.1:{port}", idle_timeout_s=3.0)
+        faulted = {f.motor for f in schedule.specs if f.t_start_s < args.duration}
+        return _live(args, f"udpin:127.0.0.1:{port}", idle_timeout_s=3.0,
+                     judge=lambda summary, out: _demo_result(summary, faulted, out))
     finally:
         if proc.poll() is None:
             proc.terminate()
@@ -304,6 +356,32 @@ def cmd_demo(args) -> int:
             proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+def _demo_result(summary: dict, faulted: set[int], out) -> int:
+    """The demo's exit code: 0 when it showed what it injected — every motor with a fault in the flight
+    warned or critical and no other motor (none at all without a fault); 1 when it did not (a fault
+    missed or another motor named); 2 when nothing could be judged."""
+    named = {m["motor"] for m in summary.get("motors", []) if m.get("verdict") in ("warning", "critical")}
+    if not named and summary.get("verdict") == "not judged":
+        return 2
+    if named == faulted:
+        what = f"motor {', '.join(map(str, sorted(faulted)))} named" if faulted else "no motor named"
+        out.write(f"demo: as injected ({what})\n")
+        return 0
+    out.write(f"demo: NOT as injected: faults on motors {sorted(faulted)}, named {sorted(named)}\n")
+    return 1
+
+
+EPILOG = """exit codes:
+  replay   0 judged healthy (every motor judged at least 5 s of flight, no alert); 1 a warning or a
+           critical was raised; 2 the log could not be judged (unreadable, too slow, not a multirotor,
+           a motor not judged long enough, reading stopped early) or an argument or input error
+  listen   0 when the link was monitored to its end, whatever the verdict (read it in the summary
+           JSON's "verdict"); 2 on an error (port in use, nothing usable arrived, cannot estimate)
+  demo     0 when the injected fault was found on its motor and no other; 1 when not; 2 on an error
+  baseline 0 written; 2 on an error
+  all      130 interrupted (Ctrl-C), 143 terminated (SIGTERM): the outputs are finished either way"""
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -325,10 +403,12 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="mavhealth", description="Per-motor health of multirotors.")
+    ap = argparse.ArgumentParser(prog="mavhealth", description="Per-motor health of multirotors.",
+                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("-v", "--verbose", action="store_true")
     sub = ap.add_subparsers(dest="command", required=True)
-    listen = sub.add_parser("listen", help="a live MAVLink link")
+    listen = sub.add_parser("listen", help="a live MAVLink link",
+                            epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     listen.add_argument("connection", help="pymavlink connection string, e.g. udpin:0.0.0.0:14550")
     _common(listen)
     listen.add_argument("--duration", type=float, help="stop after this many seconds")
@@ -338,7 +418,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a healthy flight of the same vehicle (its log, or the file 'mavhealth "
                         "baseline' wrote): LOE is reported against its steady state")
     listen.set_defaults(func=cmd_listen)
-    replay = sub.add_parser("replay", help="a recorded log: tlog, ArduPilot DataFlash .bin or PX4 .ulg")
+    replay = sub.add_parser("replay", help="a recorded log: tlog, ArduPilot DataFlash .bin or PX4 .ulg",
+                            epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     replay.add_argument("log")
     _common(replay)
     replay.add_argument("--baseline", metavar="LOG|JSON",
@@ -352,7 +433,8 @@ def build_parser() -> argparse.ArgumentParser:
     baseline.add_argument("--filter", choices=sorted(FILTERS), default=DEFAULT_FILTER)
     baseline.add_argument("--logs", default="logs", help="folder for the default output (default logs/)")
     baseline.set_defaults(func=cmd_baseline, sysid=None, warning=0.2, critical=0.5, basis="steady")
-    demo = sub.add_parser("demo", help="the bundled simulator with a motor fault, over UDP loopback")
+    demo = sub.add_parser("demo", help="the bundled simulator with a motor fault, over UDP loopback",
+                          epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     _common(demo)
     demo.add_argument("--fault", action="append", default=None,
                       help="fault spec such as 1:step:0.4@30 or 2:ramp:0.02@30:0.6 (repeatable; "

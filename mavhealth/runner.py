@@ -18,6 +18,7 @@ import numpy as np
 
 from .errors import InputError
 from .events import Alert, Estimate, InputMessage, InputStats
+from .identity import source_uid, vehicle_identity
 from .ingest.magic import file_starts_with
 from .ingest.sources import message_fields, open_log
 from .pipeline import HealthMonitor
@@ -126,6 +127,9 @@ def run(source, monitor: HealthMonitor, make_sinks: Callable[[HealthMonitor], li
 
 def _summary(builder, stats: InputStats, monitor: HealthMonitor, source_name: str) -> dict:
     total = InputStats(messages=stats.messages, bad=stats.bad, gaps=monitor.input_gaps)
+    stopped = getattr(stats, "stopped", None)  # why reading ended early (an InputStats field being added)
+    if stopped is not None:
+        total.stopped = stopped
     summary = _result(builder, total, monitor, source_name)
     summary["notes"] = list(monitor.notes)
     summary["health_basis"] = monitor.basis
@@ -141,17 +145,19 @@ def _summary(builder, stats: InputStats, monitor: HealthMonitor, source_name: st
 def _result(builder, total: InputStats, monitor: HealthMonitor, source_name: str) -> dict:
     if builder is None:
         if monitor.profile is None:  # nothing was identified: no sink exists either
-            return {"source": source_name, "vehicle": "", "filter": monitor.filter_name, "t_start_s": None,
-                    "t_end_s": None, "estimates": 0, "motors": [], "alerts": [],
-                    "input": {"messages": total.messages, "bad": total.bad, "gaps": total.gaps}}
+            from .sinks.summary import empty_result
+
+            return empty_result(source_name, monitor.filter_name, total)
         builder = SummaryBuilder(source_name, monitor.profile.name, monitor.filter_name,
                                  monitor.profile.n_motors)
     return builder.result(total)
 
 
-def read_baseline(path, make_monitor: Callable[[], HealthMonitor]) -> Baseline:
+def read_baseline(path, make_monitor: Callable[[], HealthMonitor], allow_outlier: bool = False) -> Baseline:
     """A baseline from ``path``: a JSON file written by ``mavhealth baseline`` (recognised by its first
-    byte), or a healthy flight's log, measured with ``make_monitor()`` (no baseline, steady basis)."""
+    byte), or a healthy flight's log, measured with ``make_monitor()`` (no baseline, steady basis) —
+    refused if one motor stands out in it, unless ``allow_outlier`` (see :func:`baseline_from_log`).
+    A file's outlier was judged when it was made."""
     p = Path(path)
     if p.is_file() and file_starts_with(p, b"{"):
         try:
@@ -159,7 +165,7 @@ def read_baseline(path, make_monitor: Callable[[], HealthMonitor]) -> Baseline:
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InputError(f"baseline {p}: not a readable baseline file: {exc}") from None
         return Baseline.from_json(d, str(p))
-    return baseline_from_log(open_log(p), make_monitor(), str(p))
+    return baseline_from_log(open_log(p), make_monitor(), str(p), allow_outlier=allow_outlier)
 
 
 def write_baseline(path, baseline: Baseline) -> None:
@@ -167,9 +173,13 @@ def write_baseline(path, baseline: Baseline) -> None:
     write_summary(path, baseline.to_json())
 
 
-def baseline_from_log(source, monitor: HealthMonitor, source_name: str, spread: str = "rms") -> Baseline:
+def baseline_from_log(source, monitor: HealthMonitor, source_name: str, spread: str = "rms",
+                      allow_outlier: bool = False) -> Baseline:
     """A healthy flight's :class:`~mavhealth.steady.Baseline`: ``monitor`` (same vehicle and filter, no
-    baseline) is run on the steady basis over ``source`` and every steady window estimate is kept."""
+    baseline) is run on the steady basis over ``source`` and every steady window estimate is kept, with
+    the vehicle's identity (:func:`mavhealth.identity.vehicle_identity`). A flight in which one motor's
+    steady LOE is more than the monitor's warning level below the strongest is refused
+    (:func:`mavhealth.steady.baseline_outlier`), unless ``allow_outlier`` (then kept and flagged)."""
     if monitor.cfg.baseline is not None or monitor.cfg.health_basis == "fast":
         raise ValueError("a baseline is measured by a monitor with no baseline, on the steady basis")
     windows, times = [], []
@@ -187,4 +197,6 @@ def baseline_from_log(source, monitor: HealthMonitor, source_name: str, spread: 
     span_s = float(dt[(dt > 0) & (dt < 1.0)].sum()) if len(times) > 1 else 0.0
     return Baseline.from_windows(windows, source_name, span_s=span_s, spread=spread,
                                  window_s=monitor.cfg.steady_window_s,
-                                 vehicle=monitor.profile.name if monitor.profile is not None else "")
+                                 vehicle=monitor.profile.name if monitor.profile is not None else "",
+                                 identity=vehicle_identity(monitor, source_uid(source)),
+                                 allow_outlier=allow_outlier, outlier_loe=monitor.cfg.health.warning)

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import struct
 
 import numpy as np
@@ -50,7 +51,7 @@ def _replay(path, tmp_path, *extra):
 @pytest.mark.slow
 def test_replay_finds_the_fault_in_time_on_the_right_motor(fault_tlog, tmp_path, capsys):
     rc, mcap, s = _replay(fault_tlog, tmp_path)
-    assert rc == 0
+    assert rc == 1  # a warning was raised
     m1, *others = s["motors"]
     assert m1["first_warning_s"] is not None and 30.0 <= m1["first_warning_s"] <= 31.0
     assert m1["first_critical_s"] is None
@@ -58,13 +59,17 @@ def test_replay_finds_the_fault_in_time_on_the_right_motor(fault_tlog, tmp_path,
     assert all(m["first_warning_s"] is None for m in others)
     assert [a["motor"] for a in s["alerts"]] == [1]
     assert s["vehicle"] == "sitl-quad" and s["filter"] == "atsukf" and s["input"]["bad"] == 0
-    assert "WARNING" in capsys.readouterr().out
+    assert (s["verdict"], m1["verdict"]) == ("warning", "warning")
+    assert all(m["verdict"] == "healthy" for m in others)
+    out = capsys.readouterr().out
+    assert "verdict: WARNING (motor 1 warning)" in out
+    assert re.search(r"^ +3\d\.\d\d s  Motor 1 LOE .* WARNING$", out, re.M)  # the alert, time and text
 
 
 @pytest.mark.slow
 def test_a_fault_free_replay_raises_no_alert(clean_tlog, tmp_path):
     rc, _, s = _replay(clean_tlog, tmp_path)
-    assert rc == 0 and s["alerts"] == [] and s["estimates"] > 1000
+    assert rc == 0 and s["alerts"] == [] and s["estimates"] > 1000 and s["verdict"] == "healthy"
     assert max(m["loe_max"] for m in s["motors"]) < 0.1
 
 
@@ -84,7 +89,12 @@ def test_mcap_has_every_channel_with_schemas(fault_tlog, tmp_path):
     assert topics["/mavhealth/alert"].name == "foxglove.Log"
     assert by_topic["/mavhealth/loe"] > 1000 and by_topic["/mavhealth/alert"] == 1
     loe = _loe_messages(mcap)
-    assert all(m["basis"] == "fast" and m["loe1_step"] == m["loe1"] for m in loe)  # the simulator: fast
+    assert all(m["basis"] == "fast" for m in loe)  # the simulator: fast
+    judged = [m for m in loe if m["loe1_judged"]]
+    assert judged and all(m["loe1_step"] == m["loe1"] for m in judged)
+    # not judged (settling after take-off): no loe1 at all, never a 0.0 that reads as healthy
+    settling = [m for m in loe if not m["loe1_judged"]]
+    assert settling and all("loe1" not in m and m["loe1_not_judged"] for m in settling)
 
 
 def _loe_messages(mcap):
@@ -97,7 +107,7 @@ def test_on_the_steady_basis_the_mcap_has_the_median_and_the_step_estimate(fault
     rc, mcap, _ = _replay(fault_tlog, tmp_path, "--baseline", str(clean_tlog))
     loe = [m for m in _loe_messages(mcap) if m["gate"] == "airborne"]
     steady = [m for m in loe if m["basis"] == "steady"]
-    assert rc == 0 and steady and loe[0]["basis"] == "fast"  # the first 10 s of flight: the step value
+    assert rc == 1 and steady and loe[0]["basis"] == "fast"  # the first 10 s of flight: the step value
     # right after the step at 30 s the median still lags the filter's own estimate
     lag = [m for m in steady if 30.5 <= m["timestamp"]["sec"] + 1e-9 * m["timestamp"]["nsec"] <= 33.0]
     assert lag and all(m["loe1_step"] > m["loe1"] + 0.1 for m in lag)
@@ -108,7 +118,7 @@ def test_truncated_tlog_still_replays(fault_tlog, tmp_path):
     cut = tmp_path / "cut.tlog"
     cut.write_bytes(data[: int(len(data) * 0.8) + 3])  # mid-record
     rc, mcap, s = _replay(cut, tmp_path)
-    assert rc == 0 and s["estimates"] > 0 and s["motors"][0]["first_warning_s"] is not None
+    assert rc == 1 and s["estimates"] > 0 and s["motors"][0]["first_warning_s"] is not None
     with mcap.open("rb") as fh:
         assert make_reader(fh).get_summary() is not None
 
@@ -121,7 +131,7 @@ def test_corrupt_bytes_are_counted_and_skipped(fault_tlog, tmp_path):
     bad = tmp_path / "corrupt.tlog"
     bad.write_bytes(bytes(data))
     rc, _, s = _replay(bad, tmp_path)
-    assert rc == 0 and s["input"]["bad"] > 0 and s["estimates"] > 1000
+    assert rc == 1 and s["input"]["bad"] > 0 and s["estimates"] > 1000
     assert s["motors"][0]["first_warning_s"] is not None
     assert all(m["first_warning_s"] is None for m in s["motors"][1:])
 
@@ -180,7 +190,8 @@ def test_nan_fields_are_counted_bad(tmp_path):
             k * 20000, 0, *([1525] * 4), *([0] * 12))))
     _write_tlog(p, msgs)
     rc, _, s = _replay(p, tmp_path, "--vehicle", "sitl-quad")
-    assert rc == 0 and s["input"]["bad"] == 20
+    # 4 s of log: too short to judge a motor healthy (exit 2), the NaNs counted all the same
+    assert rc == 2 and s["input"]["bad"] == 20 and s["verdict"] == "not judged"
 
 
 @pytest.mark.slow
@@ -189,12 +200,12 @@ def test_with_a_baseline_flight_the_steady_basis_finds_the_fault_and_only_it(fau
     # the baseline (seed 12) is neither the faulted flight (seed 11) nor the held-out clean one (seed 13)
     rc, _, s = _replay(fault_tlog, tmp_path, "--baseline", str(clean_tlog))
     out = capsys.readouterr().out
-    assert rc == 0 and "baseline from" in out and any("steady-state" in n for n in s["notes"])
+    assert rc == 1 and "baseline from" in out and any("steady-state" in n for n in s["notes"])
     warned = [a for a in s["alerts"] if a["level"] != "ok"]
     assert warned and {a["motor"] for a in warned} == {1}
     assert 30.0 <= warned[0]["t_s"] <= 30.0 + 10.0  # within one steady window of the fault
     rc, _, s = _replay(clean_tlog_2, tmp_path, "--baseline", str(clean_tlog))
-    assert rc == 0 and s["alerts"] == []
+    assert rc == 0 and s["alerts"] == [] and s["verdict"] == "healthy"
 
 
 @pytest.mark.slow
@@ -229,7 +240,8 @@ def test_a_quad_that_loses_a_motor_names_that_motor_and_no_other(tmp_path_factor
                  "--fault", f"{motor}:off@40")
     rc, _, s = _replay(tlog, tmp_path)
     named = [a for a in s["alerts"] if a["level"] != "ok"]
-    assert rc == 0 and named and {a["motor"] for a in named} == {motor}
+    assert rc == 1 and named and {a["motor"] for a in named} == {motor}
+    assert s["verdict"] == "critical" and s["motors"][motor - 1]["verdict"] == "critical"
     assert named[0]["level"] == "critical" and 40.0 <= named[0]["t_s"] <= 40.5
     assert any("outside the model" in n for n in s["notes"])
 

@@ -237,16 +237,24 @@ def test_every_message_validates_and_foxglove_can_parse_every_schema(written):
 def test_loe_values_times_and_nan(written):
     msgs = written["read"]["messages"]["/mavhealth/loe"]
     estimates = written["estimates"]
-    for (log_time, publish_time, msg), e in zip(msgs, estimates, strict=True):
+    for k, ((log_time, publish_time, msg), e) in enumerate(zip(msgs, estimates, strict=True)):
         assert log_time == publish_time == int(round(e.t_s * 1e9))
         assert msg["timestamp"] == {"sec": log_time // 10**9, "nsec": log_time % 10**9}
-        assert msg["loe1"] == e.loe[0]
-        assert [msg[f"loe{i}_std"] for i in range(1, 5)] == list(e.loe_std)
+        # on the ground before the first flight the LOE is the filter's initial value: not judged
+        judged = [] if k < 50 else [i for i in range(1, 5) if math.isfinite(e.loe[i - 1])]
+        assert [msg[f"loe{i}"] for i in judged] == [e.loe[i - 1] for i in judged]
+        assert [msg[f"loe{i}_std"] for i in judged] == [e.loe_std[i - 1] for i in judged]
+        assert all(f"loe{i}" not in msg for i in range(1, 5) if i not in judged)
+        assert [msg[f"loe{i}_judged"] for i in range(1, 5)] == [i in judged for i in range(1, 5)]
         assert msg["adapt"] == e.adapt and msg["nis"] == e.nis
         assert msg["gate"] == e.gate
         assert msg["gate_code"] == {"disarmed": 0, "ground": 1, "airborne": 2}[e.gate]
         assert msg["degraded"] is e.degraded
     assert "loe3" not in msgs[100][2] and msgs[100][2]["loe4"] == 0.0  # NaN is left out, the rest stays
+    # a NaN LOE is a motor not judged: its σ goes too, and the message says why
+    assert "loe3_std" not in msgs[100][2] and msgs[100][2]["loe3_not_judged"] == "no finite estimate"
+    assert not any(k.endswith("_not_judged") for k in msgs[101][2])
+    assert msgs[0][2]["loe1_not_judged"] == "not judged in flight yet" and msgs[299][2]["loe1_judged"]
     assert msgs[101][2]["loe3"] == estimates[101].loe[2]
     times = [t for t, _, _ in msgs]
     assert times == sorted(times)
@@ -283,8 +291,9 @@ def test_mavlink_values_truncation_and_nan(written):
     assert json.loads(written["read"]["schemas"]["/mavlink/ATTITUDE"].data)["properties"]["roll"] == {
         "type": "number"}
     assert written["counts"]["values_truncated"] == 2
-    # the estimate's loe3, its loe3_step (= loe3 when the estimate gives none) and one ATTITUDE roll
-    assert written["counts"]["non_finite_omitted"] == 3
+    # the estimate's loe3_step (= loe3 when the estimate gives none) and one ATTITUDE roll; the NaN loe3
+    # is a motor not judged, said by loe3_judged, not a number sanitised away
+    assert written["counts"]["non_finite_omitted"] == 2
     assert written["counts"]["fields_omitted"] == 0
 
 
@@ -517,13 +526,14 @@ def test_summary_schema_exact():
               Alert(16.0, 1, "warning", 0.3012345, "M1 WARN"), Alert(17.0, 1, "ok", 0.1, "M1 OK"),
               Alert(18.0, 1, "critical", 0.55, "M1 CRIT")]
     s = summary_for(estimates, alerts, InputStats(messages=1234, bad=5, gaps=2))
-    assert list(s) == ["source", "vehicle", "filter", "t_start_s", "t_end_s", "estimates", "motors", "alerts",
-                       "input"]
+    assert list(s) == ["source", "vehicle", "filter", "t_start_s", "t_end_s", "estimates", "verdict",
+                       "verdict_reason", "airborne_s", "judged_s", "motors", "alerts", "input"]
     assert (s["source"], s["vehicle"], s["filter"]) == ("flight.tlog", "sitl-quad", "atsukf")
     assert (s["t_start_s"], s["t_end_s"], s["estimates"]) == (10.0, round(10.0 + 0.02 * 299, 4), 300)
     assert type(s["estimates"]) is int and type(s["t_start_s"]) is float
-    assert [list(m) for m in s["motors"]] == [["motor", "loe_final", "loe_max", "first_warning_s",
-                                                "first_critical_s"]] * 4
+    assert [list(m) for m in s["motors"]] == [["motor", "verdict", "loe_flight", "loe_flight_ci", "judged_s",
+                                                "not_judged", "loe_final", "loe_last_judged", "loe_max",
+                                                "first_warning_s", "first_critical_s"]] * 4
     m1, m2, m3, m4 = s["motors"]
     assert [m["motor"] for m in s["motors"]] == [1, 2, 3, 4]
     assert m1["loe_final"] == 0.6 and m1["loe_max"] == 0.6
@@ -534,7 +544,7 @@ def test_summary_schema_exact():
     assert m3["loe_max"] == round(0.02 + 1e-4 * 279, 4) and m3["loe_final"] == round(0.02 + 1e-4 * 299, 4)
     assert s["alerts"][2] == {"t_s": 16.0, "motor": 1, "level": "warning", "loe": 0.3012, "text": "M1 WARN"}
     assert [list(a) for a in s["alerts"]] == [["t_s", "motor", "level", "loe", "text"]] * 5
-    assert s["input"] == {"messages": 1234, "bad": 5, "gaps": 2}
+    assert s["input"] == {"messages": 1234, "bad": 5, "gaps": 2, "stopped": None}
     assert json.loads(json.dumps(s, allow_nan=False)) == s
 
 
@@ -543,7 +553,10 @@ def test_summary_nan_becomes_null_and_empty_run():
     assert builder.result(InputStats())["t_start_s"] is None
     empty = builder.result(InputStats())
     assert empty["estimates"] == 0 and empty["motors"][0] == {
-        "motor": 1, "loe_final": None, "loe_max": None, "first_warning_s": None, "first_critical_s": None}
+        "motor": 1, "verdict": "not judged", "loe_flight": None, "loe_flight_ci": None, "judged_s": 0.0,
+        "not_judged": {}, "loe_final": None, "loe_last_judged": None, "loe_max": None,
+        "first_warning_s": None, "first_critical_s": None}
+    assert (empty["verdict"], empty["airborne_s"], empty["judged_s"]) == ("not judged", 0.0, 0.0)
     builder.estimate(Estimate(1.0, (math.nan, 0.2), (0.1, 0.1), 1.0, "airborne", (0.0,) * 12))
     builder.alert(Alert(1.0, 1, "warning", math.nan, "M1 ?"))
     s = builder.result(InputStats())
@@ -607,4 +620,4 @@ def test_summary_sink_alone_writes_its_own_summary_even_on_an_exception(tmp_path
             raise KeyboardInterrupt
     s = json.loads(path.read_text())
     assert s["estimates"] == 60 and s["motors"][1]["first_warning_s"] == 10.5
-    assert s["input"] == {"messages": 1, "bad": 0, "gaps": 0}
+    assert s["input"] == {"messages": 1, "bad": 0, "gaps": 0, "stopped": None}

@@ -1,6 +1,10 @@
 """Health back to the ground station: NAMED_VALUE_FLOAT ``LOE1``…``LOEn`` at a fixed rate and a
 STATUSTEXT on every alert, sent over the input link and/or to each ``--gcs`` connection.
 
+A motor not judged at a step (:attr:`Estimate.not_judged`, a LOE that is not finite, or on the ground
+before it was ever judged in flight: :class:`~mavhealth.sinks.summary.JudgedTracker`) is sent as
+NaN (a MAVLink float carries it), so that a ground station cannot read it as healthy (0.0).
+
 Names are checked when the sink is built: MAVLink allows 10 characters and MAVProxy graphs only
 ``[A-Z0-9_]+``. STATUSTEXT is at most 50 characters (checked in :mod:`mavhealth.health`).
 """
@@ -8,10 +12,12 @@ Names are checked when the sink is built: MAVLink allows 10 characters and MAVPr
 from __future__ import annotations
 
 import logging
+import math
 import re
 
 from ..events import Alert, Estimate, InputMessage
 from ..ingest.sources import mavlink
+from .summary import JudgedTracker
 
 log = logging.getLogger(__name__)
 NAME_RE = re.compile(r"^[A-Z0-9_]{1,10}$")
@@ -36,6 +42,7 @@ class GcsSink:
         self.source_component = source_component
         self.source_system = source_system
         self._next_s = None
+        self._judged = JudgedTracker(n_motors)
         self.send_errors = 0
         for conn in self.links:
             conn.mav.srcComponent = source_component
@@ -58,13 +65,16 @@ class GcsSink:
                     log.warning("sending %s failed: %s", fn_name, exc)
 
     def estimate(self, e: Estimate) -> None:
+        reasons = self._judged.reasons(e)  # every estimate: the tracker learns what was judged in flight
         if self._next_s is not None and e.t_s < self._next_s - 1e-6:
             if e.t_s >= self._next_s - 10 * self.period_s:  # not a reboot: wait for the next slot
                 return
         self._next_s = e.t_s + self.period_s
         t_ms = int(max(e.t_s, 0.0) * 1000) & 0xFFFFFFFF
-        for name, value in zip(self.names, e.loe, strict=True):
-            self._send("named_value_float_send", t_ms, name.encode("ascii"), float(value))
+        for name, value, reason in zip(self.names, e.loe, reasons, strict=True):
+            # a motor not judged is sent as NaN (a MAVLink float carries it), never as a number
+            value = math.nan if reason else float(value)
+            self._send("named_value_float_send", t_ms, name.encode("ascii"), value)
 
     def alert(self, a: Alert) -> None:
         self._send("statustext_send", SEVERITY[a.level], a.text.encode("ascii", "replace"))

@@ -7,8 +7,12 @@ Layout (JSON messages, ``jsonschema`` schemas, zstd chunks of 256 KiB, indexed, 
     ``loe1 … loeN``, ``loe1_std … loeN_std``, ``loe1_step … loeN_step`` (the filter's estimate at this
     step: equal to ``loeN`` on the fast basis, the unsmoothed value beside the 10 s median on the
     steady one), ``adapt``, ``gate`` (string), ``gate_code`` (0 disarmed, 1 ground, 2 airborne: the
-    plottable form of ``gate``), ``nis``, ``degraded``, ``basis`` (``fast`` / ``steady``) and
-    ``timestamp``.
+    plottable form of ``gate``), ``nis``, ``degraded``, ``basis`` (``fast`` / ``steady``),
+    ``loe1_judged … loeN_judged`` (booleans), ``loe1_not_judged … loeN_not_judged`` (the reason, only
+    where that motor is not judged) and ``timestamp``. Where a motor is not judged
+    (:attr:`Estimate.not_judged`, its LOE is not finite, or on the ground before it was ever judged in
+    flight: :class:`~mavhealth.sinks.summary.JudgedTracker`) its ``loeN`` and ``loeN_std`` are left out
+    — the null of the summary, see "Non-finite numbers" below — and ``loeN_judged`` is false.
 ``/mavhealth/state`` (schema ``mavhealth.State``)
     The 12 values of :attr:`Estimate.state` by name (``n_m`` … ``yaw_rate_rad_s``) + ``timestamp``.
 ``/mavhealth/alert`` (schema ``foxglove.Log``, so Foxglove's Log panel shows it)
@@ -64,6 +68,7 @@ from mcap.writer import CompressionType, Writer
 from mavhealth import __version__
 from mavhealth.errors import ConfigError, OutputError
 from mavhealth.events import GATE_STATES, Alert, Estimate, InputMessage
+from mavhealth.sinks.summary import JudgedTracker
 
 log = logging.getLogger(__name__)
 
@@ -449,8 +454,12 @@ class McapSink:
         # half the cost of the encoder walking a dict. Non-finite values take the json path (null).
         self._step_keys = tuple(f"loe{i}_step" for i in range(1, n_motors + 1))
         self._loe_value_keys = (*self._loe_keys, *self._std_keys, *self._step_keys, "adapt", "nis")
+        self._judged = JudgedTracker(n_motors)
+        self._judged_keys = tuple(f"loe{i}_judged" for i in range(1, n_motors + 1))
+        self._reason_keys = tuple(f"loe{i}_not_judged" for i in range(1, n_motors + 1))
         self._loe_template = _template(self._loe_value_keys,
-                                       '"gate":"%s","gate_code":%d,"degraded":%s,"basis":"%s"')
+                                       '"gate":"%s","gate_code":%d,"degraded":%s,"basis":"%s",'
+                                       + ",".join(f'"{k}":true' for k in self._judged_keys))
         self._state_template = _template(STATE_FIELDS)
 
         if hasattr(output, "write"):
@@ -537,19 +546,29 @@ class McapSink:
             state_values = tuple(map(float, e.state))
         except (TypeError, ValueError) as exc:
             raise ValueError(f"Estimate: loe, loe_std, adapt, nis, state: expected numbers ({exc})") from None
+        reasons = self._judged.reasons(e)
         ns = self._ns(e.t_s)
         if ns is None:
             return
         sec, nsec = divmod(ns, 1_000_000_000)
         degraded = "true" if e.degraded else "false"
         total = sum(loe_values)
-        if total - total == 0.0:  # all finite (an overflow to inf only costs the slow path)
+        if total - total == 0.0 and not any(reasons):  # all finite and judged (an overflow to inf only
+            # costs the slow path)
             loe = self._loe_template % (sec, nsec, *loe_values, e.gate, gate_code, degraded, e.basis)
         else:
+            # a motor not judged: its loeN and loeN_std are left out (null), loeN_judged is false and
+            # loeN_not_judged says why; its loeN_step (the filter's own estimate) stays
+            keep = [not reasons[i % n] if i < 2 * n else True for i in range(len(loe_values))]
+            values = {k: v for k, v, kept in zip(self._loe_value_keys, loe_values, keep, strict=True) if kept}
+            finite = {k: v for k, v in values.items() if math.isfinite(v)}
+            self._counts.add("non_finite_omitted", len(values) - len(finite))
             loe = _encode_strict({
-                "timestamp": {"sec": sec, "nsec": nsec},
-                **self._finite_only(self._loe_value_keys, loe_values),
+                "timestamp": {"sec": sec, "nsec": nsec}, **finite,
                 "gate": e.gate, "gate_code": gate_code, "degraded": bool(e.degraded), "basis": e.basis,
+                **{k: not r for k, r in zip(self._judged_keys, reasons, strict=True)},
+                **{k: _utf8_safe(r[: self._limits.max_string_chars])
+                   for k, r in zip(self._reason_keys, reasons, strict=True) if r},
             })
         total = sum(state_values)
         if total - total == 0.0:
@@ -713,10 +732,16 @@ class McapSink:
         props["degraded"] = {"type": "boolean", "description": "the filter diverged and was restarted"}
         props["basis"] = {"type": "string", "enum": list(BASES), "description":
                           "what loeN is: the filter's estimate (fast) or its 10 s median (steady)"}
+        for i, key in enumerate(self._judged_keys, 1):
+            props[key] = {"type": "boolean", "description": f"motor {i} is judged at this step; where "
+                          f"false, loe{i} and loe{i}_std are left out and loe{i}_not_judged says why"}
+        for i, key in enumerate(self._reason_keys, 1):
+            props[key] = {"type": "string", "maxLength": self._limits.max_string_chars,
+                          "description": f"why motor {i} is not judged (only where loe{i}_judged is false)"}
         return {"title": "mavhealth.Loe", "description": "Per-motor loss of effectiveness estimate; "
-                "a number that is not finite is left out of its message",
+                "a number that is not finite, or the LOE of a motor not judged, is left out of its message",
                 "type": "object", "properties": props,
-                "required": ["timestamp", "gate", "gate_code", "degraded", "basis"]}
+                "required": ["timestamp", "gate", "gate_code", "degraded", "basis", *self._judged_keys]}
 
     def _state_schema(self) -> dict:
         props: dict = {"timestamp": _TIME_SCHEMA}

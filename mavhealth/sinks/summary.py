@@ -1,4 +1,5 @@
-"""The run's summary: what each motor ended at, its worst, when it first warned, and the alerts.
+"""The run's summary: per motor what the flight says about it (the verdict), its last and worst LOE, when
+it first warned, and the alerts.
 
 Flow: the pipeline owns one :class:`SummaryBuilder`, feeds it every estimate and alert (as it feeds
 the sinks), and at the end, also after an exception or a signal, calls
@@ -7,24 +8,55 @@ the sinks), and at the end, also after an exception or a signal, calls
 
     {"source": str, "vehicle": str, "filter": str, "t_start_s": float|null, "t_end_s": float|null,
      "estimates": int,
-     "motors": [{"motor": 1, "loe_final": float|null, "loe_max": float|null,
+     "verdict": "healthy"|"warning"|"critical"|"not judged", "verdict_reason": str,
+     "airborne_s": float, "judged_s": float,
+     "motors": [{"motor": 1, "verdict": ..., "loe_flight": float|null,
+                 "loe_flight_ci": [float, float]|null, "judged_s": float,
+                 "not_judged": {reason: seconds, ...},
+                 "loe_final": float|null, "loe_last_judged": float|null, "loe_max": float|null,
                  "first_warning_s": float|null, "first_critical_s": float|null}, ...],
      "alerts": [{"t_s": float|null, "motor": int, "level": "warning"|"critical"|"ok",
-                 "loe": float|null}, ...],
-     "input": {"messages": int, "bad": int, "gaps": int}}
+                 "loe": float|null, "text": str}, ...],
+     "input": {"messages": int, "bad": int, "gaps": int, "stopped": str|null}}
 
 Times are seconds of vehicle boot time; floats are rounded to 4 decimals; NaN/inf become null.
 
+*Judged*: a motor is judged at an estimate when the estimate gives no reason for it in
+:attr:`Estimate.not_judged` and its LOE is finite (a NaN LOE without a reason counts as not judged,
+reason :data:`NOT_JUDGED_NO_VALUE`); on the ground its frozen LOE counts as judged only once it was
+judged in flight (:class:`JudgedTracker`; before that the reason is :data:`NOT_JUDGED_NOT_YET`).
+Durations are sums of step durations (the time since the previous estimate) over the estimates whose
+gate is ``airborne``; a step longer than :data:`MAX_STEP_S` (a gap, a reboot) is not counted.
+
+- ``airborne_s``: seconds airborne; ``judged_s`` (top level): seconds in which *every* motor was judged.
+- per motor ``judged_s``: airborne seconds in which that motor was judged; ``not_judged``: the airborne
+  seconds it was not, by reason (an object ``{reason: seconds}``, longest first; empty if always judged).
+- ``loe_flight``: the flight's health of that motor, the median LOE over its judged airborne estimates
+  (null if none). ``loe_flight_ci``: ``loe_flight`` ± 2 × the median ``loe_std`` of those estimates,
+  widened to cover their 5–95 % spread where that is wider, clipped to [0, 1]. Not a bootstrap over
+  steps: successive estimates are strongly autocorrelated (on the steady basis each is a 10 s median),
+  so the steps are far fewer independent samples than they look.
+- ``verdict`` per motor: ``critical`` / ``warning`` if an alert of that level was raised for it (an output
+  failure such as ``Motor 1 OUTPUT AT MIN`` is critical, with ``loe`` null); else ``healthy`` if it was
+  judged for at least :data:`MIN_JUDGED_S` airborne seconds; else ``not judged``.
+- ``verdict`` (top level): ``critical`` if any motor is, else ``warning`` if any motor is, else
+  ``healthy`` only if every motor is healthy and reading the input did not stop early
+  (``input.stopped``: the unread rest of the flight was not judged); else ``not judged``.
+  ``verdict_reason`` says which motors made it so, in one line.
 - ``t_start_s`` / ``t_end_s``: time of the first / last estimate; null when there was none
-  (``estimates`` is then 0 and every ``loe_final`` / ``loe_max`` is null).
-- ``loe_final``: the motor's LOE in the last estimate.
-- ``loe_max``: the maximum over the estimates taken while the gate was ``airborne`` (while not
-  airborne the LOE is frozen at the last airborne value, so nothing is lost); NaN values are skipped;
-  null when no airborne estimate had a finite value.
+  (``estimates`` is then 0 and every LOE is null).
+- ``loe_final``: the motor's LOE in the last estimate, null if it was not judged there;
+  ``loe_last_judged``: its LOE in the last estimate where it was judged (null if never).
+- ``loe_max``: the maximum over the judged estimates taken while the gate was ``airborne`` (while not
+  airborne the LOE is frozen at the last airborne value, so nothing is lost); null if there was none.
 - ``first_warning_s``: the first alert of level ``warning`` *or* ``critical`` (reaching critical
   implies having reached the warning level); ``first_critical_s``: the first ``critical`` alert.
 - ``alerts``: in arrival order, at most :data:`MAX_ALERTS` (the first ones: the onset is what matters;
-  the first-warning/critical times still see every alert). Dropping is logged once.
+  the verdicts and first-warning/critical times still see every alert). Dropping is logged once.
+
+Memory is bounded: the LOE samples behind the medians are thinned to every 2nd, 4th … estimate once
+more than :data:`MAX_SAMPLES` are kept per motor (a uniform subsample in time), and at most
+:data:`MAX_REASONS` distinct reasons are kept per motor (the rest are counted as ``other``).
 """
 
 from __future__ import annotations
@@ -33,7 +65,10 @@ import json
 import logging
 import math
 import os
+from array import array
 from pathlib import Path
+
+import numpy as np
 
 from mavhealth.errors import ConfigError, OutputError
 from mavhealth.events import LEVELS, Alert, Estimate, InputMessage, InputStats
@@ -42,6 +77,14 @@ log = logging.getLogger(__name__)
 
 MAX_ALERTS = 1000
 MAX_MOTORS = 32
+MAX_STEP_S = 1.0  # a longer step between estimates is a gap: its time is not counted
+MIN_JUDGED_S = 5.0  # judged airborne seconds a motor needs for a "healthy" verdict
+MAX_SAMPLES = 100_000  # LOE samples kept per motor before thinning
+MAX_REASONS = 16
+MAX_REASON_CHARS = 200
+NOT_JUDGED_NO_VALUE = "no finite estimate"
+NOT_JUDGED_NOT_YET = "not judged in flight yet"
+VERDICTS = ("healthy", "warning", "critical", "not judged")
 
 
 def _r4(x: object) -> float | None:
@@ -50,6 +93,87 @@ def _r4(x: object) -> float | None:
         return None
     x = float(x)  # type: ignore[arg-type]
     return round(x, 4) if math.isfinite(x) else None
+
+
+def not_judged_reasons(e: Estimate, n_motors: int) -> tuple[str, ...]:
+    """Per motor why it is not judged in ``e`` ("" where it is): the estimate's own reason, or
+    :data:`NOT_JUDGED_NO_VALUE` where its LOE is not finite. Raises ``ValueError`` naming
+    ``Estimate.not_judged`` if that has the wrong length or holds something other than strings."""
+    given = e.not_judged
+    if given and len(given) != n_motors:
+        raise ValueError(f"Estimate.not_judged: expected {n_motors} reasons (or none), got {len(given)}")
+    out = []
+    for i in range(n_motors):
+        reason = given[i] if given else ""
+        if type(reason) is not str:
+            raise ValueError(f"Estimate.not_judged[{i}]: expected a string, got {reason!r}")
+        if not reason:
+            try:
+                finite = math.isfinite(e.loe[i])
+            except (TypeError, IndexError):
+                finite = False
+            if not finite:
+                reason = NOT_JUDGED_NO_VALUE
+        out.append(reason)
+    return tuple(out)
+
+
+class JudgedTracker:
+    """Per motor why it is not judged, estimate after estimate (feed every one, in order): the reasons of
+    :func:`not_judged_reasons`, and, while the gate is not ``airborne``, :data:`NOT_JUDGED_NOT_YET` for a
+    motor never judged in flight so far — its frozen LOE is then the filter's initial value, which
+    would read as healthy. After a flight the frozen value is the last one judged and counts as judged."""
+
+    def __init__(self, n_motors: int):
+        self.n_motors = n_motors
+        self._flown = [False] * n_motors
+
+    def reasons(self, e: Estimate) -> tuple[str, ...]:
+        reasons = list(not_judged_reasons(e, self.n_motors))
+        airborne = e.gate == "airborne"
+        for i, r in enumerate(reasons):
+            if r:
+                continue
+            if airborne:
+                self._flown[i] = True
+            elif not self._flown[i]:
+                reasons[i] = NOT_JUDGED_NOT_YET
+        return tuple(reasons)
+
+
+class _Samples:
+    """LOE and σ of one motor's judged airborne estimates, thinned to stay under MAX_SAMPLES."""
+
+    __slots__ = ("loe", "std", "stride", "seen")
+
+    def __init__(self) -> None:
+        self.loe = array("d")
+        self.std = array("d")
+        self.stride = 1
+        self.seen = 0
+
+    def add(self, loe: float, std: float) -> None:
+        if self.seen % self.stride == 0:
+            self.loe.append(loe)
+            self.std.append(std)
+            if len(self.loe) > MAX_SAMPLES:
+                self.loe = self.loe[::2]
+                self.std = self.std[::2]
+                self.stride *= 2
+        self.seen += 1
+
+    def flight(self) -> tuple[float | None, list[float] | None]:
+        """(median LOE, [low, high]) as in the module doc; (None, None) without samples."""
+        if not self.loe:
+            return None, None
+        loe = np.frombuffer(self.loe, dtype=float)
+        mid = float(np.median(loe))
+        std = np.frombuffer(self.std, dtype=float)
+        std = std[np.isfinite(std)]
+        half = 2.0 * float(np.median(std)) if std.size else 0.0
+        q05, q95 = (float(q) for q in np.quantile(loe, [0.05, 0.95]))
+        low, high = min(mid - half, q05), max(mid + half, q95)
+        return mid, [min(max(low, 0.0), 1.0), min(max(high, 0.0), 1.0)]
 
 
 class SummaryBuilder:
@@ -68,26 +192,63 @@ class SummaryBuilder:
         self._estimates = 0
         self._t_start_s: float | None = None
         self._t_end_s: float | None = None
-        self._loe_final: tuple[float, ...] | None = None
+        self._loe_final: list[float | None] | None = None
+        self._loe_last_judged: list[float | None] = [None] * n_motors
         self._loe_max: list[float | None] = [None] * n_motors
         self._first_warning_s: list[float | None] = [None] * n_motors
         self._first_critical_s: list[float | None] = [None] * n_motors
         self._alerts: list[dict] = []
         self._alerts_dropped = 0
+        self._airborne_s = 0.0
+        self._all_judged_s = 0.0
+        self._judged_s = [0.0] * n_motors
+        self._not_judged_s: list[dict[str, float]] = [{} for _ in range(n_motors)]
+        self._samples = [_Samples() for _ in range(n_motors)]
+        self._judged = JudgedTracker(n_motors)
 
     def estimate(self, e: Estimate) -> None:
-        if len(e.loe) != self.n_motors:
-            raise ValueError(f"Estimate.loe: expected {self.n_motors} values, got {len(e.loe)}")
+        n = self.n_motors
+        if len(e.loe) != n:
+            raise ValueError(f"Estimate.loe: expected {n} values, got {len(e.loe)}")
+        if len(e.loe_std) != n:
+            raise ValueError(f"Estimate.loe_std: expected {n} values, got {len(e.loe_std)}")
+        reasons = self._judged.reasons(e)
+        t_s = float(e.t_s)
         if self._estimates == 0:
             self._t_start_s = e.t_s
+        dt = t_s - float(self._t_end_s) if self._estimates else 0.0
         self._estimates += 1
         self._t_end_s = e.t_s
-        self._loe_final = tuple(e.loe)
-        if e.gate == "airborne":
-            loe_max = self._loe_max
-            for i, v in enumerate(e.loe):
-                if math.isfinite(v) and (loe_max[i] is None or v > loe_max[i]):
-                    loe_max[i] = v
+        self._loe_final = [None if r else float(v) for r, v in zip(reasons, e.loe, strict=True)]
+        for i, r in enumerate(reasons):
+            if not r:
+                self._loe_last_judged[i] = float(e.loe[i])
+        if e.gate != "airborne":
+            return
+        counted = 0.0 < dt <= MAX_STEP_S  # NaN fails both
+        if counted:
+            self._airborne_s += dt
+            if not any(reasons):
+                self._all_judged_s += dt
+        loe_max = self._loe_max
+        for i, r in enumerate(reasons):
+            if r:
+                if counted:
+                    self._add_reason(i, r, dt)
+                continue
+            v = float(e.loe[i])
+            if counted:
+                self._judged_s[i] += dt
+            self._samples[i].add(v, float(e.loe_std[i]))
+            if loe_max[i] is None or v > loe_max[i]:
+                loe_max[i] = v
+
+    def _add_reason(self, i: int, reason: str, dt: float) -> None:
+        table = self._not_judged_s[i]
+        reason = reason[:MAX_REASON_CHARS]
+        if reason not in table and len(table) >= MAX_REASONS:
+            reason = "other"
+        table[reason] = table.get(reason, 0.0) + dt
 
     def alert(self, a: Alert) -> None:
         if a.level not in LEVELS:
@@ -108,19 +269,35 @@ class SummaryBuilder:
                             MAX_ALERTS, MAX_ALERTS)
             self._alerts_dropped += 1
 
+    def _motor_verdict(self, i: int) -> str:
+        if self._first_critical_s[i] is not None:
+            return "critical"
+        if self._first_warning_s[i] is not None:
+            return "warning"
+        return "healthy" if self._judged_s[i] >= MIN_JUDGED_S else "not judged"
+
     def result(self, stats: InputStats) -> dict:
         """The summary dict (a new one each call; the builder can go on)."""
         final = self._loe_final
-        motors = [
-            {
+        motors = []
+        for i in range(self.n_motors):
+            loe_flight, ci = self._samples[i].flight()
+            reasons = sorted(self._not_judged_s[i].items(), key=lambda kv: -kv[1])
+            motors.append({
                 "motor": i + 1,
+                "verdict": self._motor_verdict(i),
+                "loe_flight": _r4(loe_flight),
+                "loe_flight_ci": None if ci is None else [_r4(ci[0]), _r4(ci[1])],
+                "judged_s": _r4(self._judged_s[i]),
+                "not_judged": {r: _r4(s) for r, s in reasons},
                 "loe_final": _r4(final[i]) if final is not None else None,
+                "loe_last_judged": _r4(self._loe_last_judged[i]),
                 "loe_max": _r4(self._loe_max[i]),
                 "first_warning_s": _r4(self._first_warning_s[i]),
                 "first_critical_s": _r4(self._first_critical_s[i]),
-            }
-            for i in range(self.n_motors)
-        ]
+            })
+        stopped = getattr(stats, "stopped", None)
+        verdict, why = vehicle_verdict(motors, stopped)
         return {
             "source": self.source,
             "vehicle": self.vehicle,
@@ -128,10 +305,50 @@ class SummaryBuilder:
             "t_start_s": _r4(self._t_start_s),
             "t_end_s": _r4(self._t_end_s),
             "estimates": self._estimates,
+            "verdict": verdict,
+            "verdict_reason": why,
+            "airborne_s": _r4(self._airborne_s),
+            "judged_s": _r4(self._all_judged_s),
             "motors": motors,
             "alerts": [dict(a) for a in self._alerts],
-            "input": {"messages": int(stats.messages), "bad": int(stats.bad), "gaps": int(stats.gaps)},
+            "input": input_dict(stats),
         }
+
+
+def input_dict(stats: InputStats) -> dict:
+    """The summary's ``input``: counts, and why reading stopped early (``stopped``, null if it did not)."""
+    stopped = getattr(stats, "stopped", None)
+    return {"messages": int(stats.messages), "bad": int(stats.bad), "gaps": int(stats.gaps),
+            "stopped": None if stopped is None else str(stopped)}
+
+
+def _motor_list(ms: list[int]) -> str:
+    return ("motor " if len(ms) == 1 else "motors ") + ", ".join(map(str, ms))
+
+
+def vehicle_verdict(motors: list[dict], stopped: str | None = None) -> tuple[str, str]:
+    """The vehicle's verdict and its one-line reason from the per-motor entries (see the module doc)."""
+    by = {v: [m["motor"] for m in motors if m["verdict"] == v] for v in VERDICTS}
+    if by["critical"]:
+        return "critical", _motor_list(by["critical"]) + " critical"
+    if by["warning"]:
+        return "warning", _motor_list(by["warning"]) + " warning"
+    if not motors:
+        return "not judged", "no motor was judged: no estimate"
+    if by["not judged"]:
+        why = _motor_list(by["not judged"]) + f" judged for less than {MIN_JUDGED_S:g} s of flight"
+        return "not judged", why + (f"; reading stopped early ({stopped})" if stopped else "")
+    if stopped:
+        return "not judged", f"reading stopped early ({stopped}): the rest of the flight was not judged"
+    return "healthy", f"every motor judged healthy for at least {MIN_JUDGED_S:g} s of flight"
+
+
+def empty_result(source: str, filter_name: str, stats: InputStats) -> dict:
+    """The summary of a run in which no vehicle was identified (no motors, nothing judged)."""
+    verdict, why = vehicle_verdict([], getattr(stats, "stopped", None))
+    return {"source": source, "vehicle": "", "filter": filter_name, "t_start_s": None, "t_end_s": None,
+            "estimates": 0, "verdict": verdict, "verdict_reason": why, "airborne_s": 0.0, "judged_s": 0.0,
+            "motors": [], "alerts": [], "input": input_dict(stats)}
 
 
 def write_summary(path: str | os.PathLike, summary: dict) -> None:
