@@ -47,7 +47,7 @@ def one(mission: str, seed: int, motor: int | None, tmp: Path) -> dict:
     return {"mission": mission, "seed": seed, "faulted_motor": motor,
             "warning_delay_s": round(on_motor[0]["t_s"] - t_f, 2) if on_motor else None,
             "false_warnings": len(others), "critical": any(a["level"] == "critical" for a in warn),
-            "loe_final": m["loe_final"] if m else None}
+            "loe_final": m["loe_last_judged"] if m else None}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -92,7 +92,7 @@ def one(tlog: Path, profile: str, baseline, motor: int | None, size: float | Non
             "warning_delay_s": round(on_motor[0]["t_s"] - FAULT_T, 2) if on_motor else None,
             "other_motor_warnings": len(others), "warnings_before_fault": len(early),
             "critical": any(a["level"] == "critical" for a in warn),
-            "loe_final": round(m["loe_final"], 3) if m else None}
+            "loe_final": round(m["loe_last_judged"], 3) if m and m["loe_last_judged"] is not None else None}
 
 
 def main(argv: list[str] | None = None) -> int:

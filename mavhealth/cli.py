@@ -214,7 +214,8 @@ def baseline_of(args):
     (:class:`~mavhealth.steady.Baseline`), with the same vehicle and filter."""
     from .runner import read_baseline
 
-    base = read_baseline(args.baseline, lambda: _monitor(args, baseline=None, basis="steady"))
+    base = read_baseline(args.baseline, lambda: _monitor(args, baseline=None, basis="steady"),
+                         allow_outlier=getattr(args, "accept_outlier", False))
     print(f"baseline from {args.baseline}: steady LOE " + " ".join(f"{v:+.3f}" for v in base.loe)
           + "; σ " + " ".join(f"{v:.3f}" for v in base.sigma))
     return base
@@ -402,6 +403,11 @@ def _common(p: argparse.ArgumentParser) -> None:
                    "median (steady); auto: steady for a vehicle built from its log or with --baseline")
 
 
+def _accept_outlier(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--accept-outlier", action="store_true",
+                   help="keep a baseline flight in which one motor stands out (a fault there is then hidden)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mavhealth", description="Per-motor health of multirotors.",
                                  epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -417,6 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     listen.add_argument("--baseline", metavar="LOG|JSON",
                         help="a healthy flight of the same vehicle (its log, or the file 'mavhealth "
                         "baseline' wrote): LOE is reported against its steady state")
+    _accept_outlier(listen)
     listen.set_defaults(func=cmd_listen)
     replay = sub.add_parser("replay", help="a recorded log: tlog, ArduPilot DataFlash .bin or PX4 .ulg",
                             epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -425,9 +432,11 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--baseline", metavar="LOG|JSON",
                         help="a healthy flight of the same vehicle (its log, or the file 'mavhealth "
                         "baseline' wrote): LOE is reported against its steady state")
+    _accept_outlier(replay)
     replay.set_defaults(func=cmd_replay)
     baseline = sub.add_parser("baseline", help="measure a healthy flight once, for --baseline (a JSON file)")
     baseline.add_argument("log", help="a healthy flight of the vehicle: tlog, DataFlash .bin or .ulg")
+    _accept_outlier(baseline)
     baseline.add_argument("-o", "--output", help="the baseline file (default logs/<log name>.baseline.json)")
     baseline.add_argument("--vehicle", help="vehicle profile, as for replay (default: from the log)")
     baseline.add_argument("--filter", choices=sorted(FILTERS), default=DEFAULT_FILTER)

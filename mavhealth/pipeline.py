@@ -58,9 +58,6 @@ SIM_PARAM = "SIM_STUB"  # the bundled simulator announces itself with this param
 # Slowest ATTITUDE / SERVO_OUTPUT_RAW rate the estimator is used at: bench/rates.py (simulator box flight)
 # warns within 0.75 s at 4 Hz, 1.5 s at 2 Hz, and not at all at 1 Hz.
 MIN_RATE_HZ = 4.0
-# roll or pitch beyond this is a vehicle tipped over (on the ground, still armed, as a 2014 Erle log ends)
-# or tumbling: outside the model, judged as not airborne (the last rollback_s before it are taken back)
-MAX_TILT_RAD = math.radians(60.0)
 # a critical on the steady basis is confirmed by the output at its top within this long (see
 # HealthMonitor._at_top_recently)
 TOP_MEMORY_S = 0.5
@@ -436,9 +433,6 @@ class HealthMonitor:
         if step.mask[2]:
             self._d_m = float(step.y[2])
         gate = self._gate.update(step.t_s, self.armed, self.landed_state, float(np.mean(frac)), self._d_m)
-        if gate == "airborne" and step.mask[3] and step.mask[4] and \
-                max(abs(float(step.y[3])), abs(float(step.y[4]))) > MAX_TILT_RAD:
-            gate = self._gate.current = "ground"  # tipped over or tumbling: outside the model
         if step.restart:
             self.restarts += 1
             self._need_reset = True

@@ -33,7 +33,7 @@ def test_dataflash_replay_with_a_baseline(tmp_path, capsys):
                "--baseline", str(proto / "Hover_good_prop_hover_good_prop_hover_1.BIN"),
                "--mcap", str(tmp_path / "h.mcap")])
     out = capsys.readouterr().out
-    assert rc == 0 and "baseline from" in out and "vehicle from the log" in out
+    assert rc == 1 and "baseline from" in out and "vehicle from the log" in out
     s = json.loads((tmp_path / "h.summary.json").read_text())
     assert s["estimates"] > 500 and s["vehicle_from_log"]["assumed"]
     assert s["health_basis"] == "steady" and s["baseline"]["sigma"]
@@ -44,11 +44,30 @@ def test_dataflash_replay_with_a_baseline(tmp_path, capsys):
 @pytest.mark.slow
 @pytest.mark.parametrize("log", ["rrc_ftc/prototype/Hover_good_prop_hover_good_prop_hover_1.BIN",
                                  "rrc_ftc/prototype/Straight_line_good_prop_straight_line_good_prop_straight_line_1.BIN",
-                                 "erlerobot/erlebrain_APM_7.BIN", "misc/pyulog_sample_px4_events.ulg"])
+                                 "erlerobot/erlebrain_APM_7.BIN"])
 def test_healthy_real_flights_raise_no_alert(tmp_path, log):
     rc = main(["replay", str(REAL / log), "--mcap", str(tmp_path / "h.mcap")])
     s = json.loads((tmp_path / "h.summary.json").read_text())
-    assert rc == 0 and s["estimates"] > 100 and s["alerts"] == []
+    assert rc == 0 and s["estimates"] > 100 and s["alerts"] == [] and s["verdict"] == "healthy"
+
+
+@pytest.mark.slow
+def test_a_flight_shorter_than_the_steady_window_is_not_judged_not_healthy(tmp_path, capsys):
+    """The PX4 sample is airborne 5 s: '0.00 ... no alert raised', exit 0, said it was healthy."""
+    rc = main(["replay", str(REAL / "misc" / "pyulog_sample_px4_events.ulg"),
+               "--mcap", str(tmp_path / "s.mcap")])
+    s = json.loads((tmp_path / "s.summary.json").read_text())
+    assert rc == 2 and s["alerts"] == [] and s["verdict"] == "not judged"
+    assert all(m["loe_final"] is None and m["verdict"] == "not judged" for m in s["motors"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("log", ["pxf_copter_09-10-2014_25.BIN", "pxf_copter_14-11-2014_118.BIN"])
+def test_the_2014_erle_logs_decode_end_to_end(tmp_path, capsys, log):
+    """ArduCopter 3.x logs (TimeMS) ended in an AttributeError traceback."""
+    rc = main(["replay", str(REAL / "erlerobot" / log), "--mcap", str(tmp_path / "e.mcap")])
+    s = json.loads((tmp_path / "e.summary.json").read_text())
+    assert rc in (0, 1) and s["estimates"] > 1000 and s["airborne_s"] > 100
 
 
 @pytest.mark.slow
@@ -60,7 +79,7 @@ def test_rflymad_motor_1_is_named_first_within_a_second_of_the_injection(tmp_pat
     rc = main(["replay", str(REAL / "rflymad" / log), "--mcap", str(tmp_path / "r.mcap")])
     s = json.loads((tmp_path / "r.summary.json").read_text())
     named = [a for a in s["alerts"] if a["level"] != "ok"]
-    assert rc == 0 and named and named[0]["motor"] == 1
+    assert rc == 1 and named and named[0]["motor"] == 1
     assert injected <= named[0]["t_s"] <= injected + 1.0
 
 
@@ -69,11 +88,14 @@ def test_rflymad_motor_1_is_named_first_within_a_second_of_the_injection(tmp_pat
                          [("quad-x_m1.bin", 70.67, 71.97), ("hexa-x_m1.bin", 79.78, 80.98)])
 def test_sitl_motor_off_is_named_after_the_change(tmp_path, capsys, log, change_s, drop_s):
     rc = main(["replay", str(REAL / "rrc_ftc" / "sim" / log), "--mcap", str(tmp_path / "q.mcap")])
-    final = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("final LOE"))
-    assert re.search(r"motor 1 \d\.\d\d \(OUTPUT AT MIN\)", final) and final.count("OUTPUT") == 1
+    out = capsys.readouterr().out.splitlines()
+    rows = [line for line in out if re.match(r"\s+\d\s+(healthy|WARNING|CRITICAL|not judged)\s", line)]
+    assert len(rows) >= 4 and re.match(r"\s+1\s+CRITICAL", rows[0])
+    assert not any("WARNING" in r or "CRITICAL" in r for r in rows[1:])
+    assert sum("OUTPUT" in line for line in out) == 1 and any("Motor 1 OUTPUT AT MIN" in x for x in out)
     s = json.loads((tmp_path / "q.summary.json").read_text())
     alerts = [a for a in s["alerts"] if a["level"] != "ok"]
-    assert rc == 0 and alerts and {a["motor"] for a in alerts} == {1}
+    assert rc == 1 and alerts and {a["motor"] for a in alerts} == {1}
     # after the SERVOn_FUNCTION change, at most 1 s after the output drops
     assert change_s <= alerts[0]["t_s"] <= drop_s + 1.0
 
