@@ -108,9 +108,12 @@ class OutputAnomalies:
     of its range, sticks at the top, or freezes while the others do not. A motor commanded to zero has
     no effectiveness left to lose, so its LOE says nothing; this looks at the outputs themselves.
 
-    - bottom: the PWM at the output's floor (≤ ``floor_us`` + 10 µs: below the armed idle, which a flying
-      autopilot never commands to a working motor — a motor switched off), or a thrust fraction ≤ 1 %
-      while every other motor is above it, for ``bottom_s``;
+    - bottom ("OUTPUT AT MIN"), two ways: the PWM at the output's floor (≤ ``floor_us`` + 10 µs: below
+      the armed idle, which a flying autopilot never commands to a working motor — a motor switched
+      off) for ``bottom_s``; or a thrust fraction ≤ 1 % — the bottom of the controller's own range —
+      while every other motor is above it, for ``min_s`` (1 s, as the top). The controller drives a
+      working motor to its minimum for a moment to recover from a disturbance (a 2014 Erle flight: 0.3
+      s at THR_MIN just before it tipped over), so its own minimum needs as long as its maximum;
     - top: ≥ 98 % for ``top_s`` while every other motor is below it;
     - frozen: exactly the same PWM for ``frozen_s`` (and at least ``frozen_samples`` outputs) while
       the controller's demand kept moving throughout that time: every other motor inside its range
@@ -120,7 +123,10 @@ class OutputAnomalies:
       not a frozen output — in a still hover every motor sits at the same integer PWM for seconds, and
       when the others then jump (a fault on one of them) a demand along the diagonal through this motor
       leaves it still. "The others spanned 20 µs somewhere in the last second" is not enough: that
-      named a healthy motor frozen 0.04 s after another motor's fault.
+      named a healthy motor frozen 0.04 s after another motor's fault. Nor is a PWM at the highest
+      value any output has reached since the detector was reset: that is an output saturated at a
+      ceiling the log does not state (ArduCopter 3.3 caps its outputs at MOT_TCRV_MAXPCT; a 2014 Erle
+      flight sat at 1944 µs, below the curve's top).
 
     ``update(t_s, pwm_us, fraction, explained)`` takes each new SERVO_OUTPUT_RAW while airborne and
     returns the alerts (level critical, LOE NaN), one per motor and kind until the condition clears,
@@ -130,16 +136,18 @@ class OutputAnomalies:
     motor down to its floor): their bottom rule does not fire while it holds.
     """
 
-    WORDS = {"bottom": "OUTPUT AT MIN", "top": "OUTPUT AT MAX", "frozen": "OUTPUT FROZEN"}
+    WORDS = {"floor": "OUTPUT AT MIN", "bottom": "OUTPUT AT MIN", "top": "OUTPUT AT MAX",
+             "frozen": "OUTPUT FROZEN"}
 
     def __init__(self, n_motors: int, bottom_s: float = 0.3, top_s: float = 1.0, frozen_s: float = 1.0,
                  bottom_fraction: float = 0.01, top_fraction: float = 0.98, moving_us: float = 20.0,
-                 floor_us: float | None = None, min_interval_s: float = 5.0, frozen_samples: int = 5):
+                 floor_us: float | None = None, min_interval_s: float = 5.0, frozen_samples: int = 5,
+                 min_s: float = 1.0):
         self.n = n_motors
         self.floor_us = floor_us
         self.min_interval_s = min_interval_s
         self._last_sent = [dict.fromkeys(self.WORDS, -math.inf) for _ in range(n_motors)]
-        self.hold = {"bottom": bottom_s, "top": top_s, "frozen": frozen_s}
+        self.hold = {"floor": bottom_s, "bottom": min_s, "top": top_s, "frozen": frozen_s}
         self.bottom_fraction, self.top_fraction, self.moving_us = bottom_fraction, top_fraction, moving_us
         self.frozen_samples = frozen_samples
         self.reset()
@@ -148,6 +156,7 @@ class OutputAnomalies:
         self._since = [dict.fromkeys(self.WORDS) for _ in range(self.n)]
         self._window: deque = deque()
         self.active: list[set[str]] = [set() for _ in range(self.n)]
+        self._ceiling_us = -math.inf  # the highest PWM any output has reached since the reset
 
     def at_top(self, fraction) -> np.ndarray:
         """Per motor: the thrust fraction is at the top of its range."""
@@ -168,7 +177,8 @@ class OutputAnomalies:
         stack = np.array([p for _, p in self._window])
         ranges = stack.max(axis=0) - stack.min(axis=0)
         top, bottom = self.at_top(frac), self.at_bottom(frac)
-        inside = ~top & ~bottom
+        self._ceiling_us = max(self._ceiling_us, float(pwm.max()))
+        inside = ~top & ~bottom & (pwm < self._ceiling_us)
         # the share of sample intervals in which each motor's PWM changed: how busy its command is
         busy = (np.diff(stack, axis=0) != 0).mean(axis=0) if len(stack) > 1 else np.zeros(self.n)
         long_enough = span_s >= self.hold["frozen"] - 1e-6 and len(stack) >= self.frozen_samples
@@ -176,9 +186,9 @@ class OutputAnomalies:
         for i in range(self.n):
             others = np.arange(self.n) != i
             conds = {
-                "bottom": not explained[i] and (
-                    (self.floor_us is not None and pwm[i] <= self.floor_us + 10.0)
-                    or (bottom[i] and not bottom[others].any())),
+                "floor": not explained[i] and self.floor_us is not None and pwm[i] <= self.floor_us + 10.0,
+                "bottom": not explained[i] and bottom[i] and not bottom[others].any()
+                and "floor" not in self.active[i],  # one OUTPUT AT MIN for a motor at its floor
                 "top": top[i] and not top[others].any(),
                 "frozen": long_enough and ranges[i] == 0 and inside[i]  # else: bottom / top
                 and ranges[others].max() > self.moving_us

@@ -79,7 +79,7 @@ def test_output_frozen_then_at_minimum():
             wobble[2] = 1523 if t < 3.5 else 1000  # frozen, then dropped to the bottom
         return np.round(wobble)
 
-    alerts = _feed_outputs(OutputAnomalies(4), pwm)
+    alerts = _feed_outputs(OutputAnomalies(4, floor_us=1000.0), pwm)
     kinds = [(a.motor, a.text) for a in alerts]
     assert kinds == [(3, "Motor 3 OUTPUT FROZEN"), (3, "Motor 3 OUTPUT AT MIN")]
     assert 3.0 - 1e-9 <= alerts[0].t_s <= 3.1 and 3.8 - 1e-9 <= alerts[1].t_s <= 3.9
@@ -177,3 +177,38 @@ def test_a_motor_frozen_while_the_others_keep_moving_is_named_once_the_window_ha
     alerts = _feed_outputs(OutputAnomalies(4), pwm, t_end=5.0)
     assert [(a.motor, a.text) for a in alerts] == [(2, "Motor 2 OUTPUT FROZEN")]
     assert 3.0 - 1e-9 <= alerts[0].t_s <= 3.1
+
+
+def test_the_controllers_own_minimum_for_a_moment_is_not_a_motor_off():
+    """At the bottom of its range (spin-min, THR_MIN: above the output's floor) for 0.3 s is the
+    controller recovering; for more than a second it is an output at its minimum."""
+    from mavhealth.health import OutputAnomalies
+
+    def pwm(brief):
+        def at(t):
+            p = np.round(1600 + 30 * np.sin(2 * t + np.arange(4)))
+            if 2.0 <= t < (2.3 if brief else 9.0):
+                p[1] = 1150.0  # ArduPilot's spin-min PWM: thrust fraction 0
+            return p
+        return at
+
+    assert _feed_outputs(OutputAnomalies(4, floor_us=1000.0), pwm(True), t_end=5.0) == []
+    alerts = _feed_outputs(OutputAnomalies(4, floor_us=1000.0), pwm(False), t_end=5.0)
+    assert [(a.motor, a.text) for a in alerts] == [(2, "Motor 2 OUTPUT AT MIN")]
+    assert 3.0 - 1e-9 <= alerts[0].t_s <= 3.1
+
+
+def test_an_output_held_at_the_flights_ceiling_is_saturated_not_frozen():
+    """ArduCopter 3.3 caps outputs below the curve's top (MOT_TCRV_MAXPCT): a motor sitting at that
+    cap while the others work is saturated, not frozen."""
+    from mavhealth.health import OutputAnomalies
+
+    rng = np.random.default_rng(5)
+
+    def pwm(t):
+        p = np.round(1750 + 40 * rng.standard_normal(4)).clip(0, 1900)
+        if 2.0 <= t < 4.0:
+            p[1] = 1900.0
+        return p
+
+    assert _feed_outputs(OutputAnomalies(4, floor_us=1000.0), pwm, t_end=5.0) == []
