@@ -28,12 +28,13 @@ requests may slow them again (``set streamrate -1`` leaves the rates to mavhealt
 from __future__ import annotations
 
 import logging
+import math
 import time
 from pathlib import Path
 
 from MAVProxy.modules.lib import mp_module
 
-from .cli import LIVE_PARAM_WAIT_S
+from .cli import LIVE_PARAM_WAIT_S, NOT_JUDGED_MARK
 from .errors import MavhealthError
 from .events import Alert, Estimate, InputStats
 from .identity import check_baseline, vehicle_identity
@@ -205,7 +206,9 @@ class HealthModule(mp_module.MPModule):
             return f"mavhealth: no estimate yet ({why})"
         # t_s is set: the monitor has taken a step, so its levels and reported LOE exist
         levels, loe = mon.levels(), mon._loe
-        cells = "  ".join(f"M{i + 1} {v:.2f} {lv}" for i, (v, lv) in enumerate(zip(loe, levels, strict=True)))
+        cells = "  ".join(f"M{i + 1} {v:.2f} {lv}" if math.isfinite(v) else
+                          f"M{i + 1} {NOT_JUDGED_MARK} not judged"
+                          for i, (v, lv) in enumerate(zip(loe, levels, strict=True)))
         return f"mavhealth t={mon.t_s:.1f}s {mon.gate_state} ({mon.basis}): {cells}"
 
     # -- helpers -----------------------------------------------------------------------------------------

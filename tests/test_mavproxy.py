@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("MAVProxy")
@@ -219,3 +220,20 @@ def test_a_baseline_found_wrong_once_the_vehicle_is_known_is_dropped_and_health_
     summary = json.loads(max(tmp_path.glob("mavhealth-*.summary.json"), key=lambda p: p.stat().st_mtime)
                          .read_text())
     assert summary["vehicle"] == "sitl-quad" and summary["estimates"] > 1000 and "baseline" not in summary
+
+
+def test_the_console_status_says_not_judged_not_a_number(fault_tlog, tmp_path):
+    """Right after take-off (the filter settling) no motor is judged: 'nan' or 0.00 there would read
+    as a value."""
+    state = _State(tmp_path)
+    module = mavproxy.init(state)
+    log = mavutil.mavlink_connection(str(fault_tlog))
+    while (m := log.recv_match()) is not None:
+        module.mavlink_packet(m)
+        mon = module.monitor
+        if mon.gate_state == "airborne" and mon._loe is not None and not np.isfinite(mon._loe).any():
+            break
+    module.cmd_mavhealth(["status"])
+    line = state.console.lines[-1]
+    module.unload()
+    assert "nan" not in line and line.count("not judged") == 4, line
