@@ -210,3 +210,18 @@ def test_flipped_bytes_in_a_ulog_end_in_records_or_one_input_error(tmp_path):
         except InputError:
             continue
         assert n > 0
+
+
+def test_whatever_pyulog_raises_on_damage_is_one_line_not_a_traceback(tmp_path, monkeypatch):
+    """pyulog parses the whole file at once and raises struct.error, IndexError, … on some damage."""
+    from mavhealth.ingest import ulog as ulog_module
+
+    path = tmp_path / "x.ulg"
+    path.write_bytes(b"ULog\x01\x12\x35" + b"\x00" * 64)
+
+    def broken(*args, **kwargs):
+        raise struct.error("unpack requires a buffer of 8 bytes")
+
+    monkeypatch.setattr(ulog_module, "ULog", broken)
+    with pytest.raises(InputError, match="x.ulg: cannot read as a ULog file: error: unpack"):
+        list(ulog_module.UlogSource(path))

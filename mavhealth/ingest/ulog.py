@@ -325,6 +325,9 @@ class UlogSource:
             raise InputError(f"{self.path}: not a readable ULog file: {exc}") from None
         except (OSError, MemoryError) as exc:
             raise InputError(f"{self.path}: cannot read: {exc}") from None
+        except Exception as exc:  # pyulog raises what its parsing hits on damaged data (struct.error, …)
+            raise InputError(f"{self.path}: cannot read as a ULog file: {type(exc).__name__}: {exc}"[:300]) \
+                from None
         finally:
             f.close()
             for line in printed.getvalue().splitlines():
