@@ -229,7 +229,10 @@ def test_the_px4_sample_log_drives_the_health_monitor(sample):
     assert len(airborne) > 50
     (armed_from, armed_to), = sample.armed_windows()
     assert all(armed_from <= e.t_s <= armed_to for e in airborne)
-    assert all(len(e.loe) == 4 and all(math.isfinite(v) for v in e.loe) for e in airborne)
+    # each motor finite where judged, NaN with its reason where not (the first second: settling)
+    assert all(len(e.loe) == 4 and all(math.isfinite(v) == (not e.not_judged or e.not_judged[i] == "")
+                                       for i, v in enumerate(e.loe)) for e in airborne)
+    assert sum(all(math.isfinite(v) for v in e.loe) for e in airborne) > len(airborne) // 2
 
 
 # -- bad input -----------------------------------------------------------------------------------------
