@@ -82,15 +82,20 @@ def test_a_tlog_cut_in_the_first_record_of_a_message_type_is_read_to_the_cut(tmp
     assert len(_attitude_times(src)) == 50 and src.stats.bad == 0
 
 
+def _flipped(clean: bytes, n_bytes: int, seed: int, start: int = 0) -> bytes:
+    """``clean`` with ``n_bytes`` random bytes from ``start`` on XOR-ed with random values (seeded)."""
+    data = bytearray(clean)
+    rng = np.random.default_rng(seed)
+    for i in rng.integers(start, len(data), n_bytes):
+        data[i] ^= int(rng.integers(1, 256))
+    return bytes(data)
+
+
 def test_flipped_bytes_in_a_tlog_lose_only_the_records_they_hit(tmp_path):
     clean = b"".join(_records(500))
     for seed in range(20):
-        data = bytearray(clean)
-        rng = np.random.default_rng(seed)
-        for i in rng.integers(0, len(data), 30):
-            data[i] ^= int(rng.integers(1, 256))
         path = tmp_path / f"flip{seed}.tlog"
-        path.write_bytes(bytes(data))
+        path.write_bytes(_flipped(clean, 30, seed))
         src = open_log(path)
         times = _attitude_times(src)
         assert len(times) >= 500 - 30 and times[-1] >= 497 * 20, seed
@@ -180,12 +185,8 @@ def test_300_flipped_bytes_in_a_dataflash_log_lose_little_of_the_flight(tmp_path
     att_full = [r.t_boot_ms for r in full if isinstance(r, Attitude)]
     clean = path.read_bytes()
     for seed in range(6):
-        data = bytearray(clean)
-        rng = np.random.default_rng(seed)
-        for i in rng.integers(64, len(data), 300):
-            data[i] ^= int(rng.integers(1, 256))
         copy = tmp_path / f"flip{seed}.bin"
-        copy.write_bytes(bytes(data))
+        copy.write_bytes(_flipped(clean, 300, seed, start=64))
         src = DataflashSource(copy)
         att = [r.t_boot_ms for r, _ in src if isinstance(r, Attitude)]
         assert len(att) >= 0.95 * len(att_full), seed
@@ -199,12 +200,8 @@ def test_300_flipped_bytes_in_a_dataflash_log_lose_little_of_the_flight(tmp_path
 def test_flipped_bytes_in_a_ulog_end_in_records_or_one_input_error(tmp_path):
     clean = real(ULOG).read_bytes()
     for seed in range(4):
-        data = bytearray(clean)
-        rng = np.random.default_rng(seed)
-        for i in rng.integers(64, len(data), 100):
-            data[i] ^= int(rng.integers(1, 256))
         copy = tmp_path / f"flip{seed}.ulg"
-        copy.write_bytes(bytes(data))
+        copy.write_bytes(_flipped(clean, 100, seed, start=64))
         try:
             n = sum(1 for _ in open_log(copy))
         except InputError:
