@@ -531,7 +531,8 @@ def test_summary_schema_exact():
     assert (s["source"], s["vehicle"], s["filter"]) == ("flight.tlog", "sitl-quad", "atsukf")
     assert (s["t_start_s"], s["t_end_s"], s["estimates"]) == (10.0, round(10.0 + 0.02 * 299, 4), 300)
     assert type(s["estimates"]) is int and type(s["t_start_s"]) is float
-    assert [list(m) for m in s["motors"]] == [["motor", "verdict", "loe_flight", "loe_flight_ci", "judged_s",
+    assert [list(m) for m in s["motors"]] == [["motor", "verdict", "loe_flight", "loe_flight_ci",
+                                                 "loe_flight_from", "judged_s",
                                                 "not_judged", "loe_final", "loe_last_judged", "loe_max",
                                                 "first_warning_s", "first_critical_s"]] * 4
     m1, m2, m3, m4 = s["motors"]
@@ -553,7 +554,8 @@ def test_summary_nan_becomes_null_and_empty_run():
     assert builder.result(InputStats())["t_start_s"] is None
     empty = builder.result(InputStats())
     assert empty["estimates"] == 0 and empty["motors"][0] == {
-        "motor": 1, "verdict": "not judged", "loe_flight": None, "loe_flight_ci": None, "judged_s": 0.0,
+        "motor": 1, "verdict": "not judged", "loe_flight": None, "loe_flight_ci": None,
+        "loe_flight_from": "flight", "judged_s": 0.0,
         "not_judged": {}, "loe_final": None, "loe_last_judged": None, "loe_max": None,
         "first_warning_s": None, "first_critical_s": None}
     assert (empty["verdict"], empty["airborne_s"], empty["judged_s"]) == ("not judged", 0.0, 0.0)

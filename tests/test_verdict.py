@@ -435,7 +435,8 @@ def test_replay_of_a_faulted_flight_exits_1_and_names_the_motor(tlogs, tmp_path,
     assert rc == 1 and s["verdict"] == "warning"
     assert [m["verdict"] for m in s["motors"]] == ["warning", "healthy", "healthy", "healthy"]
     assert s["motors"][0]["loe_last_judged"] == pytest.approx(0.4, abs=0.05)
-    assert s["motors"][0]["loe_flight_ci"][1] >= 0.35  # the interval reaches the loss after 25 s
+    assert s["motors"][0]["loe_flight"] == pytest.approx(0.4, abs=0.05)  # since its first alert
+    assert s["motors"][0]["loe_flight_from"] == "first alert"
     assert re.search(r"^ +2\d\.\d\d s  Motor 1 LOE", out, re.M)
     assert out.splitlines()[-1].startswith("verdict: WARNING (motor 1 warning)")
     with mcap.open("rb") as fh:
@@ -450,3 +451,20 @@ def test_replay_of_a_flight_too_short_to_judge_exits_2(tlogs, tmp_path, capsys):
     assert rc == 2 and s["verdict"] == "not judged" and s["alerts"] == []
     assert all(m["verdict"] == "not judged" and m["judged_s"] < 5 for m in s["motors"])
     assert out.splitlines()[-1].startswith("verdict: NOT JUDGED")
+
+
+def test_loe_flight_of_a_motor_that_failed_mid_flight_is_its_health_since_the_alert():
+    """The demo's motor 1 lost 40 % at 30 s of 37 s airborne: the whole-flight median read 0.00."""
+    from mavhealth.events import Alert, Estimate, InputStats
+    from mavhealth.sinks.summary import SummaryBuilder
+
+    b = SummaryBuilder("x", "sitl-quad", "atsukf", 2)
+    for k in range(400):
+        t = 0.1 * k
+        loe = 0.4 if t >= 30.0 else 0.0
+        b.estimate(Estimate(t, (loe, 0.0), (0.01, 0.01), 1.0, "airborne", (0.0,) * 12))
+        if k == 303:
+            b.alert(Alert(t, 1, "warning", 0.4, "Motor 1 LOE 0.40 WARNING"))
+    m1, m2 = b.result(InputStats())["motors"]
+    assert m1["loe_flight"] == 0.4 and m1["loe_flight_from"] == "first alert"
+    assert m2["loe_flight"] == 0.0 and m2["loe_flight_from"] == "flight"

@@ -32,7 +32,10 @@ gate is ``airborne``; a step longer than :data:`MAX_STEP_S` (a gap, a reboot) is
 - per motor ``judged_s``: airborne seconds in which that motor was judged; ``not_judged``: the airborne
   seconds it was not, by reason (an object ``{reason: seconds}``, longest first; empty if always judged).
 - ``loe_flight``: the flight's health of that motor, the median LOE over its judged airborne estimates
-  (null if none). ``loe_flight_ci``: ``loe_flight`` ± 2 × the median ``loe_std`` of those estimates,
+  (null if none) — from its first warning or critical on, for a motor that had one
+  (``loe_flight_from``: ``"first alert"``, else ``"flight"``): a motor that lost 40 % at 30 s of a
+  45 s flight is 0.4 now, and the median over the whole flight would read 0.00.
+  ``loe_flight_ci``: ``loe_flight`` ± 2 × the median ``loe_std`` of those estimates,
   widened to cover their 5–95 % spread where that is wider, clipped to [0, 1]. Not a bootstrap over
   steps: successive estimates are strongly autocorrelated (on the steady basis each is a 10 s median),
   so the steps are far fewer independent samples than they look.
@@ -204,6 +207,7 @@ class SummaryBuilder:
         self._judged_s = [0.0] * n_motors
         self._not_judged_s: list[dict[str, float]] = [{} for _ in range(n_motors)]
         self._samples = [_Samples() for _ in range(n_motors)]
+        self._since_alert: list[_Samples | None] = [None] * n_motors  # from the motor's first alert on
         self._judged = JudgedTracker(n_motors)
 
     def estimate(self, e: Estimate) -> None:
@@ -240,6 +244,8 @@ class SummaryBuilder:
             if counted:
                 self._judged_s[i] += dt
             self._samples[i].add(v, float(e.loe_std[i]))
+            if self._since_alert[i] is not None:
+                self._since_alert[i].add(v, float(e.loe_std[i]))
             if loe_max[i] is None or v > loe_max[i]:
                 loe_max[i] = v
 
@@ -258,6 +264,7 @@ class SummaryBuilder:
         i = a.motor - 1
         if a.level in ("warning", "critical") and self._first_warning_s[i] is None:
             self._first_warning_s[i] = a.t_s
+            self._since_alert[i] = _Samples()
         if a.level == "critical" and self._first_critical_s[i] is None:
             self._first_critical_s[i] = a.t_s
         if len(self._alerts) < MAX_ALERTS:
@@ -281,13 +288,16 @@ class SummaryBuilder:
         final = self._loe_final
         motors = []
         for i in range(self.n_motors):
-            loe_flight, ci = self._samples[i].flight()
+            since = self._since_alert[i]
+            from_alert = since is not None and len(since.loe) > 0
+            loe_flight, ci = (since if from_alert else self._samples[i]).flight()
             reasons = sorted(self._not_judged_s[i].items(), key=lambda kv: -kv[1])
             motors.append({
                 "motor": i + 1,
                 "verdict": self._motor_verdict(i),
                 "loe_flight": _r4(loe_flight),
                 "loe_flight_ci": None if ci is None else [_r4(ci[0]), _r4(ci[1])],
+                "loe_flight_from": "first alert" if from_alert else "flight",
                 "judged_s": _r4(self._judged_s[i]),
                 "not_judged": {r: _r4(s) for r, s in reasons},
                 "loe_final": _r4(final[i]) if final is not None else None,
