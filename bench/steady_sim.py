@@ -15,7 +15,7 @@ and a baseline: a fault-free box flight of the same frame with a seed no test fl
 flights: seeds 0…4, no fault, and 0.25 and 0.4 LOE steps at 40 s on different motors. Per flight: the
 delay from the fault to the first warning on the faulted motor, warnings on other motors, any alert on
 a fault-free flight, and the faulted motor's steady LOE at the end (true: the step). The same faulted
-flights are also replayed without a baseline (uncalibrated: σ 0.1, a warning needs LOE ≥ 0.4).
+flights are also replayed without a baseline (uncalibrated: σ 0.15, a warning needs LOE ≥ 0.5).
 """
 
 from __future__ import annotations
