@@ -55,6 +55,17 @@ TYPE_NAMES = {0: "GENERIC", 1: "FIXED_WING", 3: "COAXIAL", 4: "HELICOPTER", 5: "
               15: "TRICOPTER", 19: "VTOL_TAILSITTER_DUOROTOR", 20: "VTOL_TAILSITTER_QUADROTOR",
               21: "VTOL_TILTROTOR", 22: "VTOL_FIXEDROTOR", 29: "DODECAROTOR", 35: "DECAROTOR"}
 SIM_PARAM = "SIM_STUB"  # the bundled simulator announces itself with this parameter
+# MAV_TYPEs of components that are not the vehicle's autopilot even when their HEARTBEAT names an
+# autopilot (a companion computer often says MAV_AUTOPILOT_GENERIC): GCS, onboard controller, gimbal,
+# ADS-B, camera, charging station, FLARM, servo, Open Drone ID, battery, parachute, log, OSD, IMU, GPS,
+# winch
+NON_VEHICLE_TYPES = frozenset({6, 18, 26, 27, 30, 31, 32, 33, 34, 36, 37, 38, 39, 40, 41, 42})
+# parameters that shape the vehicle model: a change of one of these in flight waits for the landing
+MODEL_PARAM_PREFIXES = ("MOT_", "SERVO", "FRAME", "SIM_", "THR_MDL_FAC", "PWM_MAIN", "MPC_THR_HOVER",
+                        "CA_", "RC3_", "THR_MID")
+N_SERVO_OUTPUTS = 16  # SERVO_OUTPUT_RAW port 0: outputs 1-16
+UINT32_US = 1 << 32  # SERVO_OUTPUT_RAW.time_usec is a uint32: it wraps after 4,294.97 s of uptime
+PWM_MARGIN_US = 150.0  # a PWM further than this outside the output's range is not one the vehicle sent
 # Slowest ATTITUDE / SERVO_OUTPUT_RAW rate the estimator is used at: bench/rates.py (simulator box flight)
 # warns within 0.75 s at 4 Hz, 1.5 s at 2 Hz, and not at all at 1 Hz.
 MIN_RATE_HZ = 4.0
@@ -69,6 +80,7 @@ class MonitorConfig:
     q_loe: float = 1e-7
     health: HealthConfig = field(default_factory=HealthConfig)
     sysid: int | None = None  # None: the first autopilot HEARTBEAT
+    compid: int | None = None  # None: the component of the vehicle's first autopilot HEARTBEAT
     own_compid: int = 191
     gap_s: float = 0.5
     liftoff_s: float = 1.0
@@ -91,6 +103,12 @@ class MonitorConfig:
             raise ConfigError("health_basis", "auto, fast or steady", self.health_basis)
         if not (math.isfinite(self.steady_window_s) and self.steady_window_s > 0):
             raise ConfigError("steady_window_s", "a number of seconds > 0", self.steady_window_s)
+
+
+def _type_name(mav_type: int) -> str:
+    if mav_type in MODELLED_TYPES:
+        return MODELLED_TYPES[mav_type][0]
+    return TYPE_NAMES.get(mav_type, f"MAV_TYPE {mav_type}")
 
 
 class FlightGate:
@@ -178,7 +196,6 @@ class HealthMonitor:
         self._loe_std = None
         self._segment_start_s = -math.inf
         self._need_reset = True
-        self._motor_channels: dict[int, int] = {}
         self._history: deque = deque()
         self._nis_hist: deque = deque()
         self.profile_notes: tuple[tuple[str, ...], tuple[str, ...]] | None = None
@@ -189,6 +206,14 @@ class HealthMonitor:
         self._att_times: list[int] | None = []
         self.loe_raw: np.ndarray | None = None
         self.seen: Counter = Counter()  # records of the vehicle, by type
+        self.ignored: Counter = Counter()  # (compid, record type) of the vehicle's other components
+        self.vehicles_seen: dict[int, int] = {}  # sysid → MAV_TYPE of every autopilot heartbeat
+        self.bad_pwm = 0  # SERVO_OUTPUT_RAW frames dropped as impossible
+        self.unsupported: str | None = None  # why this vehicle's outputs cannot be read (no estimation)
+        self._deferred: dict[str, float] = {}  # model parameters changed in flight: applied on landing
+        self._last_att_ms: int | None = None  # the latest ATTITUDE time of the vehicle
+        self._att_stopped_s: float | None = None  # ATTITUDE stopped while outputs went on, since
+        self._output_function: dict[int, int] = {}  # 0-based output → motor (SERVOn_FUNCTION 33..40)
         self._n_motors = profile.n_motors if profile is not None else 4
         self._d_m: float | None = None
         self.basis: str | None = None  # "fast" or "steady", fixed when the vehicle is known
@@ -204,20 +229,57 @@ class HealthMonitor:
         self._params_seen_s: float | None = None
 
     # -- vehicle identity ---------------------------------------------------------------------------
+    def _is_autopilot(self, rec) -> bool:
+        return isinstance(rec, Heartbeat) and rec.autopilot != MAV_AUTOPILOT_INVALID \
+            and rec.mav_type not in NON_VEHICLE_TYPES and rec.compid != self.cfg.own_compid \
+            and (self.cfg.compid is None or rec.compid == self.cfg.compid)
+
     def accepts(self, rec) -> bool:
-        """Whether a record is from the vehicle (deciding it on its first autopilot HEARTBEAT)."""
+        """Whether a record is from the vehicle's autopilot: the system and component of the first
+        autopilot HEARTBEAT (``config.sysid`` / ``config.compid`` pick them). Everything else — other
+        vehicles, and a companion computer's heartbeat, a gimbal's attitude or a stray parameter from
+        another component of the same system — is counted (:meth:`link_notes`) and not used: a
+        companion's 'disarmed' heartbeat hid a real fault, a gimbal's ATTITUDE broke the time line."""
+        if self._is_autopilot(rec) and rec.sysid not in self.vehicles_seen:
+            self.vehicles_seen[rec.sysid] = rec.mav_type
         if self.sysid is None:
-            if isinstance(rec, Heartbeat) and rec.autopilot != MAV_AUTOPILOT_INVALID \
-                    and rec.compid != self.cfg.own_compid:
-                self.sysid = rec.sysid
-            else:
+            if not self._is_autopilot(rec):
                 return False
+            self.sysid = rec.sysid
         if rec.sysid != self.sysid or rec.compid == self.cfg.own_compid:
             return False
-        self.seen[type(rec).__name__] += 1
-        if self.compid is None and isinstance(rec, Heartbeat) and rec.autopilot != MAV_AUTOPILOT_INVALID:
+        if self.compid is None:
+            if not self._is_autopilot(rec):
+                return False  # before the autopilot is known: whose it is cannot be told
             self.compid = rec.compid
+        if rec.compid != self.compid:
+            self.ignored[(rec.compid, type(rec).__name__)] += 1
+            return False
+        self.seen[type(rec).__name__] += 1
         return True
+
+    def link_notes(self) -> list[str]:
+        """What else was on the link (for the summary): other vehicles, other components' records."""
+        out = []
+        if len(self.vehicles_seen) > 1:
+            names = ", ".join(f"{sid} ({_type_name(t)})" for sid, t in sorted(self.vehicles_seen.items()))
+            out.append(f"vehicles on the link: {names}; monitored: {self.sysid} "
+                       f"({'--sysid' if self.cfg.sysid is not None else 'the first autopilot heartbeat'}; "
+                       "--sysid N picks another)")
+        if self.ignored:
+            by_comp: dict[int, list[str]] = {}
+            for (compid, kind), n in sorted(self.ignored.items()):
+                by_comp.setdefault(compid, []).append(f"{n} {kind}")
+            parts = "; ".join(f"component {c}: {', '.join(v)}" for c, v in by_comp.items())
+            out.append(f"records of system {self.sysid} not from its autopilot (component {self.compid}) "
+                       f"were not used: {parts}")
+        if self._aligner.stale_pwm:
+            out.append(f"{self._aligner.stale_pwm} ATTITUDE samples had no SERVO_OUTPUT_RAW in the "
+                       f"{self.cfg.gap_s:g} s before them (outputs stopped, or their time did): not judged")
+        if self.bad_pwm:
+            out.append(f"{self.bad_pwm} SERVO_OUTPUT_RAW frames with a motor PWM the vehicle cannot have "
+                       f"sent (outside its range by more than {PWM_MARGIN_US:g} µs, 0 or 65535) were dropped")
+        return out
 
     def _heartbeat(self, hb: Heartbeat) -> None:
         if hb.autopilot == MAV_AUTOPILOT_INVALID:
@@ -239,8 +301,29 @@ class HealthMonitor:
         self.armed = hb.armed
 
     def _param(self, p: ParamValue) -> None:
-        self.params[p.name] = p.value
-        if p.name == SIM_PARAM and p.value > 0 and self.profile is None:
+        """A parameter of the vehicle. One that shapes the model (MOT_*, SERVOn_FUNCTION, FRAME*, …) and
+        changes while airborne is applied at the next landing, and said: a single PARAM_VALUE must not
+        rewrite the vehicle mid-flight (MOT_PWM_MAX = 1500 raised a critical)."""
+        old = self.params.get(p.name)
+        airborne = self._gate is not None and self._gate.current == "airborne"
+        if airborne and old is not None and old != p.value and p.name.startswith(MODEL_PARAM_PREFIXES):
+            if p.name not in self._deferred:
+                self.notes.append(f"t = {self.t_s or 0.0:.2f} s: {p.name} changed in flight from {old:g} to "
+                                  f"{p.value:g}: applied at the next landing")
+                log.warning("%s changed in flight (%g → %g): applied at the next landing", p.name, old,
+                            p.value)
+            self._deferred[p.name] = p.value
+            return
+        self._apply_param(p.name, p.value)
+
+    def _apply_deferred(self) -> None:
+        for name, value in self._deferred.items():
+            self._apply_param(name, value)
+        self._deferred.clear()
+
+    def _apply_param(self, name: str, value: float) -> None:
+        self.params[name] = value
+        if name == SIM_PARAM and value > 0 and self.profile is None:
             if self._n_motors == 4:
                 self.profile = load_profile("sitl-quad")
                 self.profile_from = "simulator (SIM_STUB)"
@@ -248,17 +331,41 @@ class HealthMonitor:
             else:  # only the quad has a built-in profile: the others are built from their parameters
                 log.info("the simulator announced a %d-motor frame: the vehicle comes from its parameters",
                          self._n_motors)
-        if p.name.startswith("SERVO") and p.name.endswith("_FUNCTION"):
-            ch = p.name[5:-9]
-            if ch.isdigit() and 33 <= p.value <= 40:
-                self._motor_channels[int(p.value) - 32] = int(ch) - 1
-                self._update_channels()
-        if p.name.startswith("MOT_"):
+        if name.startswith("SERVO") and name.endswith("_FUNCTION") and name[5:-9].isdigit():
+            out = int(name[5:-9]) - 1
+            if 33 <= value <= 40:
+                self._output_function[out] = int(value) - 32
+            else:
+                self._output_function.pop(out, None)
+            self._update_channels()
+        if name.startswith("MOT_"):
             self._thrust = None  # rebuilt from the parameters at the next step
 
     def _update_channels(self) -> None:
+        """Each motor's output: the lowest of 1-16 with its SERVOn_FUNCTION (ArduPilot lets several
+        outputs carry one motor), else output n for motor n. A motor found only on an output above 16
+        cannot be read (SERVO_OUTPUT_RAW port 0 carries 1-16): nothing is estimated, and it is said."""
         n = self._n_motors
-        chans = [self._motor_channels.get(m, m - 1) for m in range(1, n + 1)]
+        chans, beyond = [], []
+        for m in range(1, n + 1):
+            outs = sorted(o for o, f in self._output_function.items() if f == m)
+            readable = [o for o in outs if o < N_SERVO_OUTPUTS]
+            if readable:
+                chans.append(readable[0])
+            elif outs:
+                chans.append(m - 1)
+                beyond.append(f"motor {m} on output {outs[0] + 1} (SERVO{outs[0] + 1}_FUNCTION = {m + 32})")
+            else:
+                chans.append(m - 1)
+        why = None
+        if beyond:
+            why = (f"{'; '.join(beyond)}: mavhealth reads the motor outputs 1-{N_SERVO_OUTPUTS} "
+                   "(SERVO_OUTPUT_RAW port 0) only; no health estimate for this vehicle")
+        if why != self.unsupported:
+            if why is not None:
+                log.warning("%s", why)
+                self.notes.append(why)
+            self.unsupported = why
         self._aligner.set_motor_channels(chans)
 
     def thrust_curve(self) -> ThrustCurve:
@@ -313,10 +420,14 @@ class HealthMonitor:
             self._aligner.push(rec)
             return []
         if isinstance(rec, ServoOutput):
+            rec = self._servo_time(rec)
+            if not self._plausible(rec):
+                return []
             self._aligner.push(rec)
             return self._outputs(rec)
         if not isinstance(rec, Attitude):
             return []
+        self._attitude_seen(rec)
         if self._too_slow(rec) or self._att_times is not None:
             return []  # refused, or the first ten samples that judge the rate
         step = self._aligner.push(rec)
@@ -324,9 +435,63 @@ class HealthMonitor:
             return []
         return self._step(step)
 
+    def _servo_time(self, s: ServoOutput) -> ServoOutput:
+        """SERVO_OUTPUT_RAW.time_usec is a uint32 and wraps after 71.6 minutes of uptime: unwrapped
+        against the latest ATTITUDE time (a uint32 of ms), to the nearest multiple of 2³² µs. Times
+        past 2³² µs (a DataFlash TimeUS) are not wrapped and stay as they are."""
+        if self._last_att_ms is None or s.t_boot_us >= UINT32_US:
+            return s
+        wraps = round((self._last_att_ms * 1000 - s.t_boot_us) / UINT32_US)
+        return replace(s, t_boot_us=s.t_boot_us + wraps * UINT32_US) if wraps > 0 else s
+
+    def _plausible(self, s: ServoOutput) -> bool:
+        """While armed, a motor PWM of 0 or 65535, or further than PWM_MARGIN_US outside the output's
+        range, is not one the vehicle sent (a corrupt or spoofed frame): dropped and counted, never
+        taken for a motor failure (all-0 frames raised four criticals)."""
+        if s.port != 0 or not self.armed:
+            return True
+        try:
+            pwm = [s.pwm_us[c] for c in self._aligner.motor_channels]
+        except IndexError:
+            return True
+        if self.profile is not None:
+            curve = self.thrust_curve()
+            lo, hi = curve.pwm_min_us - PWM_MARGIN_US, curve.pwm_max_us + PWM_MARGIN_US
+        else:
+            lo, hi = 800.0, 2200.0
+        if all(lo <= v <= hi and v not in (0, 65535) for v in pwm):
+            return True
+        self.bad_pwm += 1
+        if self.bad_pwm == 1:
+            log.warning("SERVO_OUTPUT_RAW with motor PWM %s outside %.0f-%.0f us: dropped as bad input",
+                        pwm, lo, hi)
+        return False
+
+    def _attitude_seen(self, a: Attitude) -> None:
+        if self._att_stopped_s is not None:
+            self.notes.append(f"ATTITUDE came back at t = {a.t_boot_ms / 1000:.2f} s after "
+                              f"{a.t_boot_ms / 1000 - self._att_stopped_s:.1f} s without it")
+            self._att_stopped_s = None
+        self._last_att_ms = a.t_boot_ms
+
+    def _attitude_stale(self, t_s: float) -> bool:
+        """ATTITUDE stopped (or lags by more than ``gap_s``) while the outputs go on: the gate and the
+        estimates are stale, so nothing is judged on them (the landing raised four false OUTPUT AT
+        MIN while the gate still said airborne). Said once per stop."""
+        last_s = self._last_att_ms / 1000 if self._last_att_ms is not None else None
+        if last_s is None or t_s - last_s <= self.cfg.gap_s:
+            return False
+        if self._att_stopped_s is None:
+            self._att_stopped_s = last_s
+            self.notes.append(f"ATTITUDE stopped at t = {last_s:.2f} s while SERVO_OUTPUT_RAW went on: "
+                              "nothing judged until it comes back")
+            log.warning("ATTITUDE stopped at t = %.2f s: nothing judged until it comes back", last_s)
+        return True
+
     def _outputs(self, s: ServoOutput) -> list[Alert]:
         """Output anomalies (a motor at the bottom, at the top or frozen) while airborne."""
-        if self._gate is None or self._gate.current != "airborne" or self.profile is None or s.port != 0:
+        if self._gate is None or self._gate.current != "airborne" or self.profile is None or s.port != 0 \
+                or self._attitude_stale(s.t_boot_us / 1e6):
             if self._anomalies is not None:
                 self._anomalies.reset()
             self._last_frac = None
@@ -422,7 +587,7 @@ class HealthMonitor:
         return t_s - self._wait_from_s < self.cfg.param_wait_s
 
     def _step(self, step: Step) -> list[Estimate | Alert]:
-        if self._waiting_for_params(step.t_s):
+        if self._waiting_for_params(step.t_s) or self.unsupported is not None:
             return []
         self._ensure_ready()
         if len(step.pwm_us) != self.profile.n_motors:
@@ -475,6 +640,8 @@ class HealthMonitor:
             self._steady.reset()
             self.steady_raw = None
             self._lost_motor = None
+            if self._deferred:
+                self._apply_deferred()
             self._top_seen_s = None
             state = tuple(float(v) for v in MAVLINK12.state_from(y0))
         step_loe = self._loe if self._fast_loe is None else self._fast_loe
@@ -654,7 +821,9 @@ class HealthMonitor:
     def why_no_estimate(self) -> str | None:
         """Why no estimate came out, naming what was missing (None if that is not the reason)."""
         if self.too_slow_hz is not None:
-            return self.notes[0]
+            return next(n for n in self.notes if "Hz" in n)
+        if self.unsupported is not None:
+            return self.unsupported
         if self._wait_from_s is not None and self.profile is None:
             return "waiting for the vehicle's parameters (to build its profile)"
         if self.sysid is None:

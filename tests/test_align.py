@@ -45,6 +45,7 @@ def test_gap_and_reboot_restart_the_stream():
     a = Aligner([0, 1, 2, 3])
     a.push(servo(0, 1500))
     a.push(att(20))
+    a.push(servo(880, 1500))
     s = a.push(att(900))  # 0.88 s later: a gap
     assert s.restart and a.gaps == 1
     a.push(servo(10_000, 1500))
@@ -61,3 +62,15 @@ def test_motor_channels_follow_servo_functions():
     a.push(servo(0, 1500))
     s = a.push(att(20))
     np.testing.assert_allclose(s.pwm_us, [1502, 1500, 1501, 1503])
+
+
+def test_outputs_that_stopped_are_not_held_as_if_applied():
+    """A SERVO_OUTPUT_RAW whose time is stuck at 0: its first PWM was held for the rest of a flight."""
+    a = Aligner([0, 1, 2, 3])
+    a.push(servo(0, 1500))
+    assert a.push(att(20)) is not None
+    for k in range(1, 40):
+        a.push(servo(0, 1500 + k))  # the time does not advance: dropped as not newer
+        s = a.push(att(20 + 20 * k))
+        assert (s is None) == (20 * k > 500 - 20), k
+    assert a.stale_pwm > 0

@@ -46,6 +46,7 @@ class Aligner:
         self.reboot_s = reboot_s
         self.gaps = 0
         self.dropped = 0
+        self.stale_pwm = 0  # attitude steps without an output sample in the gap_s before them
         self._t_last_ms: int | None = None
         self._pos: LocalPosition | None = None
         self._pos_new = False
@@ -110,9 +111,15 @@ class Aligner:
         return Step(t_ms / 1000.0, dt_s, y, mask, pwm, restart)
 
     def _pwm_before(self, t_us: int) -> np.ndarray | None:
-        """PWM of the latest servo sample strictly before t (else the oldest kept, if any)."""
+        """PWM of the latest servo sample strictly before t (else the oldest kept, if any); None when
+        that sample is more than ``gap_s`` older than t — outputs that stopped (or whose time stopped
+        advancing) are not held as if still applied: a SERVO time stuck at 0 held one PWM for the rest
+        of a flight and hid a fault. Counted in ``stale_pwm``."""
         for s in reversed(self._servo):
             if s.t_boot_us < t_us:
+                if t_us - s.t_boot_us > self.gap_s * 1e6:
+                    self.stale_pwm += 1
+                    return None
                 return self._select(s)
         return self._select(self._servo[0]) if self._servo else None
 

@@ -1,0 +1,167 @@
+"""What arrives on a real link besides the vehicle's autopilot, and what it must not do to the health.
+
+Each test takes a simulator flight with a real fault (motor 1 loses 40 % at 25 s), rewrites its records
+as a hostile link would carry them, and checks that the fault is still named, nothing else is, and
+what happened is said. The cases are the probes of the reliability issue."""
+
+from dataclasses import replace
+
+import pytest
+
+from mavhealth.events import Alert
+from mavhealth.ingest.records import Attitude, Heartbeat, ParamValue, ServoOutput
+from mavhealth.ingest.sources import TlogSource
+from mavhealth.pipeline import HealthMonitor
+from sitl_stub.__main__ import main as sim_main
+
+FAULT_S = 25.0
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    path = tmp_path_factory.mktemp("trust") / "fault.tlog"
+    assert sim_main(["--fast", "--tlog", str(path), "-q", "--mission", "takeoff-hover-land", "--duration",
+                     "40", "--fault", f"1:step:0.4@{FAULT_S:g}", "--seed", "51"]) == 0
+    return [rec for rec, _ in TlogSource(path)]
+
+
+def _t_s(rec) -> float | None:
+    if isinstance(rec, Attitude):
+        return rec.t_boot_ms / 1e3
+    if isinstance(rec, ServoOutput):
+        return rec.t_boot_us / 1e6
+    return None
+
+
+def _run(records, monitor=None):
+    mon = monitor or HealthMonitor()
+    alerts = []
+    for rec in records:
+        alerts += [e for e in mon.feed(rec) if isinstance(e, Alert) and e.level != "ok"]
+    return mon, alerts
+
+
+def _named_only_motor_1(alerts):
+    assert alerts, "the fault was missed"
+    assert {a.motor for a in alerts} == {1}, [(a.t_s, a.text) for a in alerts]
+    assert FAULT_S <= alerts[0].t_s <= FAULT_S + 1.0
+
+
+def test_the_unaltered_flight_names_motor_1(flight):
+    _named_only_motor_1(_run(flight)[1])
+
+
+def test_a_companion_computers_disarmed_heartbeat_does_not_hide_the_fault(flight):
+    """Same system, component 196, autopilot GENERIC, disarmed, 1 Hz: the monitor took it for the
+    vehicle's arming state and the fault went unseen (LOE max 0.00)."""
+    out, next_s = [], 0.0
+    for rec in flight:
+        t = _t_s(rec)
+        if t is not None and t >= next_s:
+            next_s = t + 1.0
+            out.append(Heartbeat(2, 0, False, 3, sysid=1, compid=196))  # QUADROTOR type, GENERIC
+            out.append(Heartbeat(18, 0, False, 3, sysid=1, compid=197))  # an onboard controller
+        out.append(rec)
+    mon, alerts = _run(out)
+    _named_only_motor_1(alerts)
+    assert any("component 196" in n and "Heartbeat" in n for n in mon.link_notes())
+
+
+def test_a_gimbals_attitude_is_not_the_vehicles(flight):
+    out = []
+    for rec in flight:
+        out.append(rec)
+        if isinstance(rec, Attitude):
+            out.append(replace(rec, t_boot_ms=rec.t_boot_ms + 7, yaw_rad=0.3, roll_rad=0.0, compid=154))
+    mon, alerts = _run(out)
+    _named_only_motor_1(alerts)
+    assert mon.input_gaps <= 2
+    assert any("component 154" in n and "Attitude" in n for n in mon.link_notes())
+
+
+def test_a_parameter_from_another_component_changes_nothing(flight):
+    """SIM_STUB = 1 from component 99 switched a real vehicle to the simulator's profile."""
+    spoof = [ParamValue("SIM_STUB", 1.0, sysid=1, compid=99), ParamValue("MOT_PWM_MAX", 1500.0, compid=99)]
+    mon, alerts = _run(flight[:50] + spoof + flight[50:])
+    _named_only_motor_1(alerts)
+    assert mon.params.get("MOT_PWM_MAX") != 1500.0
+
+
+def test_a_model_parameter_changed_in_flight_waits_for_the_landing(flight):
+    """MOT_PWM_MAX = 1500 mid-flight from the autopilot itself raised a critical."""
+    i = next(k for k, r in enumerate(flight) if _t_s(r) is not None and _t_s(r) >= 15.0)
+    mon, alerts = _run(flight[:i] + [ParamValue("MOT_PWM_MAX", 1500.0)] + flight[i:])
+    _named_only_motor_1(alerts)
+    assert any("MOT_PWM_MAX changed in flight" in n for n in mon.notes)
+    assert mon.params["MOT_PWM_MAX"] == 1500.0  # applied once landed
+
+
+def test_a_motor_on_an_output_above_16_is_said_not_a_silent_stop(flight):
+    """SERVO17_FUNCTION = 33 (motor 1 on output 17) ended estimation silently."""
+    i = next(k for k, r in enumerate(flight) if isinstance(r, Heartbeat)) + 1
+    only_17 = [r for r in flight if not (isinstance(r, ParamValue) and r.name == "SERVO1_FUNCTION")]
+    mon, alerts = _run(only_17[:i] + [ParamValue("SERVO17_FUNCTION", 33.0)] + only_17[i:])
+    assert alerts == [] and "output 17" in (mon.why_no_estimate() or "")
+    assert any("output 17" in n for n in mon.notes)
+    # the same motor also on output 1 (ArduPilot allows it): read there
+    both = [ParamValue("SERVO1_FUNCTION", 33.0), ParamValue("SERVO17_FUNCTION", 33.0)]
+    mon, alerts = _run(flight[:i] + both + flight[i:])
+    _named_only_motor_1(alerts)
+
+
+def test_after_71_minutes_of_uptime_the_output_checks_still_work(flight):
+    """SERVO_OUTPUT_RAW.time_usec is a uint32: at 4,280 s of uptime it wraps, and the output checks
+    compared it with the attitude time and never fired again."""
+    shift_ms = 4_280_000
+
+    def shifted(rec):
+        if isinstance(rec, Attitude):
+            return replace(rec, t_boot_ms=rec.t_boot_ms + shift_ms)
+        if isinstance(rec, ServoOutput):
+            return replace(rec, t_boot_us=(rec.t_boot_us + shift_ms * 1000) % (1 << 32))
+        return rec
+
+    mon, alerts, checked_s = HealthMonitor(), [], 0.0
+    for rec in map(shifted, flight):
+        alerts += [e for e in mon.feed(rec) if isinstance(e, Alert) and e.level != "ok"]
+        if mon._anomalies is not None and mon._anomalies._window:
+            checked_s = max(checked_s, mon._anomalies._window[-1][0])
+    _named_only_motor_1([replace(a, t_s=a.t_s - shift_ms / 1e3) for a in alerts])
+    # the output checks kept looking at the outputs after the wrap (at 4,294.97 s)
+    assert checked_s > (1 << 32) / 1e6 + 5.0
+
+
+def test_attitude_that_stops_mid_flight_is_said_and_the_landing_raises_nothing(flight):
+    out = [r for r in flight if not (isinstance(r, Attitude) and r.t_boot_ms >= 20_000)]
+    mon, alerts = _run(out)
+    assert alerts == [], [(a.t_s, a.text) for a in alerts]
+    assert any("ATTITUDE stopped at t = 19.9" in n or "ATTITUDE stopped at t = 20.0" in n for n in mon.notes)
+
+
+@pytest.mark.parametrize("bad", [(0, 0, 0, 0), (65535,) * 4, (2600, 1500, 1500, 1500)])
+def test_pwm_the_vehicle_cannot_have_sent_is_bad_input_not_a_failure(flight, bad):
+    """All-0 or all-65535 frames raised four criticals."""
+    out, k = [], 0
+    for r in flight:
+        if isinstance(r, ServoOutput) and 12.0 <= r.t_boot_us / 1e6 < 14.0:
+            k += 1
+            if k % 3 == 0:
+                r = replace(r, pwm_us=bad + r.pwm_us[4:])
+        out.append(r)
+    mon, alerts = _run(out)
+    _named_only_motor_1(alerts)
+    assert mon.bad_pwm > 0 and any("PWM the vehicle cannot have sent" in n for n in mon.link_notes())
+
+
+def test_two_vehicles_on_the_link_are_named_and_sysid_picks(flight):
+    """A second vehicle whose heartbeat came first hid the one meant, silently."""
+    other = [replace(r, sysid=2) for r in flight if isinstance(r, Heartbeat | Attitude | ServoOutput
+                                                                  | ParamValue)]
+    mixed = [other[0]] + [x for pair in zip(flight, other[1:], strict=False) for x in pair]
+    mon, _ = _run(mixed)
+    assert mon.sysid == 2 and any("vehicles on the link: 1 (QUADROTOR), 2 (QUADROTOR)" in n
+                                  for n in mon.link_notes())
+    from mavhealth.pipeline import MonitorConfig
+
+    mon, alerts = _run(mixed, HealthMonitor(None, MonitorConfig(sysid=1)))
+    _named_only_motor_1(alerts)
