@@ -72,6 +72,9 @@ class InputStats:
     bad: int = 0
     gaps: int = 0
     stopped: str | None = None  # why reading ended before the log's end (damage a reader could not pass)
+    # MAVLink packets received and lost (gaps in the sequence numbers), per (sysid, compid)
+    seq_received: dict = field(default_factory=dict)
+    seq_lost: dict = field(default_factory=dict)
 
 
 class Sink(Protocol):
