@@ -26,8 +26,10 @@ harder than the others for as long as it is weak. So on the *steady* basis:
 
 from __future__ import annotations
 
+import json
 import logging
 import math
+import re
 from collections import deque
 from dataclasses import dataclass
 
@@ -43,6 +45,17 @@ AIRFRAME_SIGMA = 0.15
 MIN_SIGMA = 0.02
 MIN_BASELINE_S = 5.0  # of steady estimates, i.e. after the first window of each segment
 OUTLIER_LOE = 0.2  # a baseline flight's motor this far below the strongest is a fault (baseline_outlier)
+# what a baseline file may hold (Baseline.from_json, parse_baseline_json): a file is ~1 kB, 3 levels deep
+MAX_BASELINE_BYTES = 1 << 20
+MAX_BASELINE_DEPTH = 16
+# plausible per-motor values: a healthy flight's steady raw LOE is within ±0.3 on the real logs
+# (bench/results/real_logs.json, the rows' "baseline"), so its effectiveness 1 − loe is 0.5-1.5 at
+# most; a baseline outside it would turn every flight's other motors into losses (loe 0.999999 on one
+# motor: three criticals). A σ above 0.5 would keep every motor from ever being warned (0.2 + 2σ > 1);
+# a healthy flight's is ≤ 0.16.
+BASELINE_LOE_RANGE = (-0.5, 0.5)
+MAX_BASELINE_SIGMA = 0.5
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"?', re.DOTALL)  # to the end if unterminated: linear
 
 
 def relative_loe(loe_raw, base_loe=None, to_strongest: bool = True) -> np.ndarray:
@@ -164,8 +177,18 @@ class Baseline:
             raise bad("sigma", f"{len(loe)} values, one per motor as in loe", sigma)
         if not all(-1.0 <= x < 1.0 for x in loe):
             raise bad("loe", "values in [-1, 1)", loe)
+        lo, hi = BASELINE_LOE_RANGE
+        for i, x in enumerate(loe):
+            if not lo <= x <= hi:
+                raise bad(f"loe[{i}] (motor {i + 1})", f"a healthy flight's steady raw LOE, in "
+                          f"[{lo:g}, {hi:g}] (effectiveness 1 − loe of {1 - hi:g}-{1 - lo:g}; healthy "
+                          "flights are within ±0.3)", x)
         if not all(x > 0 for x in sigma):
             raise bad("sigma", "values > 0", sigma)
+        for i, x in enumerate(sigma):
+            if x > MAX_BASELINE_SIGMA:
+                raise bad(f"sigma[{i}] (motor {i + 1})", f"at most {MAX_BASELINE_SIGMA:g} (a healthy "
+                          "flight's is ≤ 0.16; a larger σ keeps that motor from ever being warned)", x)
         window_s, windows = d.get("window_s"), d.get("windows")
         if not (isinstance(window_s, int | float) and math.isfinite(window_s) and window_s > 0):
             raise bad("window_s", "a number of seconds > 0", window_s)
@@ -188,6 +211,11 @@ class Baseline:
         return cls(tuple(float(x) for x in loe), tuple(float(x) for x in sigma), windows,
                    d.get("source", "") or name, d.get("vehicle", ""), float(window_s), identity,
                    d.get("accepted_outlier", "") if version > 1 else "")
+
+    @classmethod
+    def from_bytes(cls, data: bytes, name: str = "") -> Baseline:
+        """A baseline from the bytes of its file (:func:`parse_baseline_json`, then :meth:`from_json`)."""
+        return cls.from_json(parse_baseline_json(data, name), name)
 
     @classmethod
     def from_windows(cls, windows, source: str = "", span_s: float | None = None, spread: str = "rms",
@@ -220,6 +248,45 @@ class Baseline:
         sigma = np.maximum(err, MIN_SIGMA)
         return cls(tuple(float(v) for v in ref), tuple(float(v) for v in sigma), len(w), source, vehicle,
                    float(window_s), identity, outlier)
+
+
+def parse_baseline_json(data: bytes, name: str = "") -> object:
+    """The JSON value of a baseline file's bytes, bounded: at most ``MAX_BASELINE_BYTES`` and
+    ``MAX_BASELINE_DEPTH`` levels of nesting (checked on the bytes before parsing: a deeply nested file
+    would otherwise exhaust the parser's recursion), UTF-8 with or without a byte-order mark. Anything
+    else — empty, not UTF-8, not JSON — is one :class:`InputError` line naming the file."""
+    where = f"baseline {name}"
+    if len(data) > MAX_BASELINE_BYTES:
+        raise InputError(f"{where}: {len(data)} bytes, more than the {MAX_BASELINE_BYTES} a baseline file "
+                         "may have (one written by 'mavhealth baseline' is about 1 kB)")
+    if not data.strip():
+        raise InputError(f"{where}: the file is empty{' (only whitespace)' if data else ''}: expected a "
+                         "baseline written by 'mavhealth baseline'")
+    if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        raise InputError(f"{where}: UTF-16 text: expected UTF-8 (as 'mavhealth baseline' writes)")
+    depth = _json_depth(data)
+    if depth > MAX_BASELINE_DEPTH:
+        raise InputError(f"{where}: nested {depth} levels deep, more than the {MAX_BASELINE_DEPTH} a "
+                         "baseline file may have (one written by 'mavhealth baseline' has 3)")
+    try:
+        text = data.decode("utf-8-sig")  # a byte-order mark (an editor's) is allowed and dropped
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{where}: not UTF-8 text (byte {exc.start}): not a baseline file") from None
+    try:
+        return json.loads(text)
+    except RecursionError:  # the depth check should have caught it; never a traceback all the same
+        raise InputError(f"{where}: nested too deeply to be a baseline file") from None
+    except ValueError as exc:  # JSONDecodeError, or an integer of more digits than Python converts
+        raise InputError(f"{where}: not a readable baseline file: {str(exc)[:200]}") from None
+
+
+def _json_depth(data: bytes) -> int:
+    """The deepest nesting of ``[`` / ``{`` in JSON bytes, brackets inside strings not counted (an
+    unterminated string runs to the end: the file is refused by the parser then)."""
+    stripped = _JSON_STRING.sub(b"", data)
+    b = np.frombuffer(stripped, dtype=np.uint8)
+    step = (np.isin(b, (0x5B, 0x7B)).astype(np.int64) - np.isin(b, (0x5D, 0x7D)).astype(np.int64))
+    return int(np.cumsum(step).max(initial=0))
 
 
 def baseline_outlier(ref_loe, outlier_loe: float = OUTLIER_LOE) -> str:
