@@ -41,11 +41,18 @@ NOT_JUDGED_MARK = "—"  # what the tables show for a motor not judged (never 0.
 
 
 class _Terminate(KeyboardInterrupt):
-    """SIGTERM, raised where the main thread is, so that every sink is finished on the way out."""
+    """SIGTERM outside a run, raised where the main thread is, so that every sink is finished on the way
+    out."""
 
 
-def _on_sigterm(signum, frame):
-    raise _Terminate()
+def _on_signal(signum, frame):
+    """SIGTERM / SIGINT. During a run only a request that it end between records (a write in progress
+    finishes; :data:`mavhealth.runner.STOP`): the run finishes its outputs, marked interrupted, and
+    raises :class:`mavhealth.runner.Interrupted`. Outside a run raised at once."""
+    runner = sys.modules.get("mavhealth.runner")  # not imported: no run is going
+    if runner is not None and runner.STOP.request(signal.Signals(signum).name):
+        return
+    raise _Terminate() if signum == signal.SIGTERM else KeyboardInterrupt()
 
 
 class Table:
@@ -145,7 +152,7 @@ def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, g
 def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
     """The final lines: what was written, what was assumed, the per-motor verdicts, every alert and the
     vehicle's verdict with how much of the flight was judged."""
-    out.write(f"wrote {mcap} and {summary_path}\n")
+    out.write(_wrote_line(summary, mcap, summary_path))
     vfl = summary.get("vehicle_from_log")
     if vfl:
         out.write("vehicle from the log: " + "; ".join(vfl["taken"]) + "\n")
@@ -175,6 +182,27 @@ def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
     out.write(f"verdict: {verdict.upper()} ({summary.get('verdict_reason', '')}); every motor judged "
               f"{judged:.1f} s of {airborne:.1f} s airborne"
               + (f" ({100 * judged / airborne:.0f} %)" if airborne > 0 else "") + "\n")
+
+
+def _failed_outputs(summary: dict) -> dict[str, str]:
+    """The outputs that failed (``mcap`` / ``summary`` / ``gcs``) and why (summary ``output_errors``)."""
+    return {e.get("output", "?"): e.get("error", "") for e in summary.get("output_errors") or []}
+
+
+def _wrote_line(summary: dict, mcap: Path, summary_path: Path) -> str:
+    """"wrote …" naming only the outputs that were written (:func:`_output_failed` says the others)."""
+    failed = _failed_outputs(summary)
+    written = [str(p) for kind, p in (("mcap", mcap), ("summary", summary_path)) if kind not in failed]
+    return f"wrote {' and '.join(written)}\n" if written else ""
+
+
+def _output_failed(summary: dict) -> bool:
+    """True (said on stderr) if the MCAP or the summary JSON failed: exit 2, whatever the verdict."""
+    failed = {k: v for k, v in _failed_outputs(summary).items() if k in ("mcap", "summary")}
+    for kind, why in failed.items():
+        name = "MCAP" if kind == "mcap" else "summary"
+        print(f"mavhealth: the {name} output failed: {why}", file=sys.stderr)
+    return bool(failed)
 
 
 def _verdict_table(summary: dict, out) -> None:
@@ -257,10 +285,10 @@ def cmd_replay(args) -> int:
         _write_missing_summary(summary_path, summary)
         print(f"mavhealth: {args.log}: cannot estimate: {monitor.why_no_estimate()}", file=sys.stderr)
         return 2
-    if not summary.get("estimates") and not mcap.exists():
+    if not summary.get("estimates") and not mcap.exists() and "summary" not in _failed_outputs(summary):
         _write_missing_summary(summary_path, summary)
     _finish(summary, mcap, summary_path, sys.stdout)
-    return _exit_code(summary)
+    return 2 if _output_failed(summary) else _exit_code(summary)
 
 
 def _write_missing_summary(path: Path, summary: dict) -> None:
@@ -316,11 +344,28 @@ def _live(args, connection: str, idle_timeout_s=None, out=None, judge=None) -> i
         print(f"mavhealth: {connection}: cannot estimate: {monitor.why_no_estimate()}", file=sys.stderr)
         return 2
     _finish(summary, mcap, summary_path, out)
+    if _output_failed(summary):  # monitored to the end, but the recording or the summary is missing
+        return 2
     return 0 if judge is None else judge(summary, out)
 
 
 def cmd_listen(args) -> int:
     return _live(args, args.connection)
+
+
+def cmd_recover(args) -> int:
+    """``recover FILE.mcap``: the readable part of a damaged MCAP, indexed, in a new file
+    (:func:`mavhealth.recover.recover`); 0 when something was recovered, 2 when nothing was readable."""
+    from .recover import recover
+
+    r = recover(args.mcap, args.output, args.summary)
+    span = ("" if r.start_ns is None else f", t {r.start_ns / 1e9:.2f}–{r.end_ns / 1e9:.2f} s")
+    print(f"recovered {r.messages} messages{span} from {args.mcap} into {r.output}")
+    if r.stopped:
+        print(f"reading stopped: {r.stopped}")
+    print(("wrote " if r.summary_rebuilt else "kept ") + f"{r.summary_path}"
+          + (" (rebuilt from the MCAP)" if r.summary_rebuilt else " (the run's own summary)"))
+    return 0
 
 
 def _free_udp_port() -> int:
@@ -442,6 +487,13 @@ def build_parser() -> argparse.ArgumentParser:
     baseline.add_argument("--filter", choices=sorted(FILTERS), default=DEFAULT_FILTER)
     baseline.add_argument("--logs", default="logs", help="folder for the default output (default logs/)")
     baseline.set_defaults(func=cmd_baseline, sysid=None, warning=0.2, critical=0.5, basis="steady")
+    recover = sub.add_parser("recover", help="rebuild an indexed MCAP (and its summary) from a run killed "
+                             "hard (SIGKILL, power loss); the input is left as it is")
+    recover.add_argument("mcap", metavar="FILE.mcap")
+    recover.add_argument("-o", "--output", help="the rebuilt file (default FILE.recovered.mcap)")
+    recover.add_argument("--summary", help="the run's summary JSON, written if missing (default "
+                         "FILE.summary.json)")
+    recover.set_defaults(func=cmd_recover)
     demo = sub.add_parser("demo", help="the bundled simulator with a motor fault, over UDP loopback",
                           epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     _common(demo)
@@ -467,20 +519,21 @@ def main(argv: list[str] | None = None) -> int:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)  # tiny matrices: BLAS threads only contend
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         return args.func(args)
-    except _Terminate:
-        print("mavhealth: terminated; outputs finished", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # _Terminate, runner.Interrupted or a plain Ctrl-C
+        if isinstance(exc, _Terminate) or getattr(exc, "signal_name", None) == "SIGTERM":
+            print("mavhealth: terminated; outputs finished", file=sys.stderr)
+            return 143
         print("mavhealth: interrupted; outputs finished", file=sys.stderr)
         return 130
     except (MavhealthError, ValueError, OSError) as exc:
         print(f"mavhealth: {exc}", file=sys.stderr)
         return 2
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":

@@ -3,14 +3,32 @@
 Sinks are made once the vehicle is known (its motor count shapes the MCAP schema): the first estimate
 calls ``make_sinks(monitor)``. Input messages that arrive before that are kept (at most
 ``buffer_limit``) and handed over then. Whatever happens — the end of the log, an error, Ctrl-C,
-SIGTERM (the CLI turns it into KeyboardInterrupt) — every sink is closed with the summary, so the
-MCAP and the summary JSON written so far stay complete and readable.
+SIGTERM — every sink is closed with the summary, so the MCAP and the summary JSON written so far stay
+complete and readable.
+
+Signals: the CLI's SIGTERM / SIGINT handler calls :meth:`StopRequest.request` on :data:`STOP`; while a
+:func:`run` is going that only sets a flag (and stops a live source's wait for input), which the loop
+checks between records, so a write in progress (a chunk being flushed) finishes. The run then closes
+its outputs with the summary marked ``"interrupted": "SIGTERM"`` (or ``"SIGINT"``) and raises
+:class:`Interrupted` (a ``KeyboardInterrupt``).
+
+Crash safety: when the sinks are made, and then every :data:`CHECKPOINT_EVERY_S` of wall time, the
+summary so far (also every :data:`CHECKPOINT_EVERY_ESTIMATES` estimates) is handed to every sink that
+has a ``checkpoint(summary)`` method (the summary JSON,
+rewritten marked ``"complete": false``); the final summary is marked ``"complete": true``.
+
+Output failures: a sink whose write raises ``OSError`` (a full disk, an unwritable path: an
+:class:`~mavhealth.errors.OutputError`), or that could not be opened
+(:class:`~mavhealth.sinks.FailedOutput`), is dropped: said once (a log warning), noted in the
+summary (``notes`` and ``output_errors``), and the run goes on with the others — the link and the
+ground station are still served. A sink that fails to close is added to the returned summary's
+``output_errors`` after the others closed.
 """
 
 from __future__ import annotations
 
-import json
 import logging
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -19,13 +37,76 @@ import numpy as np
 from .errors import InputError
 from .events import Alert, Estimate, InputMessage, InputStats
 from .identity import source_uid, vehicle_identity
-from .ingest.magic import file_starts_with
 from .ingest.sources import message_fields, open_log
 from .pipeline import HealthMonitor
+from .sinks import FailedOutput
 from .sinks.summary import SummaryBuilder, write_summary
 from .steady import Baseline
 
 log = logging.getLogger(__name__)
+
+CHECKPOINT_EVERY_S = 2.0  # wall time between rewrites of the summary so far, at most
+CHECKPOINT_EVERY_ESTIMATES = 1000  # estimates between them, at most (a replay runs faster than the flight)
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run ended by a signal after it finished its outputs; ``signal_name`` is ``SIGTERM`` / ``SIGINT``."""
+
+    def __init__(self, signal_name: str):
+        super().__init__(signal_name)
+        self.signal_name = signal_name
+
+
+class StopRequest:
+    """A signal's request that the running :func:`run` end (one per process, as signals are: :data:`STOP`).
+
+    ``request(name)`` records it and returns True while a run is going (it ends at its next record; a
+    source with a ``stop()`` method, such as a live link, stops waiting for input), False when none is
+    (the caller ends the process its own way)."""
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+        self._sources: list = []
+
+    def request(self, signal_name: str) -> bool:
+        if not self._sources:
+            return False
+        if self.signal_name is None:
+            self.signal_name = signal_name
+        for source in self._sources:
+            stop = getattr(source, "stop", None)
+            if callable(stop):
+                stop()
+        return True
+
+    def enter(self, source) -> None:
+        self._sources.append(source)
+
+    def leave(self, source) -> str | None:
+        """Unregisters ``source``; the request's signal name (cleared once no run is left), or None."""
+        self._sources.remove(source)
+        name = self.signal_name
+        if not self._sources:
+            self.signal_name = None
+        return name
+
+
+STOP = StopRequest()
+
+
+def _output_kind(sink) -> str:
+    kind = getattr(sink, "kind", None)
+    if isinstance(kind, str):
+        return kind
+    return {"McapSink": "mcap", "SummarySink": "summary", "GcsSink": "gcs"}.get(type(sink).__name__,
+                                                                              type(sink).__name__)
+
+
+def _output_path(sink) -> str:
+    path = getattr(sink, "path", None)
+    if path is None and _output_kind(sink) == "mcap":
+        path = getattr(sink, "name", None)
+    return "" if path is None else str(path)
 
 
 def _t_of(rec, monitor: HealthMonitor) -> float:
@@ -43,7 +124,10 @@ class Session:
 
     def __init__(self, monitor: HealthMonitor, make_sinks: Callable[[HealthMonitor], list],
                  source_name: str, on_event: Callable | None = None, on_record: Callable | None = None,
-                 buffer_limit: int = 5000):
+                 buffer_limit: int = 5000, stats: InputStats | None = None,
+                 checkpoint_every_s: float = CHECKPOINT_EVERY_S):
+        """``stats``: the source's live counts, for the summaries written during the run (default: the
+        records pushed so far); ``checkpoint_every_s``: wall time between those summaries."""
         self.monitor = monitor
         self.make_sinks = make_sinks
         self.source_name = source_name
@@ -54,6 +138,13 @@ class Session:
         self._pending: list[InputMessage] = []
         self._dropped = 0
         self.summary: dict | None = None
+        self.stats = stats
+        self.checkpoint_every_s = checkpoint_every_s
+        self._pushed = 0
+        self._next_checkpoint = 0.0
+        self._estimates_since_checkpoint = 0
+        self.output_errors: list[dict] = []
+        self._output_notes: list[str] = []
 
     def push(self, rec, msg) -> list:
         """Feed one record; returns the events it caused (already handed to the sinks)."""
@@ -61,6 +152,7 @@ class Session:
         if not monitor.accepts(rec):
             return []
         events = monitor.feed(rec)
+        self._pushed += 1
         if self.on_record is not None:
             self.on_record(rec, monitor)
         m = InputMessage(_t_of(rec, monitor), msg.get_type(), message_fields(msg))
@@ -70,58 +162,128 @@ class Session:
             else:
                 self._dropped += 1
         else:
-            for s in self.sinks:
-                s.message(m)
+            self._each("message", m)
         for ev in events:
             if self.sinks is None:
                 self._open_sinks()
             if isinstance(ev, Estimate):
                 self.builder.estimate(ev)
-                for s in self.sinks:
-                    s.estimate(ev)
+                self._each("estimate", ev)
+                self._estimates_since_checkpoint += 1
             elif isinstance(ev, Alert):
                 self.builder.alert(ev)
-                for s in self.sinks:
-                    s.alert(ev)
+                self._each("alert", ev)
             if self.on_event is not None:
                 self.on_event(ev, monitor)
+        if self.sinks is not None and (time.monotonic() >= self._next_checkpoint
+                                       or self._estimates_since_checkpoint >= CHECKPOINT_EVERY_ESTIMATES):
+            self.checkpoint()
         return events
+
+    def _each(self, method: str, item) -> None:
+        """``sink.<method>(item)`` on every sink; one that raises OSError is dropped (see the module doc)."""
+        failed = None
+        for s in self.sinks:
+            try:
+                getattr(s, method)(item)
+            except OSError as exc:
+                failed = (failed or []) + [(s, exc)]
+        for s, exc in failed or ():
+            self._drop(s, exc)
+
+    def _drop(self, sink, exc: BaseException) -> None:
+        """An output that failed: said once, noted in the summary, closed as far as it goes, dropped."""
+        if sink in self.sinks:
+            self.sinks.remove(sink)
+        kind, t_s = _output_kind(sink), self.monitor.t_s
+        self.output_errors.append({"output": kind, "path": _output_path(sink), "error": str(exc),
+                                   "t_s": None if t_s is None else round(float(t_s), 4)})
+        what = "recording" if kind == "mcap" else f"the {kind} output"
+        at = "" if t_s is None else f" at t = {float(t_s):.2f} s"
+        note = f"{what} stopped{at}: {exc}"
+        self._output_notes.append(note)
+        log.warning("%s; monitoring goes on", note)
+        if not isinstance(sink, FailedOutput):
+            try:
+                sink.close(None)  # finishes what it can (an MCAP on a full disk may not finish)
+            except Exception as close_exc:
+                log.debug("closing the failed %s output: %s", kind, close_exc)
 
     def _open_sinks(self) -> None:
         monitor = self.monitor
-        self.sinks = self.make_sinks(monitor)
+        self.sinks = list(self.make_sinks(monitor))
         self.builder = SummaryBuilder(self.source_name, monitor.profile.name, monitor.filter_name,
                                       monitor.profile.n_motors)
+        for s in [s for s in self.sinks if isinstance(s, FailedOutput)]:
+            self._drop(s, s.error)
         for p in self._pending:
-            for s in self.sinks:
-                s.message(p)
+            self._each("message", p)
         self._pending.clear()
+        self.checkpoint()  # at once: a previous run's summary must not stay beside the new MCAP
 
-    def close(self, stats: InputStats) -> dict:
-        """The summary, handed to every sink's close (once; later calls return the same summary)."""
+    def _stats_now(self) -> InputStats:
+        return self.stats if self.stats is not None else InputStats(messages=self._pushed)
+
+    def checkpoint(self) -> None:
+        """The summary so far to every sink with a ``checkpoint`` (the summary JSON, marked incomplete)."""
+        self._next_checkpoint = time.monotonic() + self.checkpoint_every_s
+        self._estimates_since_checkpoint = 0
+        if self.sinks is None or not any(hasattr(s, "checkpoint") for s in self.sinks):
+            return
+        summary = self._summary(self._stats_now(), interrupted=None)
+        for s in self.sinks:
+            if hasattr(s, "checkpoint"):
+                s.checkpoint(summary)
+
+    def _summary(self, stats: InputStats, interrupted: str | None) -> dict:
+        summary = _summary(self.builder, stats, self.monitor, self.source_name)
+        summary["notes"] = summary.get("notes", []) + self._output_notes
+        summary["output_errors"] = [dict(e) for e in self.output_errors]
+        summary["interrupted"] = interrupted
+        summary["complete"] = True
+        return summary
+
+    def close(self, stats: InputStats | None = None, interrupted: str | None = None) -> dict:
+        """The summary, handed to every sink's close (once; later calls return the same summary).
+        ``interrupted`` names the signal that ended the run (None: it was not). A sink that fails to
+        close is logged and added to the returned summary's ``output_errors``."""
         if self.summary is not None:
             return self.summary
         if self._dropped:
             log.warning("%d input messages before the vehicle was identified were not logged", self._dropped)
-        self.summary = _summary(self.builder, stats, self.monitor, self.source_name)
+        self.summary = self._summary(stats if stats is not None else self._stats_now(), interrupted)
         for s in self.sinks or []:
             try:
                 s.close(self.summary)
             except Exception as exc:  # one sink failing to close must not keep the others open
-                log.error("closing %s failed: %s", type(s).__name__, exc)
+                log.error("closing the %s output failed: %s", _output_kind(s), exc)
+                self.output_errors.append({"output": _output_kind(s), "path": _output_path(s),
+                                           "error": str(exc), "t_s": None})
+                self.summary["output_errors"] = [dict(e) for e in self.output_errors]
         return self.summary
 
 
 def run(source, monitor: HealthMonitor, make_sinks: Callable[[HealthMonitor], list],
         source_name: str, on_event: Callable | None = None, on_record: Callable | None = None,
         buffer_limit: int = 5000) -> dict:
-    """Run to the end of ``source``; returns the summary dict (also handed to every sink's close)."""
-    session = Session(monitor, make_sinks, source_name, on_event, on_record, buffer_limit)
+    """Run to the end of ``source``; returns the summary dict (also handed to every sink's close).
+    A signal (:data:`STOP`) ends the run between records: the outputs are finished, marked
+    interrupted, and :class:`Interrupted` is raised."""
+    stats = getattr(source, "stats", None)
+    session = Session(monitor, make_sinks, source_name, on_event, on_record, buffer_limit, stats=stats)
+    STOP.enter(source)
     try:
-        for rec, msg in source:
-            session.push(rec, msg)
+        try:
+            for rec, msg in source:
+                session.push(rec, msg)
+                if STOP.signal_name is not None:
+                    break
+        finally:
+            summary = session.close(stats, interrupted=STOP.signal_name)
     finally:
-        summary = session.close(source.stats)
+        signal_name = STOP.leave(source)
+    if signal_name is not None:
+        raise Interrupted(signal_name)
     return summary
 
 
@@ -131,7 +293,7 @@ def _summary(builder, stats: InputStats, monitor: HealthMonitor, source_name: st
     if stopped is not None:
         total.stopped = stopped
     summary = _result(builder, total, monitor, source_name)
-    summary["notes"] = list(monitor.notes)
+    summary["notes"] = list(monitor.notes) + monitor.link_notes()
     summary["health_basis"] = monitor.basis
     if monitor.cfg.baseline is not None:
         b = monitor.cfg.baseline
@@ -155,16 +317,34 @@ def _result(builder, total: InputStats, monitor: HealthMonitor, source_name: str
 
 def read_baseline(path, make_monitor: Callable[[], HealthMonitor], allow_outlier: bool = False) -> Baseline:
     """A baseline from ``path``: a JSON file written by ``mavhealth baseline`` (recognised by its first
-    byte), or a healthy flight's log, measured with ``make_monitor()`` (no baseline, steady basis) —
-    refused if one motor stands out in it, unless ``allow_outlier`` (see :func:`baseline_from_log`).
-    A file's outlier was judged when it was made."""
+    character, after a byte-order mark and blanks, or by the name ``*.json``; bounded in size and depth:
+    :func:`mavhealth.steady.parse_baseline_json`), or a healthy flight's log, measured with
+    ``make_monitor()`` (no baseline, steady basis) — refused if one motor stands out in it, unless
+    ``allow_outlier`` (see :func:`baseline_from_log`). A file's outlier was judged when it was made. An
+    empty file is refused as such, in one line."""
+    from .steady import MAX_BASELINE_BYTES
+
     p = Path(path)
-    if p.is_file() and file_starts_with(p, b"{"):
+    if p.is_file():
         try:
-            d = json.loads(p.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"baseline {p}: not a readable baseline file: {exc}") from None
-        return Baseline.from_json(d, str(p))
+            size = p.stat().st_size
+            with p.open("rb") as fh:
+                head = fh.read(64)
+        except OSError as exc:
+            raise InputError(f"baseline {p}: cannot read: {exc.strerror or exc}") from None
+        if size == 0:
+            raise InputError(f"baseline {p}: the file is empty (0 bytes): expected a baseline written by "
+                             "'mavhealth baseline' or a healthy flight's log")
+        first = head.removeprefix(b"\xef\xbb\xbf").lstrip()[:1]  # b"": 64 blanks, no log starts so
+        if p.suffix.lower() == ".json" or first in (b"{", b"[", b""):
+            if size > MAX_BASELINE_BYTES:  # before reading it
+                raise InputError(f"baseline {p}: {size} bytes, more than the {MAX_BASELINE_BYTES} a baseline "
+                                 "file may have (one written by 'mavhealth baseline' is about 1 kB)")
+            try:
+                data = p.read_bytes()
+            except OSError as exc:
+                raise InputError(f"baseline {p}: cannot read: {exc.strerror or exc}") from None
+            return Baseline.from_bytes(data, str(p))
     return baseline_from_log(open_log(p), make_monitor(), str(p), allow_outlier=allow_outlier)
 
 

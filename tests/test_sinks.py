@@ -623,3 +623,28 @@ def test_summary_sink_alone_writes_its_own_summary_even_on_an_exception(tmp_path
     s = json.loads(path.read_text())
     assert s["estimates"] == 60 and s["motors"][1]["first_warning_s"] == 10.5
     assert s["input"] == {"messages": 1, "bad": 0, "gaps": 0, "stopped": None}
+
+
+def test_summary_sink_checkpoint_marks_the_summary_incomplete_and_survives_a_bad_path(tmp_path, caplog):
+    path = tmp_path / "summary.json"
+    path.write_text('{"stale": true}')
+    sink = SummarySink(path, "src", "veh", "ukf", N_MOTORS)
+    assert sink.checkpoint({"estimates": 3}) is True
+    assert json.loads(path.read_text()) == {"estimates": 3, "complete": False}
+    sink.close()
+    assert json.loads(path.read_text())["complete"] is True
+    (tmp_path / "file").write_text("x")
+    bad = SummarySink(tmp_path / "file" / "s.json", "src", "veh", "ukf", N_MOTORS)
+    with caplog.at_level(logging.WARNING):
+        assert bad.checkpoint({}) is False and bad.checkpoint({}) is False
+    assert sum("s.json" in r.getMessage() for r in caplog.records) == 1  # said once
+    with pytest.raises(OutputError):
+        bad.close()
+
+
+def test_mcap_flush_settings_are_checked(tmp_path):
+    with pytest.raises(ConfigError, match="flush_every_s"):
+        McapSink(tmp_path / "x.mcap", N_MOTORS, flush_every_s=0)
+    with McapSink(io.BytesIO(), N_MOTORS, flush_every_s=None, flush_every_log_s=None) as sink:
+        sink.estimate(make_estimate(0))
+        sink.flush()

@@ -7,18 +7,45 @@ package must stay free of that side effect.
 from mavhealth.sinks.mcap_log import McapLimits, McapSink
 from mavhealth.sinks.summary import SummaryBuilder, SummarySink, write_summary
 
-__all__ = ["McapLimits", "McapSink", "SummaryBuilder", "SummarySink", "run_sinks", "write_summary"]
+__all__ = ["FailedOutput", "McapLimits", "McapSink", "SummaryBuilder", "SummarySink", "run_sinks",
+           "write_summary"]
+
+
+class FailedOutput:
+    """Stands in the sink list for an output that could not be opened (``error``, naming its path):
+    :class:`mavhealth.runner.Session` reports it once, notes it in the summary and drops it, and the
+    run goes on with the other outputs. ``kind`` is ``"mcap"``, ``"summary"`` or ``"gcs"``."""
+
+    def __init__(self, kind: str, path, error: OSError):
+        self.kind = kind
+        self.path = str(path)
+        self.error = error
+
+    def __repr__(self) -> str:
+        return f"FailedOutput({self.kind!r}, {self.path!r}, {self.error!r})"
+
+    def estimate(self, e) -> None:
+        raise self.error
+
+    alert = message = estimate
+
+    def close(self, summary: dict | None = None) -> None:
+        pass
 
 
 def run_sinks(mcap_path, summary_path, source_name: str, gcs_links=(), rate_hz: float = 5.0):
     """The ``make_sinks(monitor)`` of a run (:class:`mavhealth.runner.Session`): the MCAP log, the
-    summary JSON and, if there are links to a ground station, the GCS sink, sent as the vehicle."""
+    summary JSON and, if there are links to a ground station, the GCS sink, sent as the vehicle. An
+    MCAP that cannot be created is a :class:`FailedOutput`: the summary is still written."""
 
     def make(monitor) -> list:
         n = monitor.profile.n_motors
-        sinks = [McapSink(mcap_path, n, source=source_name, vehicle=monitor.profile.name,
-                          filter_name=monitor.filter_name),
-                 SummarySink(summary_path, source_name, monitor.profile.name, monitor.filter_name, n)]
+        try:
+            mcap = McapSink(mcap_path, n, source=source_name, vehicle=monitor.profile.name,
+                            filter_name=monitor.filter_name)
+        except OSError as exc:
+            mcap = FailedOutput("mcap", mcap_path, exc)
+        sinks = [mcap, SummarySink(summary_path, source_name, monitor.profile.name, monitor.filter_name, n)]
         if gcs_links:
             from mavhealth.sinks.gcs import GcsSink  # imports pymavlink: only when there is a GCS
 

@@ -48,8 +48,16 @@ path that writes exactly what ``json`` would.
 
 The counts are :attr:`McapSink.counts`, logged at close and written as metadata ``mavhealth.counts``.
 On close the run's summary goes in as metadata ``mavhealth.summary`` (values JSON-encoded) and as
-attachment ``summary.json``. A hard kill (SIGKILL, power loss) loses at most the current chunk;
-``mcap recover`` rebuilds the index of what reached the disk.
+attachment ``summary.json``; a run ended by a signal says which in the ``mavhealth.counts`` metadata
+(``interrupted``: ``SIGTERM`` / ``SIGINT``, empty otherwise; taken from the summary's ``interrupted``).
+
+Crash safety: a hard kill (SIGKILL, power loss) leaves a file without its summary section, which
+mcap's indexed reader refuses; what reached the disk is read linearly and rebuilt by ``mavhealth
+recover`` (:mod:`mavhealth.recover`). To bound what a kill loses, the chunk in progress is finished
+and handed to the OS at least every ``flush_every_s`` (0.5) s of wall time and every
+``flush_every_log_s`` (1.0) s of log time (whichever comes first; a replay runs many times faster
+than the flight), and the file is fsync'd at such a flush at most once per ``fsync_every_s`` (1.0)
+s of wall time (power loss). A kill then loses the chunk in progress: at most ~1 s of the flight.
 """
 
 from __future__ import annotations
@@ -59,6 +67,7 @@ import logging
 import math
 import os
 import re
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -87,6 +96,9 @@ GATE_CODES = {gate: code for code, gate in enumerate(GATE_STATES)}  # disarmed 0
 BASES = ("fast", "steady")
 FOXGLOVE_LOG_LEVELS = {"ok": 2, "warning": 3, "critical": 4}  # INFO, WARNING, ERROR (see module doc)
 MAX_MOTORS = 32
+FLUSH_EVERY_S = 0.5  # wall time between chunk flushes at most (see "Crash safety" in the module doc)
+FLUSH_EVERY_LOG_S = 1.0  # log (vehicle) time a chunk spans at most
+FSYNC_EVERY_S = 1.0  # wall time between fsyncs at most (at a flush)
 
 _MAX_NS = 2**64 - 1
 _NAME_RE = re.compile(r"[A-Za-z0-9_]+")
@@ -431,8 +443,16 @@ class McapSink:
         vehicle: str = "",
         filter_name: str = "",
         limits: McapLimits | None = None,
+        flush_every_s: float | None = FLUSH_EVERY_S,
+        flush_every_log_s: float | None = FLUSH_EVERY_LOG_S,
+        fsync_every_s: float | None = FSYNC_EVERY_S,
     ):
         limits = McapLimits() if limits is None else limits
+        for field_name, value in (("flush_every_s", flush_every_s), ("flush_every_log_s", flush_every_log_s),
+                                  ("fsync_every_s", fsync_every_s)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                      or not value > 0):
+                raise ConfigError(field_name, "a number of seconds > 0, or None", value)
         if type(n_motors) is not int or not 1 <= n_motors <= MAX_MOTORS:
             raise ConfigError("n_motors", f"an integer in 1..{MAX_MOTORS}", n_motors)
         for field_name, value in (("source", source), ("vehicle", vehicle), ("filter_name", filter_name)):
@@ -448,6 +468,13 @@ class McapSink:
         self._dropped_names: set[str] = set()
         self._last_ns = 0
         self._closed = False
+        # crash safety: when the chunk in progress is finished and written (see the module doc)
+        self._flush_wall_s = flush_every_s
+        self._flush_log_ns = None if flush_every_log_s is None else round(flush_every_log_s * 1e9)
+        self._fsync_wall_s = fsync_every_s
+        self._pending = 0  # messages in the chunk in progress
+        self._chunk_first_ns = 0
+        self._flushed_at = self._fsynced_at = time.monotonic()
         self._loe_keys = tuple(f"loe{i}" for i in range(1, n_motors + 1))
         self._std_keys = tuple(f"loe{i}_std" for i in range(1, n_motors + 1))
         # Fixed-layout messages are printf'd: '%r' of a finite float is exactly what json writes, at
@@ -623,7 +650,8 @@ class McapSink:
         """Writes the summary (if given) and the counts, finishes the MCAP; a second call does nothing.
 
         ``aborted_by`` names the exception that ended the run (``__exit__`` passes it); it is written
-        in the ``mavhealth.counts`` metadata as ``aborted_by``.
+        in the ``mavhealth.counts`` metadata as ``aborted_by``, and the summary's ``interrupted``
+        (the signal that ended the run) as ``interrupted``.
         """
         if self._closed:
             return
@@ -642,6 +670,8 @@ class McapSink:
             meta = {k: str(v) for k, v in counts.items()}
             meta["mavlink_channels"] = str(len(self._mavlink))
             meta["aborted_by"] = aborted_by
+            interrupted = summary.get("interrupted") if summary is not None else None
+            meta["interrupted"] = _utf8_safe(str(interrupted)) if interrupted else ""
             self._writer.add_metadata("mavhealth.counts", meta)
             self._writer.finish()
         except OSError as exc:
@@ -704,10 +734,50 @@ class McapSink:
     def _add(self, channel_id: int, ns: int, data: bytes) -> None:
         try:
             self._writer.add_message(channel_id, ns, data, ns)
+            if self._pending == 0:
+                self._chunk_first_ns = ns
+            self._pending += 1
+            self._maybe_flush(ns)
         except OSError as exc:
             raise OutputError(self.name, str(exc)) from exc
         if ns > self._last_ns:
             self._last_ns = ns
+
+    def _maybe_flush(self, ns: int) -> None:
+        """Finishes the chunk in progress and hands it to the OS when it spans ``flush_every_log_s`` of
+        log time or the last flush is ``flush_every_s`` of wall time old; fsyncs at most every
+        ``fsync_every_s`` (see "Crash safety" in the module doc)."""
+        log_ns = self._flush_log_ns
+        due = log_ns is not None and ns - self._chunk_first_ns >= log_ns
+        if not due and self._flush_wall_s is not None:
+            now = time.monotonic()
+            due = now - self._flushed_at >= self._flush_wall_s
+        if due:
+            self._flush()
+
+    def flush(self) -> None:
+        """Writes the chunk in progress and flushes the file now (fsync'd at most every
+        ``fsync_every_s``); ``OSError`` is raised as :class:`~mavhealth.errors.OutputError`."""
+        if self._closed:
+            self._raise_closed("flush")
+        try:
+            self._flush()
+        except OSError as exc:
+            raise OutputError(self.name, str(exc)) from exc
+
+    def _flush(self) -> None:
+        self._writer.flush()  # finishes the chunk (if it holds a message) and flushes the stream
+        self._pending = 0
+        now = self._flushed_at = time.monotonic()
+        if self._fsync_wall_s is not None and now - self._fsynced_at >= self._fsync_wall_s:
+            self._fsynced_at = now
+            fileno = getattr(self._stream, "fileno", None)
+            try:
+                fd = fileno() if fileno is not None else None
+            except (OSError, ValueError):  # BytesIO and other streams without a descriptor
+                fd = None
+            if fd is not None:
+                os.fsync(fd)
 
     def _register(self, topic: str, schema: dict) -> int:
         schema_id = self._writer.register_schema(

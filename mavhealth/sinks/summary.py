@@ -415,9 +415,15 @@ def _fsync_dir(directory: Path) -> None:
 
 
 class SummarySink:
-    """Writes the run's summary JSON at ``path`` when closed (see the module doc for the flow).
+    """Writes the run's summary JSON at ``path`` when closed (see the module doc for the flow), and
+    the summary so far whenever :meth:`checkpoint` is called.
 
-    ``close(summary)`` writes the dict the pipeline hands over. The sink also feeds a builder of its
+    ``checkpoint(summary)`` rewrites ``path`` (atomically) with ``summary`` marked ``"complete":
+    false``; :class:`mavhealth.runner.Session` calls it when the MCAP is created (so a previous run's
+    summary never stays beside a new MCAP) and then every few seconds, so that a hard kill still leaves
+    a summary of the run up to then. A checkpoint that cannot be written is logged (once) and the run
+    goes on; ``close`` tries again and raises. ``close(summary)`` writes the dict the pipeline hands
+    over (the pipeline marks it ``"complete": true``). The sink also feeds a builder of its
     own, so that used alone (or when ``__exit__`` runs on an exception before ``close``) it still
     writes a summary; that one's ``input.messages`` counts the messages the sink saw, and ``bad`` /
     ``gaps`` are 0 since the sink does not see them. ``close`` is idempotent; writing after it
@@ -429,6 +435,7 @@ class SummarySink:
         self.builder = SummaryBuilder(source, vehicle, filter_name, n_motors)
         self._messages = 0
         self._closed = False
+        self._checkpoint_failed = False
 
     def __repr__(self) -> str:
         return f"SummarySink({str(self.path)!r})"
@@ -467,9 +474,22 @@ class SummarySink:
         if self._closed:
             return
         if summary is None:
-            summary = self.builder.result(InputStats(messages=self._messages))
+            summary = {**self.builder.result(InputStats(messages=self._messages)), "complete": True}
         self._closed = True
         write_summary(self.path, summary)
+
+    def checkpoint(self, summary: dict) -> bool:
+        """Writes ``summary`` marked ``"complete": false`` (the run goes on); False if it could not be
+        written (logged the first time: an unwritable path is said again, and raised, at close)."""
+        self._check_open("checkpoint")
+        try:
+            write_summary(self.path, {**summary, "complete": False})
+        except OutputError as exc:
+            if not self._checkpoint_failed:
+                log.warning("%s; the summary is tried again at the end of the run", exc)
+            self._checkpoint_failed = True
+            return False
+        return True
 
     def _check_open(self, what: str) -> None:
         if self._closed:
