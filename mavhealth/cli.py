@@ -139,6 +139,7 @@ def _monitor(args, baseline=None, basis: str | None = None, param_wait_s: float 
     profile = load_profile(args.vehicle) if args.vehicle else None
     health = HealthConfig(warning=args.warning, critical=args.critical)
     return HealthMonitor(profile, MonitorConfig(filter_name=args.filter, health=health, sysid=args.sysid,
+                                                compid=getattr(args, "compid", None),
                                                 baseline=baseline, health_basis=basis or args.basis,
                                                 param_wait_s=param_wait_s))
 
@@ -313,22 +314,26 @@ def _live(args, connection: str, idle_timeout_s=None, out=None, judge=None) -> i
 
     out = out or sys.stdout  # looked up now, not at import: tests and wrappers replace sys.stdout
     base = baseline_of(args) if getattr(args, "baseline", None) else None  # a bad one fails before the link
-    link = _open(connection, source_component=191)
-    gcs = ([] if args.no_send else [link]) + [_open(c) for c in args.gcs]
+    key = getattr(args, "signing_key", None)
+    link = _open(connection, source_component=191, signing_key=key,
+                 require_signing=getattr(args, "require_signing", False))
+    gcs = ([] if args.no_send else [link]) + [_open(c, signing_key=key) for c in args.gcs]
     stem = args.name or f"live-{time.strftime('%Y%m%d-%H%M%S')}"
     mcap, summary_path = _outputs(args, stem)
     monitor = _monitor(args, baseline=base, param_wait_s=LIVE_PARAM_WAIT_S)
     src = LinkSource(link, duration_s=args.duration, idle_timeout_s=idle_timeout_s)
-    asked = {"t": None}
+    asked = {"t": None, "boots": 0}
 
     def on_record(rec, mon: HealthMonitor) -> None:
         # once the vehicle is known: ask for the streams and parameters we need, again every 5 s until
-        # SERVO_OUTPUT_RAW flows (ArduPilot streams nothing by default)
+        # SERVO_OUTPUT_RAW flows (ArduPilot streams nothing by default), and again after a reboot (its
+        # stream rates are gone with it)
         if mon.sysid is None or mon.compid is None:
             return
         now = time.monotonic()
-        if asked["t"] is None or (now - asked["t"] > 5.0 and mon.t_s is None):
-            asked["t"] = now
+        rebooted = mon.reboots > asked["boots"]
+        if asked["t"] is None or rebooted or (now - asked["t"] > 5.0 and mon.t_s is None):
+            asked["t"], asked["boots"] = now, mon.reboots
             link.mav.srcSystem = mon.sysid
             request_streams(link, mon.sysid, mon.compid, STREAM_RATES_HZ)
             request_params(link, mon.sysid, mon.compid, PARAMS_WANTED)
@@ -337,8 +342,15 @@ def _live(args, connection: str, idle_timeout_s=None, out=None, judge=None) -> i
     summary = run(src, monitor, _sink_factory(args, mcap, summary_path, connection, gcs), connection,
                   on_event=table, on_record=on_record)
     if src.stats.messages == 0:
-        print(f"mavhealth: nothing usable arrived on {connection}", file=sys.stderr)
+        dropped = (f" ({src.rejected_unsigned} messages dropped: unsigned or not signed with "
+                   f"{args.signing_key})" if src.rejected_unsigned else "")
+        print(f"mavhealth: nothing usable arrived on {connection}{dropped}", file=sys.stderr)
         return 2
+    if src.signing is not None:
+        sig = src.signing
+        out.write(f"signing: {sig.good} messages signed with the key; "
+                  + (f"{sig.rejected} unsigned or wrongly signed dropped\n" if sig.require
+                     else f"{sig.unsigned_accepted} unsigned accepted (no --require-signing)\n"))
     if not summary.get("estimates") and monitor.why_no_estimate():
         _write_missing_summary(summary_path, summary)
         print(f"mavhealth: {connection}: cannot estimate: {monitor.why_no_estimate()}", file=sys.stderr)
@@ -424,7 +436,8 @@ EPILOG = """exit codes:
            critical was raised; 2 the log could not be judged (unreadable, too slow, not a multirotor,
            a motor not judged long enough, reading stopped early) or an argument or input error
   listen   0 when the link was monitored to its end, whatever the verdict (read it in the summary
-           JSON's "verdict"); 2 on an error (port in use, nothing usable arrived, cannot estimate)
+           JSON's "verdict"); 2 on an error (port in use, nothing usable arrived, cannot estimate) or
+           when the recording or the summary could not be written (monitoring went on)
   demo     0 when the injected fault was found on its motor and no other; 1 when not; 2 on an error
   baseline 0 written; 2 on an error
   all      130 interrupted (Ctrl-C), 143 terminated (SIGTERM): the outputs are finished either way"""
@@ -440,6 +453,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs", action="append", default=[], metavar="CONNECTION",
                    help="also send health to this MAVLink connection (repeatable)")
     p.add_argument("--sysid", type=int, help="the vehicle's system id (default: first autopilot heartbeat)")
+    p.add_argument("--compid", type=int, help="its autopilot's component id (default: that of the first "
+                   "autopilot heartbeat); records of other components are not used")
     p.add_argument("--rate", type=float, default=5.0, help="NAMED_VALUE_FLOAT rate in Hz (default 5)")
     p.add_argument("--warning", type=float, default=0.2, help="LOE of a warning (default 0.2)")
     p.add_argument("--critical", type=float, default=0.5, help="LOE of a critical alert (default 0.5)")
@@ -469,6 +484,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a healthy flight of the same vehicle (its log, or the file 'mavhealth "
                         "baseline' wrote): LOE is reported against its steady state")
     _accept_outlier(listen)
+    listen.add_argument("--signing-key", metavar="FILE",
+                        help="MAVLink 2 signing: a file of the 32-byte secret (raw, or 64 hex characters; "
+                        "MAVProxy's key is the SHA-256 of its passphrase); what mavhealth sends, on the link "
+                        "and to --gcs, is signed")
+    listen.add_argument("--require-signing", action="store_true",
+                        help="with --signing-key: drop (and count) input unsigned or not signed with the key")
     listen.set_defaults(func=cmd_listen)
     replay = sub.add_parser("replay", help="a recorded log: tlog, ArduPilot DataFlash .bin or PX4 .ulg",
                             epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -506,7 +527,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--speed", type=float, default=3.0, help="times real time (default 3)")
     demo.add_argument("--seed", type=int, default=1)
     demo.add_argument("--port", type=int, help="UDP port on 127.0.0.1 (default: a free one)")
-    demo.set_defaults(func=cmd_demo, no_send=False, name=None)
+    demo.set_defaults(func=cmd_demo, no_send=False, name=None, signing_key=None, require_signing=False)
     return ap
 
 

@@ -212,6 +212,7 @@ class HealthMonitor:
         self.unsupported: str | None = None  # why this vehicle's outputs cannot be read (no estimation)
         self._deferred: dict[str, float] = {}  # model parameters changed in flight: applied on landing
         self._last_att_ms: int | None = None  # the latest ATTITUDE time of the vehicle
+        self._reboots_said = 0
         self._att_stopped_s: float | None = None  # ATTITUDE stopped while outputs went on, since
         self._output_function: dict[int, int] = {}  # 0-based output → motor (SERVOn_FUNCTION 33..40)
         self._n_motors = profile.n_motors if profile is not None else 4
@@ -431,9 +432,21 @@ class HealthMonitor:
         if self._too_slow(rec) or self._att_times is not None:
             return []  # refused, or the first ten samples that judge the rate
         step = self._aligner.push(rec)
+        if len(self._aligner.reboots) > self._reboots_said:
+            self._reboots_said = len(self._aligner.reboots)
+            old_s, new_s = self._aligner.reboots[-1]
+            self.notes.append(f"the vehicle rebooted (its time went back from {old_s:.2f} s to "
+                              f"{new_s:.2f} s): the boots' times are kept apart; on a live link its streams "
+                              "are asked for again")
+            log.warning("the vehicle rebooted (time %.2f s -> %.2f s)", old_s, new_s)
         if step is None or self.vehicle_type is None:
             return []
         return self._step(step)
+
+    @property
+    def reboots(self) -> int:
+        """Reboots of the vehicle seen so far (its ATTITUDE time going back by more than 1 s)."""
+        return len(self._aligner.reboots)
 
     def _servo_time(self, s: ServoOutput) -> ServoOutput:
         """SERVO_OUTPUT_RAW.time_usec is a uint32 and wraps after 71.6 minutes of uptime: unwrapped

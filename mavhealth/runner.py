@@ -294,6 +294,7 @@ def _summary(builder, stats: InputStats, monitor: HealthMonitor, source_name: st
         total.stopped = stopped
     summary = _result(builder, total, monitor, source_name)
     summary["notes"] = list(monitor.notes) + monitor.link_notes()
+    _link_loss(summary, stats, monitor)
     summary["health_basis"] = monitor.basis
     if monitor.cfg.baseline is not None:
         b = monitor.cfg.baseline
@@ -302,6 +303,29 @@ def _summary(builder, stats: InputStats, monitor: HealthMonitor, source_name: st
         summary["vehicle_from_log"] = {"taken": list(monitor.profile_notes[0]),
                                        "assumed": list(monitor.profile_notes[1])}
     return summary
+
+
+# more of the vehicle's packets lost than this and a "healthy" verdict cannot stand: steps miss inputs
+UNRELIABLE_LOSS = 0.2
+
+
+def _link_loss(summary: dict, stats: InputStats, monitor: HealthMonitor) -> None:
+    """The vehicle's autopilot's packets received and lost on the link (from MAVLink sequence numbers)
+    into ``input``; a note when more than 2 % were lost, and above ``UNRELIABLE_LOSS`` a healthy verdict
+    becomes 'not judged': what was judged rests on a stream with holes in it."""
+    key = (monitor.sysid, monitor.compid)
+    received = int(getattr(stats, "seq_received", {}).get(key, 0))
+    lost = int(getattr(stats, "seq_lost", {}).get(key, 0))
+    summary["input"]["received"], summary["input"]["lost"] = received, lost
+    share = lost / (received + lost) if received + lost else 0.0
+    if share > 0.02:
+        summary["notes"].append(f"{100 * share:.1f} % of the vehicle's MAVLink packets were lost on the "
+                                f"link ({lost} of {received + lost}, from their sequence numbers): the "
+                                "estimate is "
+                                + ("unreliable" if share > UNRELIABLE_LOSS else "less reliable"))
+    if share > UNRELIABLE_LOSS and summary.get("verdict") == "healthy":
+        summary["verdict"] = "not judged"
+        summary["verdict_reason"] = f"{100 * share:.0f} % of the vehicle's packets lost on the link"
 
 
 def _result(builder, total: InputStats, monitor: HealthMonitor, source_name: str) -> dict:

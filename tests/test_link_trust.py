@@ -184,3 +184,21 @@ def test_packets_lost_on_the_link_are_counted_from_sequence_numbers(tmp_path_fac
     assert sum(1 for _ in src) > 0
     lost, received = src.stats.seq_lost.get((1, 1), 0), src.stats.seq_received[(1, 1)]
     assert received == len(kept) and lost == len(records) - len(kept)
+    # and the replay says so
+    import json
+
+    from mavhealth.cli import main
+
+    main(["replay", str(lossy), "--mcap", str(lossy.with_suffix(".mcap"))])
+    summary = json.loads(lossy.with_suffix(".summary.json").read_text())
+    assert summary["input"]["lost"] == lost and summary["input"]["received"] == received
+    assert any("14.3 % of the vehicle's MAVLink packets were lost" in n for n in summary["notes"])
+
+
+def test_a_reboot_is_said_and_the_second_boots_fault_is_named(flight):
+    """After a reboot the vehicle flies again from time 0: its times are kept apart, the reboot is
+    said (a live link asks for the streams again: ArduPilot streams nothing after a boot)."""
+    first = [r for r in flight if _t_s(r) is None or _t_s(r) < 20.0]
+    mon, alerts = _run(first + flight)
+    assert mon.reboots == 1 and any("rebooted" in n for n in mon.notes)
+    _named_only_motor_1(alerts)

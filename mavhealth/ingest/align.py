@@ -47,6 +47,7 @@ class Aligner:
         self.gaps = 0
         self.dropped = 0
         self.stale_pwm = 0  # attitude steps without an output sample in the gap_s before them
+        self.reboots: list[tuple[float, float]] = []  # (last time of the old boot, first of the new), s
         self._t_last_ms: int | None = None
         self._pos: LocalPosition | None = None
         self._pos_new = False
@@ -90,6 +91,7 @@ class Aligner:
                 restart = True
                 if t_ms < self._t_last_ms:  # reboot: older position and outputs belong to the last boot
                     self._pos, self._servo = None, []
+                    self.reboots.append((self._t_last_ms / 1000.0, t_ms / 1000.0))
         pwm = self._pwm_before(t_ms * 1000)
         dt_s = 0.0 if restart or self._t_last_ms is None else (t_ms - self._t_last_ms) / 1000.0
         self._t_last_ms = t_ms
