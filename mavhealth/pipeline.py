@@ -65,6 +65,11 @@ MODEL_PARAM_PREFIXES = ("MOT_", "SERVO", "FRAME", "SIM_", "THR_MDL_FAC", "PWM_MA
                         "CA_", "RC3_", "THR_MID")
 N_SERVO_OUTPUTS = 16  # SERVO_OUTPUT_RAW port 0: outputs 1-16
 UINT32_US = 1 << 32  # SERVO_OUTPUT_RAW.time_usec is a uint32: it wraps after 4,294.97 s of uptime
+# one output jumping alone (see HealthMonitor._deglitched): by more than this, and this many times
+# any other output's change in the same frame, held for at most this long
+GLITCH_US = 200.0
+GLITCH_RATIO = 3.0
+GLITCH_HOLD_S = 0.5
 PWM_MARGIN_US = 150.0  # a PWM further than this outside the output's range is not one the vehicle sent
 # Slowest ATTITUDE / SERVO_OUTPUT_RAW rate the estimator is used at: bench/rates.py (simulator box flight)
 # warns within 0.75 s at 4 Hz, 1.5 s at 2 Hz, and not at all at 1 Hz.
@@ -209,6 +214,8 @@ class HealthMonitor:
         self.ignored: Counter = Counter()  # (compid, record type) of the vehicle's other components
         self.vehicles_seen: dict[int, int] = {}  # sysid → MAV_TYPE of every autopilot heartbeat
         self.bad_pwm = 0  # SERVO_OUTPUT_RAW frames dropped as impossible
+        self.glitches = 0  # outputs that jumped alone and were held (HealthMonitor._deglitched)
+        self._glitch: dict | None = None
         self.unsupported: str | None = None  # why this vehicle's outputs cannot be read (no estimation)
         self._deferred: dict[str, float] = {}  # model parameters changed in flight: applied on landing
         self._last_att_ms: int | None = None  # the latest ATTITUDE time of the vehicle
@@ -274,6 +281,10 @@ class HealthMonitor:
             parts = "; ".join(f"component {c}: {', '.join(v)}" for c, v in by_comp.items())
             out.append(f"records of system {self.sysid} not from its autopilot (component {self.compid}) "
                        f"were not used: {parts}")
+        if self.glitches:
+            out.append(f"{self.glitches} times one motor's PWM jumped alone by more than {GLITCH_US:g} µs "
+                       "(not a command the mixer produces): held at its last value for up to "
+                       f"{GLITCH_HOLD_S:g} s")
         if self._aligner.stale_pwm:
             out.append(f"{self._aligner.stale_pwm} ATTITUDE samples had no SERVO_OUTPUT_RAW in the "
                        f"{self.cfg.gap_s:g} s before them (outputs stopped, or their time did): not judged")
@@ -424,6 +435,7 @@ class HealthMonitor:
             rec = self._servo_time(rec)
             if not self._plausible(rec):
                 return []
+            rec = self._deglitched(rec)
             self._aligner.push(rec)
             return self._outputs(rec)
         if not isinstance(rec, Attitude):
@@ -456,6 +468,54 @@ class HealthMonitor:
             return s
         wraps = round((self._last_att_ms * 1000 - s.t_boot_us) / UINT32_US)
         return replace(s, t_boot_us=s.t_boot_us + wraps * UINT32_US) if wraps > 0 else s
+
+    def _deglitched(self, s: ServoOutput) -> ServoOutput:
+        """An output that jumps alone is held at its last value for up to ``GLITCH_HOLD_S``.
+
+        A controller moves its motors together: a torque or thrust demand reaches every motor through
+        the mixer, and a motor that loses thrust is answered by its opposite going down as it goes up.
+        One motor jumping by more than ``GLITCH_US`` and ``GLITCH_RATIO`` times the largest change of
+        any other in the same frame is not a command the mixer produced (a corrupt or spoofed frame,
+        or a spike in the log): taken at face value, 5 % of single-frame spikes gave 7-11 warnings on
+        all four motors, and 0.3 s of one motor at 2000 µs a critical. A new level that stays longer
+        than the hold is taken, so a real change is only delayed; a motor sent to the output's floor
+        (switched off) is taken at once. Counted in ``glitches``."""
+        if s.port != 0 or not self.armed:
+            self._glitch = None
+            return s
+        chans = self._aligner.motor_channels
+        try:
+            pwm = np.array([s.pwm_us[c] for c in chans], dtype=float)
+        except IndexError:
+            return s
+        t_s = s.t_boot_us / 1e6
+        g = self._glitch
+        if g is None or len(g["pwm"]) != len(pwm):
+            self._glitch = {"pwm": pwm, "since": None}
+            return s
+        held = g["pwm"].copy()
+        out = pwm.copy()
+        jump = np.abs(pwm - held)  # each output's change against its last accepted value
+        floor_us = self.thrust_curve().pwm_min_us if self.profile is not None else None
+        for i in range(len(pwm)):
+            if floor_us is not None and pwm[i] <= floor_us + 10.0:
+                continue  # to the output's floor: how an autopilot switches a motor off, taken at once
+            others = np.delete(jump, i)
+            alone = jump[i] > max(GLITCH_US, GLITCH_RATIO * float(others.max(initial=0.0)))
+            if alone and (g["since"] is None or t_s - g["since"] <= GLITCH_HOLD_S):
+                if g["since"] is None:
+                    g["since"] = t_s
+                    self.glitches += 1
+                out[i] = held[i]
+        if np.array_equal(out, pwm):
+            g["since"] = None
+        g["pwm"] = out
+        if np.array_equal(out, pwm):
+            return s
+        values = list(s.pwm_us)
+        for i, c in enumerate(chans):
+            values[c] = int(out[i])
+        return replace(s, pwm_us=tuple(values))
 
     def _plausible(self, s: ServoOutput) -> bool:
         """While armed, a motor PWM of 0 or 65535, or further than PWM_MARGIN_US outside the output's

@@ -202,3 +202,26 @@ def test_a_reboot_is_said_and_the_second_boots_fault_is_named(flight):
     mon, alerts = _run(first + flight)
     assert mon.reboots == 1 and any("rebooted" in n for n in mon.notes)
     _named_only_motor_1(alerts)
+
+
+@pytest.mark.parametrize("kind", ["spikes", "burst"])
+def test_an_output_jumping_alone_is_a_glitch_not_a_motor_failure(flight, kind):
+    """5 % of frames with one motor spiked to 2000 µs gave warnings on all four motors; 0.3 s of a
+    healthy motor at 2000 µs gave a critical, after which the real motor-1 fault was not named."""
+    import numpy as np
+
+    rng = np.random.default_rng(7)
+    out = []
+    for r in flight:
+        if isinstance(r, ServoOutput):
+            t = r.t_boot_us / 1e6
+            if (kind == "spikes" and t > 8.0 and rng.random() < 0.05) or \
+                    (kind == "burst" and 15.0 <= t < 15.3):
+                m = int(rng.integers(0, 4)) if kind == "spikes" else 2
+                pwm = list(r.pwm_us)
+                pwm[m] = 2000
+                r = replace(r, pwm_us=tuple(pwm))
+        out.append(r)
+    mon, alerts = _run(out)
+    _named_only_motor_1(alerts)
+    assert mon.glitches > 0 and any("jumped alone" in n for n in mon.link_notes())
