@@ -215,6 +215,8 @@ class HealthMonitor:
         self.vehicles_seen: dict[int, int] = {}  # sysid → MAV_TYPE of every autopilot heartbeat
         self.bad_pwm = 0  # SERVO_OUTPUT_RAW frames dropped as impossible
         self.glitches = 0  # outputs that jumped alone and were held (HealthMonitor._deglitched)
+        self.restamped_servo = 0  # SERVO_OUTPUT_RAW whose own time stood still, timed by arrival
+        self._servo_raw_us: int | None = None
         self._glitch: dict | None = None
         self.unsupported: str | None = None  # why this vehicle's outputs cannot be read (no estimation)
         self._deferred: dict[str, float] = {}  # model parameters changed in flight: applied on landing
@@ -285,6 +287,9 @@ class HealthMonitor:
             out.append(f"{self.glitches} times one motor's PWM jumped alone by more than {GLITCH_US:g} µs "
                        "(not a command the mixer produces): held at its last value for up to "
                        f"{GLITCH_HOLD_S:g} s")
+        if self.restamped_servo:
+            out.append(f"{self.restamped_servo} SERVO_OUTPUT_RAW whose time_usec did not advance were "
+                       "timed by their arrival (the latest ATTITUDE's time)")
         if self._aligner.stale_pwm:
             out.append(f"{self._aligner.stale_pwm} ATTITUDE samples had no SERVO_OUTPUT_RAW in the "
                        f"{self.cfg.gap_s:g} s before them (outputs stopped, or their time did): not judged")
@@ -464,10 +469,22 @@ class HealthMonitor:
         """SERVO_OUTPUT_RAW.time_usec is a uint32 and wraps after 71.6 minutes of uptime: unwrapped
         against the latest ATTITUDE time (a uint32 of ms), to the nearest multiple of 2³² µs. Times
         past 2³² µs (a DataFlash TimeUS) are not wrapped and stay as they are."""
-        if self._last_att_ms is None or s.t_boot_us >= UINT32_US:
+        if self._last_att_ms is None:
             return s
-        wraps = round((self._last_att_ms * 1000 - s.t_boot_us) / UINT32_US)
-        return replace(s, t_boot_us=s.t_boot_us + wraps * UINT32_US) if wraps > 0 else s
+        raw, last_raw = s.t_boot_us, self._servo_raw_us
+        self._servo_raw_us = raw
+        att_us = self._last_att_ms * 1000
+        if last_raw is not None and raw <= last_raw and att_us - raw > self.cfg.gap_s * 1e6:
+            # its time stopped advancing (stuck at 0 on a broken link) while ATTITUDE goes on: timed by
+            # arrival, the latest ATTITUDE's time, instead of being dropped as old (a stale PWM held)
+            self.restamped_servo += 1
+            if self.restamped_servo == 1:
+                log.warning("SERVO_OUTPUT_RAW time does not advance (%d us): timed by arrival", raw)
+            return replace(s, t_boot_us=att_us)
+        if raw >= UINT32_US:
+            return s
+        wraps = round((att_us - raw) / UINT32_US)
+        return replace(s, t_boot_us=raw + wraps * UINT32_US) if wraps > 0 else s
 
     def _deglitched(self, s: ServoOutput) -> ServoOutput:
         """An output that jumps alone is held at its last value for up to ``GLITCH_HOLD_S``.

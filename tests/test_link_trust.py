@@ -225,3 +225,11 @@ def test_an_output_jumping_alone_is_a_glitch_not_a_motor_failure(flight, kind):
     mon, alerts = _run(out)
     _named_only_motor_1(alerts)
     assert mon.glitches > 0 and any("jumped alone" in n for n in mon.link_notes())
+
+
+def test_outputs_whose_time_is_stuck_are_timed_by_arrival(flight):
+    """SERVO_OUTPUT_RAW.time_usec stuck at 0: the first PWM was held (or, refused as stale, nothing
+    was judged) and the fault was missed."""
+    mon, alerts = _run([replace(r, t_boot_us=0) if isinstance(r, ServoOutput) else r for r in flight])
+    _named_only_motor_1(alerts)
+    assert mon.restamped_servo > 100 and any("timed by their arrival" in n for n in mon.link_notes())
