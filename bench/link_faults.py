@@ -40,9 +40,11 @@ the fault (delay from the fault); **false alerts** — warnings/criticals on ano
 before the fault; **reported** — what the user is told about the oddity, in what the CLI prints as notes,
 verdict reason, ``input:`` lines (bad messages, reading stopped) or on stderr (the summary's ``input.gaps``
 is shown but is not printed by the CLI, so it does not count); "n/a" where there is nothing to report.
-**Meets**: fault named, 0 false alerts and, where something is lost or odd, reported. Two exceptions: with
+**Meets**: fault named, 0 false alerts and, where something is lost or odd, reported. Three exceptions: with
 ATTITUDE stopped before the fault, the fault cannot be seen — it meets when it is not called healthy
-without a note; two vehicles without ``--sysid`` meets when the run says which vehicles are on the link.
+without a note; two vehicles without ``--sysid`` meets when the run says which vehicles are on the link;
+the 10,000 msg/s flood meets, as the issue says, when it keeps up or the loss is reported and the verdict
+is not healthy (the estimate marked unreliable).
 The current code is expected to fail several cases: this bench shows which.
 """
 
@@ -384,7 +386,7 @@ def all_cases(quick: bool, seeds: tuple[int, ...] | None = None) -> list[dict]:
         for cid, probe, label, rate in FLOOD_CASES:
             out.append({"id": cid, "run": f"{cid}-s{seed}", "probe": probe, "label": label,
                         "builder": "flood", "params": {"rate": rate}, "cli": [], "report": R_LOSS,
-                        "expect": "fault", "seed": seed})
+                        "expect": "fault" if rate < 10000 else "fault or unreliable", "seed": seed})
     return out
 
 
@@ -446,6 +448,9 @@ def judge(case: dict, alerts: list[dict], fault_log_s: float, summary: dict, tol
     verdict = summary.get("verdict", "not judged")
     if case["expect"] == "fault":
         meets = named and not false and reported is not False
+    elif case["expect"] == "fault or unreliable":  # the issue: "the loss is reported and the estimate
+        # marked unreliable, or it keeps up"
+        meets = not false and ((named and reported is not False) or (bool(reported) and verdict != "healthy"))
     elif case["expect"] == "not healthy":
         meets = not false and not (verdict == "healthy" and not reported)
     else:  # "vehicles"
@@ -717,7 +722,8 @@ def report(rows: list[dict], elapsed_s: float, quick: bool, jobs: int) -> list[s
              "udpin:127.0.0.1:PORT --no-send`. Fault named: the run's first warning/critical is on motor 1 "
              "at or after the fault; false alerts: on another motor, or on motor 1 before the fault; "
              "reported: the notes, verdict reason, printed `input:` lines or stderr say what happened (n/a: "
-             "nothing to report). The module docstring lists the probes and the two exceptions to \"meets\".",
+             "nothing to report). The module docstring lists the probes and the three exceptions to "
+             "\"meets\".",
              "",
              f"**{n_ok} of {len(rows)} cases meet \"fault named, 0 false alerts, loss reported\".**", ""]
     lines += table(rows)

@@ -176,6 +176,10 @@ def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
     inp = summary.get("input", {})
     if inp.get("bad"):
         out.write(f"input: {inp['bad']} bad messages skipped\n")
+    if inp.get("lost"):
+        share = inp["lost"] / (inp["lost"] + (inp.get("received") or 0))
+        out.write(f"input: {inp['lost']} of the vehicle's packets lost on the link ({100 * share:.1f} %, "
+                  "from their sequence numbers)\n")
     if inp.get("stopped"):
         out.write(f"input: reading stopped early: {inp['stopped']}; the rest of the log was not read\n")
     verdict = summary.get("verdict", "not judged")
