@@ -7,7 +7,8 @@ record it has pushed, SIGKILLs it at a seeded random point, then runs ``mavhealt
 it left. Per trial: the vehicle time of the last record pushed (``t_kill``), the newest message of the
 recovered MCAP, and whether every message that a complete run writes with a time older than
 ``t_kill − 1.5 s`` is in the recovered file (replay: against a complete replay of the same tlog; listen:
-the /mavlink streams against the tlog the simulator wrote while it streamed); whether the periodic
+the /mavlink streams that carry their own time — ATTITUDE, LOCAL_POSITION_NED, SERVO_OUTPUT_RAW — against
+the tlog the simulator wrote while it streamed); whether the periodic
 summary exists (marked ``complete: false``) and the recovered file reads with ``make_reader``.
 Replay trials replay a 60 s simulator tlog slowed by a sleep per record; listen trials listen on UDP
 loopback (127.0.0.1) to the simulator at 2× real time. Bounded: each trial ends within 60 s.
@@ -33,6 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"
 ENV = {**os.environ, "PYTHONPATH": str(REPO), "MAVLINK20": "1"}
 LOSS_BOUND_S = 1.5
+TIMED_TOPICS = ("/mavlink/ATTITUDE", "/mavlink/LOCAL_POSITION_NED", "/mavlink/SERVO_OUTPUT_RAW")
 PACED = """
 import sys, time
 import mavhealth.runner as runner
@@ -170,7 +172,10 @@ def main(argv: list[str] | None = None) -> int:
             ref_live = tmp / f"listen{k}_ref.mcap"
             subprocess.run([sys.executable, "-m", "mavhealth", "replay", str(sim_tlog), "--mcap",
                             str(ref_live)], cwd=REPO, env=ENV, capture_output=True, timeout=120)
-            live_ref = {t: m for t, m in _messages(ref_live).items() if t.startswith("/mavlink/")}
+            # the streams that carry their own vehicle time: HEARTBEAT, SYS_STATUS, PARAM_VALUE … are
+            # stamped with the time of the step they arrive after, which differs between a live run and
+            # a replay of the same messages (and parameters arrive live only when asked for)
+            live_ref = {t: m for t, m in _messages(ref_live).items() if t in TIMED_TOPICS}
             # what the listener received of these streams can differ from the tlog only by UDP loss:
             # compare message times, not bytes (the live run's fields are the same messages)
             rows.append(_judge_listen(k, kill_at, t_kill, mcap, live_ref))
