@@ -313,7 +313,14 @@ def _open(connection: str, **kw):
 def _live(args, connection: str, idle_timeout_s=None, out=None, judge=None) -> int:
     """Listen on ``connection`` until it ends; the exit code is 0 once the run was monitored to its end
     (the verdict is in the final lines and the summary), or ``judge(summary)`` if given (the demo)."""
-    from .ingest.sources import PARAMS_WANTED, STREAM_RATES_HZ, LinkSource, request_params, request_streams
+    from .ingest.sources import (
+        PARAMS_WANTED,
+        STREAM_RATES_HZ,
+        LinkSource,
+        StreamRequests,
+        request_params,
+        request_streams,
+    )
     from .runner import run
 
     out = out or sys.stdout  # looked up now, not at import: tests and wrappers replace sys.stdout
@@ -326,18 +333,10 @@ def _live(args, connection: str, idle_timeout_s=None, out=None, judge=None) -> i
     mcap, summary_path = _outputs(args, stem)
     monitor = _monitor(args, baseline=base, param_wait_s=LIVE_PARAM_WAIT_S)
     src = LinkSource(link, duration_s=args.duration, idle_timeout_s=idle_timeout_s)
-    asked = {"t": None, "boots": 0}
+    asked = StreamRequests()
 
     def on_record(rec, mon: HealthMonitor) -> None:
-        # once the vehicle is known: ask for the streams and parameters we need, again every 5 s until
-        # SERVO_OUTPUT_RAW flows (ArduPilot streams nothing by default), and again after a reboot (its
-        # stream rates are gone with it)
-        if mon.sysid is None or mon.compid is None:
-            return
-        now = time.monotonic()
-        rebooted = mon.reboots > asked["boots"]
-        if asked["t"] is None or rebooted or (now - asked["t"] > 5.0 and mon.t_s is None):
-            asked["t"], asked["boots"] = now, mon.reboots
+        if asked.due(mon, rec, time.monotonic()):
             link.mav.srcSystem = mon.sysid
             request_streams(link, mon.sysid, mon.compid, STREAM_RATES_HZ)
             request_params(link, mon.sysid, mon.compid, PARAMS_WANTED)

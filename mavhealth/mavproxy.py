@@ -42,6 +42,7 @@ from .ingest.records import Heartbeat, ParamValue
 from .ingest.sources import (
     PARAMS_WANTED,
     STREAM_RATES_HZ,
+    StreamRequests,
     decode_stream,
     mavlink,
     request_params,
@@ -82,7 +83,7 @@ class HealthModule(mp_module.MPModule):
         self._logdir = Path(logdir) if logdir is not None else None
         self._baseline = None
         self.session: Session | None = None
-        self._asked_s: float | None = None
+        self._asked = StreamRequests()
         self._sessions = 0
         # what the vehicle said about itself (its last HEARTBEAT, its parameters): handed to a new
         # session, which would otherwise wait for parameters the vehicle sent once, long ago
@@ -160,7 +161,7 @@ class HealthModule(mp_module.MPModule):
             if not self._push(rec, msg):
                 return
             self._keep(rec, msg)
-            self._ask_for_streams()
+            self._ask_for_streams(rec)
 
     def unload(self) -> None:
         summary = self._stop()
@@ -218,13 +219,9 @@ class HealthModule(mp_module.MPModule):
         elif isinstance(ev, Estimate) and ev.degraded:
             log.warning("t=%.2f s: the filter was restarted", ev.t_s)
 
-    def _ask_for_streams(self) -> None:
+    def _ask_for_streams(self, rec) -> None:
         mon = self.monitor
-        if mon.sysid is None or mon.compid is None:
-            return
-        now = time.monotonic()
-        if self._asked_s is None or (now - self._asked_s > 5.0 and mon.t_s is None):
-            self._asked_s = now
+        if self._asked.due(mon, rec, time.monotonic()):
             master = self.mpstate.master() if callable(getattr(self.mpstate, "master", None)) else None
             if master is not None:
                 request_streams(master, mon.sysid, mon.compid, STREAM_RATES_HZ)

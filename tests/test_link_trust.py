@@ -233,3 +233,23 @@ def test_outputs_whose_time_is_stuck_are_timed_by_arrival(flight):
     mon, alerts = _run([replace(r, t_boot_us=0) if isinstance(r, ServoOutput) else r for r in flight])
     _named_only_motor_1(alerts)
     assert mon.restamped_servo > 100 and any("timed by their arrival" in n for n in mon.link_notes())
+
+
+def test_streams_are_asked_for_again_after_a_reboot_or_a_heartbeat_gap(flight):
+    """ArduPilot streams nothing after a boot: no stream was asked for again after a reboot."""
+    from mavhealth.ingest.sources import StreamRequests
+
+    mon, asks = HealthMonitor(), StreamRequests()
+    due = []
+    host_s = 0.0
+    first = [r for r in flight if _t_s(r) is None or _t_s(r) < 20.0]
+    for k, rec in enumerate(first + flight):
+        host_s += 0.004
+        if k == len(first) + 10:
+            host_s += 4.0  # the link went quiet for 4 s
+        if mon.accepts(rec) and (mon.feed(rec) or True):
+            if asks.due(mon, rec, host_s):
+                due.append((k, mon.reboots))
+    assert due[0][0] < 20  # once the vehicle is known
+    assert any(k >= len(first) for k, _ in due)  # after the gap and the reboot
+    assert mon.reboots == 1

@@ -429,6 +429,34 @@ PARAMS_WANTED = ["SIM_STUB", "MOT_THST_EXPO", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "M
                  *[f"SERVO{i}_FUNCTION" for i in range(1, 9)]]
 
 
+class StreamRequests:
+    """When to ask a live vehicle for its streams and parameters (ArduPilot streams nothing by default):
+    once it is known; again every ``retry_s`` until the monitor takes a step; after a reboot the monitor
+    saw (its time going back); and after ``heartbeat_gap_s`` without the vehicle's HEARTBEAT (a reboot
+    whose new time is already past the old one, or a link that came back: rates set before may be gone).
+    ``due(monitor, rec, now_s)`` is asked for every record the monitor accepted; host time only."""
+
+    def __init__(self, retry_s: float = 5.0, heartbeat_gap_s: float = 3.0):
+        self.retry_s, self.heartbeat_gap_s = retry_s, heartbeat_gap_s
+        self.asked_s: float | None = None
+        self._boots = 0
+        self._heartbeat_s: float | None = None
+
+    def due(self, monitor, rec, now_s: float) -> bool:
+        if monitor.sysid is None or monitor.compid is None:
+            return False
+        gap = False
+        if type(rec).__name__ == "Heartbeat":
+            gap = self._heartbeat_s is not None and now_s - self._heartbeat_s > self.heartbeat_gap_s
+            self._heartbeat_s = now_s
+        rebooted = monitor.reboots > self._boots
+        if self.asked_s is None or rebooted or gap or \
+                (now_s - self.asked_s > self.retry_s and monitor.t_s is None):
+            self.asked_s, self._boots = now_s, monitor.reboots
+            return True
+        return False
+
+
 def request_streams(conn, target_system: int, target_component: int, rates_hz: dict[str, float]) -> None:
     """Ask the vehicle for the messages we need (MAV_CMD_SET_MESSAGE_INTERVAL); ArduPilot streams
     nothing by default, PX4 sends SERVO_OUTPUT_RAW at 1 Hz in its normal mode."""
