@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from .errors import MavhealthError
-from .events import Alert, Estimate
+from .events import Alert, Estimate, Notice
 from .filters import DEFAULT_FILTER, FILTERS
 from .health import HealthConfig
 from .pipeline import HealthMonitor, MonitorConfig
@@ -67,7 +67,7 @@ class Table:
         self._judged: JudgedTracker | None = None
 
     def __call__(self, ev, monitor: HealthMonitor) -> None:
-        if isinstance(ev, Alert):
+        if isinstance(ev, Alert | Notice):
             self.out.write(f"  {ev.t_s:7.2f}  STATUSTEXT  {ev.text}\n")
             self.out.flush()
             return

@@ -56,6 +56,16 @@ class Alert:
 
 
 @dataclass(frozen=True, slots=True)
+class Notice:
+    """Something about the vehicle or the link the user must see now, not a motor's health (ATTITUDE
+    stopped: nothing is judged until it comes back). ``text`` is the STATUSTEXT (≤ 50 chars), sent at
+    WARNING severity; it is logged on /mavhealth/alert as ``mavhealth/link`` and printed by the CLI."""
+
+    t_s: float
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
 class InputMessage:
     """A decoded input message, for the log: ``name`` is the MAVLink type, ``fields`` its values."""
 

@@ -36,7 +36,7 @@ from MAVProxy.modules.lib import mp_module
 
 from .cli import LIVE_PARAM_WAIT_S, NOT_JUDGED_MARK
 from .errors import MavhealthError
-from .events import Alert, Estimate, InputStats
+from .events import Alert, Estimate, InputStats, Notice
 from .identity import check_baseline, vehicle_identity
 from .ingest.records import Heartbeat, ParamValue
 from .ingest.sources import (
@@ -214,7 +214,7 @@ class HealthModule(mp_module.MPModule):
 
     # -- helpers -----------------------------------------------------------------------------------------
     def _on_event(self, ev, mon: HealthMonitor) -> None:
-        if isinstance(ev, Alert):
+        if isinstance(ev, Alert | Notice):
             self._say(ev.text)
         elif isinstance(ev, Estimate) and ev.degraded:
             log.warning("t=%.2f s: the filter was restarted", ev.t_s)

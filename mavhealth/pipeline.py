@@ -32,6 +32,7 @@ from .events import (
     NOT_JUDGED_WINDOW,
     Alert,
     Estimate,
+    Notice,
 )
 from .filters import DEFAULT_FILTER, FilterConfig, make_filter
 from .health import HealthConfig, HealthTracker, OutputAnomalies
@@ -222,6 +223,7 @@ class HealthMonitor:
         self._deferred: dict[str, float] = {}  # model parameters changed in flight: applied on landing
         self._last_att_ms: int | None = None  # the latest ATTITUDE time of the vehicle
         self._reboots_said = 0
+        self._notices: list[Notice] = []  # for the next events returned
         self._att_stopped_s: float | None = None  # ATTITUDE stopped while outputs went on, since
         self._output_function: dict[int, int] = {}  # 0-based output → motor (SERVOn_FUNCTION 33..40)
         self._n_motors = profile.n_motors if profile is not None else 4
@@ -442,12 +444,15 @@ class HealthMonitor:
                 return []
             rec = self._deglitched(rec)
             self._aligner.push(rec)
-            return self._outputs(rec)
+            alerts = self._outputs(rec)
+            if self._notices:
+                alerts, self._notices = [*self._notices, *alerts], []
+            return alerts
         if not isinstance(rec, Attitude):
             return []
-        self._attitude_seen(rec)
+        notices = self._attitude_seen(rec)
         if self._too_slow(rec) or self._att_times is not None:
-            return []  # refused, or the first ten samples that judge the rate
+            return notices  # refused, or the first ten samples that judge the rate
         step = self._aligner.push(rec)
         if len(self._aligner.reboots) > self._reboots_said:
             self._reboots_said = len(self._aligner.reboots)
@@ -457,8 +462,8 @@ class HealthMonitor:
                               "are asked for again")
             log.warning("the vehicle rebooted (time %.2f s -> %.2f s)", old_s, new_s)
         if step is None or self.vehicle_type is None:
-            return []
-        return self._step(step)
+            return notices
+        return notices + self._step(step)
 
     @property
     def reboots(self) -> int:
@@ -557,12 +562,15 @@ class HealthMonitor:
                         pwm, lo, hi)
         return False
 
-    def _attitude_seen(self, a: Attitude) -> None:
-        if self._att_stopped_s is not None:
-            self.notes.append(f"ATTITUDE came back at t = {a.t_boot_ms / 1000:.2f} s after "
-                              f"{a.t_boot_ms / 1000 - self._att_stopped_s:.1f} s without it")
-            self._att_stopped_s = None
+    def _attitude_seen(self, a: Attitude) -> list[Notice]:
         self._last_att_ms = a.t_boot_ms
+        if self._att_stopped_s is None:
+            return []
+        t_s = a.t_boot_ms / 1000
+        self.notes.append(f"ATTITUDE came back at t = {t_s:.2f} s after {t_s - self._att_stopped_s:.1f} s "
+                          "without it")
+        self._att_stopped_s = None
+        return [Notice(t_s, "mavhealth: ATTITUDE back, health resumed")]
 
     def _attitude_stale(self, t_s: float) -> bool:
         """ATTITUDE stopped (or lags by more than ``gap_s``) while the outputs go on: the gate and the
@@ -576,6 +584,7 @@ class HealthMonitor:
             self.notes.append(f"ATTITUDE stopped at t = {last_s:.2f} s while SERVO_OUTPUT_RAW went on: "
                               "nothing judged until it comes back")
             log.warning("ATTITUDE stopped at t = %.2f s: nothing judged until it comes back", last_s)
+            self._notices.append(Notice(t_s, "mavhealth: no ATTITUDE, health paused"))
         return True
 
     def _outputs(self, s: ServoOutput) -> list[Alert]:

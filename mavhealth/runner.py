@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .events import Alert, Estimate, InputMessage, InputStats
+from .events import Alert, Estimate, InputMessage, InputStats, Notice
 from .identity import source_uid, vehicle_identity
 from .ingest.sources import message_fields, open_log
 from .pipeline import HealthMonitor
@@ -164,6 +164,10 @@ class Session:
         else:
             self._each("message", m)
         for ev in events:
+            if self.sinks is None and monitor.profile is None:  # a notice before the vehicle is modelled
+                if self.on_event is not None:
+                    self.on_event(ev, monitor)
+                continue
             if self.sinks is None:
                 self._open_sinks()
             if isinstance(ev, Estimate):
@@ -173,6 +177,8 @@ class Session:
             elif isinstance(ev, Alert):
                 self.builder.alert(ev)
                 self._each("alert", ev)
+            elif isinstance(ev, Notice):
+                self._each("notice", ev)
             if self.on_event is not None:
                 self.on_event(ev, monitor)
         if self.sinks is not None and (time.monotonic() >= self._next_checkpoint
@@ -184,6 +190,8 @@ class Session:
         """``sink.<method>(item)`` on every sink; one that raises OSError is dropped (see the module doc)."""
         failed = None
         for s in self.sinks:
+            if not hasattr(s, method):  # an optional event (a Notice) for a sink that takes none
+                continue
             try:
                 getattr(s, method)(item)
             except OSError as exc:

@@ -132,6 +132,18 @@ def test_after_71_minutes_of_uptime_the_output_checks_still_work(flight):
 
 
 def test_attitude_that_stops_mid_flight_is_said_and_the_landing_raises_nothing(flight):
+    """Said once, as it happens (a STATUSTEXT to the GCS, a line on the console), and when it is back."""
+    from mavhealth.events import Notice
+
+    out = [r for r in flight if not (isinstance(r, Attitude) and 20_000 <= r.t_boot_ms < 30_000)]
+    mon, events = HealthMonitor(), []
+    for rec in out:
+        events += mon.feed(rec)
+    alerts = [e for e in events if isinstance(e, Alert) and e.level != "ok" and e.t_s < 30.0]
+    notices = [(round(e.t_s, 1), e.text) for e in events if isinstance(e, Notice)]
+    assert [n[1] for n in notices] == ["mavhealth: no ATTITUDE, health paused",
+                                       "mavhealth: ATTITUDE back, health resumed"], notices
+    assert 20.4 <= notices[0][0] <= 20.6 and all(len(t) <= 50 for _, t in notices)
     out = [r for r in flight if not (isinstance(r, Attitude) and r.t_boot_ms >= 20_000)]
     mon, alerts = _run(out)
     assert alerts == [], [(a.t_s, a.text) for a in alerts]

@@ -648,3 +648,21 @@ def test_mcap_flush_settings_are_checked(tmp_path):
     with McapSink(io.BytesIO(), N_MOTORS, flush_every_s=None, flush_every_log_s=None) as sink:
         sink.estimate(make_estimate(0))
         sink.flush()
+
+
+def test_a_notice_goes_to_the_gcs_as_a_warning_and_to_the_mcap_alert_log(tmp_path):
+    """events.Notice: a state of the link the user must see now (ATTITUDE stopped)."""
+    from mcap.reader import make_reader
+
+    from mavhealth.events import Notice
+    from mavhealth.sinks import McapSink
+
+    path = tmp_path / "n.mcap"
+    with McapSink(path, 4) as sink:
+        sink.notice(Notice(12.5, "mavhealth: no ATTITUDE, health paused"))
+    with open(path, "rb") as f:
+        logs = [json.loads(m.data) for _, c, m in make_reader(f).iter_messages()
+                if c.topic == "/mavhealth/alert"]
+    assert logs == [{"timestamp": {"sec": 12, "nsec": 500000000}, "level": 3,
+                     "message": "mavhealth: no ATTITUDE, health paused", "name": "mavhealth/link", "file": "",
+                     "line": 0}]

@@ -79,6 +79,10 @@ class GcsSink:
     def alert(self, a: Alert) -> None:
         self._send("statustext_send", SEVERITY[a.level], a.text.encode("ascii", "replace"))
 
+    def notice(self, n) -> None:
+        """A state of the link the user must see now (events.Notice), as a WARNING STATUSTEXT."""
+        self._send("statustext_send", mavlink.MAV_SEVERITY_WARNING, n.text[:50].encode("ascii", "replace"))
+
     def message(self, m: InputMessage) -> None:
         pass
 

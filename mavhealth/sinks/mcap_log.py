@@ -625,6 +625,19 @@ class McapSink:
         }
         self._add(self._alert_channel, ns, _encode(msg, self._limits))
 
+    def notice(self, n) -> None:
+        """A state of the link (events.Notice) as a foxglove.Log WARNING on /mavhealth/alert, named
+        ``mavhealth/link``."""
+        if self._closed:
+            self._raise_closed("notice")
+        ns = self._ns(n.t_s)
+        if ns is None:
+            return
+        msg = {"timestamp": _stamp(ns), "level": FOXGLOVE_LOG_LEVELS["warning"],
+               "message": str(n.text)[: self._limits.max_string_chars], "name": "mavhealth/link", "file": "",
+               "line": 0}
+        self._add(self._alert_channel, ns, _encode(msg, self._limits))
+
     def message(self, m: InputMessage) -> None:
         """Writes an input message on /mavlink/<name>, creating the channel on first sight."""
         if self._closed:
