@@ -16,7 +16,6 @@ NOT_JUDGED_SETTLING = "filter settling after a (re)start"
 NOT_JUDGED_WINDOW = "steady window not yet full"
 NOT_JUDGED_FLOOR = "output at its floor: LOE unobservable"
 NOT_JUDGED_LOST = "another motor of this quad was lost"
-NOT_JUDGED_HELD = "held after a confirmed critical"
 
 
 @dataclass(frozen=True, slots=True)

@@ -505,10 +505,8 @@ class HealthMonitor:
         if s.port != 0 or not self.armed:
             self._glitch = None
             return s
-        chans = self._aligner.motor_channels
-        try:
-            pwm = np.array([s.pwm_us[c] for c in chans], dtype=float)
-        except IndexError:
+        pwm = self._aligner.motor_pwm(s)
+        if pwm is None:
             return s
         t_s = s.t_boot_us / 1e6
         g = self._glitch
@@ -529,13 +527,12 @@ class HealthMonitor:
                     g["since"] = t_s
                     self.glitches += 1
                 out[i] = held[i]
-        if np.array_equal(out, pwm):
-            g["since"] = None
         g["pwm"] = out
         if np.array_equal(out, pwm):
+            g["since"] = None
             return s
         values = list(s.pwm_us)
-        for i, c in enumerate(chans):
+        for i, c in enumerate(self._aligner.motor_channels):
             values[c] = int(out[i])
         return replace(s, pwm_us=tuple(values))
 
@@ -545,9 +542,8 @@ class HealthMonitor:
         taken for a motor failure (all-0 frames raised four criticals)."""
         if s.port != 0 or not self.armed:
             return True
-        try:
-            pwm = [s.pwm_us[c] for c in self._aligner.motor_channels]
-        except IndexError:
+        pwm = self._aligner.motor_pwm(s)
+        if pwm is None:
             return True
         if self.profile is not None:
             curve = self.thrust_curve()
@@ -559,7 +555,7 @@ class HealthMonitor:
         self.bad_pwm += 1
         if self.bad_pwm == 1:
             log.warning("SERVO_OUTPUT_RAW with motor PWM %s outside %.0f-%.0f us: dropped as bad input",
-                        pwm, lo, hi)
+                        pwm.astype(int).tolist(), lo, hi)
         return False
 
     def _attitude_seen(self, a: Attitude) -> list[Notice]:
@@ -595,9 +591,8 @@ class HealthMonitor:
                 self._anomalies.reset()
             self._last_frac = None
             return []
-        try:
-            pwm = np.array([s.pwm_us[c] for c in self._aligner.motor_channels], dtype=float)
-        except IndexError:
+        pwm = self._aligner.motor_pwm(s)
+        if pwm is None:
             return []
         if self._anomalies is None:
             self._anomalies = OutputAnomalies(self.profile.n_motors, floor_us=self.thrust_curve().pwm_min_us)

@@ -28,20 +28,8 @@ LOSS_BOUND_S = 1.5
 
 # `mavhealth replay` in a real process, slowed down (a sleep per record) and printing the vehicle time of
 # every record it has pushed, so that the test knows how far it got when it was killed
-PACED_REPLAY = """
-import sys, time
-import mavhealth.runner as runner
-push = runner.Session.push
-def paced(self, rec, msg):
-    out = push(self, rec, msg)
-    sys.stdout.write(f"{runner._t_of(rec, self.monitor)!r}\\n")
-    sys.stdout.flush()
-    time.sleep(float(sys.argv[1]))
-    return out
-runner.Session.push = paced
-from mavhealth.cli import main
-raise SystemExit(main(sys.argv[2:]))
-"""
+sys.path.insert(0, str(REPO / "bench"))
+from crash_trials import PACED as PACED_REPLAY  # noqa: E402  (the wrapper the bench kills, too)
 
 
 @pytest.fixture(scope="module")

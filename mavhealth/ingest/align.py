@@ -122,10 +122,11 @@ class Aligner:
                 if t_us - s.t_boot_us > self.gap_s * 1e6:
                     self.stale_pwm += 1
                     return None
-                return self._select(s)
-        return self._select(self._servo[0]) if self._servo else None
+                return self.motor_pwm(s)
+        return self.motor_pwm(self._servo[0]) if self._servo else None
 
-    def _select(self, s: ServoOutput) -> np.ndarray | None:
+    def motor_pwm(self, s: ServoOutput) -> np.ndarray | None:
+        """Each motor's PWM in ``s`` (µs, float), by ``motor_channels``; None when ``s`` lacks a channel."""
         try:
             pwm = np.array([s.pwm_us[c] for c in self.motor_channels], dtype=float)
         except IndexError:
