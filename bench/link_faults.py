@@ -20,6 +20,8 @@ miss or a false alarm waiting to happen):
 4. 4,270 s of uptime at the start of the log: every time_boot_ms / time_usec shifted, SERVO_OUTPUT_RAW's
    uint32 time_usec wraps at 24.97 s of the log, the fault comes 10 s after the wrap;
 5. stream stop: ATTITUDE stops at 45 s (after the fault) or at 25 s (before it; the rest goes on);
+   stream slows: ATTITUDE at 2 Hz from 25 s to 45 s (the fault at 35 s is named once it is back), or
+   at 3 Hz from 25 s to the end (the fault cannot be seen: it meets when the slow stream is reported);
 6. reboot: a healthy flight, then time_boot_ms back to 0 after a heartbeat gap, then the faulted flight —
    after landing (5 s gap) and in flight (a brownout at 20 s, 3 s gap);
 7. flood: the tlog sent over UDP loopback at 2,500 and 10,000 msg/s to ``mavhealth listen
@@ -259,6 +261,21 @@ def build_stream_stop(fault, healthy, stop_s: float = 45.0, msg_type: str = "ATT
                                        "dropped": dropped}
 
 
+def build_stream_slow(fault, healthy, from_s: float = 25.0, to_s: float | None = 45.0, hz: float = 2.0):
+    """ATTITUDE thinned to ``hz`` from ``from_s`` to ``to_s`` (None: the end); the rest goes on."""
+    t_from = fault[0].t_us + int(from_s * 1e6)
+    t_to = fault[0].t_us + int(to_s * 1e6) if to_s is not None else None
+    recs, next_us = [], t_from
+    for r in fault:
+        if r.type == "ATTITUDE" and r.t_us >= t_from and (t_to is None or r.t_us < t_to):
+            if r.t_us < next_us:
+                continue
+            next_us += int(1e6 / hz)
+        recs.append(r)
+    return renumber(recs, AUTOPILOT), {"fault_t_us": _fault_t_us(fault), "from_t_us": t_from,
+                                       "dropped": len(fault) - len(recs)}
+
+
 def build_reboot(fault, healthy, first_s: float | None = None, gap_s: float = 5.0):
     """``healthy`` (to ``first_s``, else all of it), ``gap_s`` of silence, then the faulted flight from
     boot time 0 and sequence 0 again."""
@@ -316,6 +333,7 @@ def build_pwm(fault, healthy, kind: str = "max0.3", seed: int = 0):
 
 BUILDERS = {"control": build_control, "companion": build_companion, "gimbal": build_gimbal,
             "param": build_param, "uptime": build_uptime, "stream_stop": build_stream_stop,
+            "stream_slow": build_stream_slow,
             "reboot": build_reboot, "two_vehicles": build_two_vehicles, "pwm": build_pwm}
 
 # report: None (nothing to tell), or a regex the told text must match ("bad" also accepts input.bad >= the
@@ -350,6 +368,10 @@ CASES = [
      "stream_stop", {"stop_s": 45.0}, [], R_STOP, "fault", False),
     ("attitude-stop-before-fault", "5 stream stop", "ATTITUDE stops at 25 s (fault at 35 s, after the stop)",
      "stream_stop", {"stop_s": 25.0}, [], R_STOP, "not healthy", True),
+    ("attitude-slow-2hz", "5 stream slows", "ATTITUDE at 2 Hz from 25 s to 45 s (fault at 35 s), then 50 Hz",
+     "stream_slow", {"from_s": 25.0, "to_s": 45.0, "hz": 2.0}, [], R_STOP, "fault", False),
+    ("attitude-slow-3hz-to-end", "5 stream slows", "ATTITUDE at 3 Hz from 25 s to the end (fault at 35 s)",
+     "stream_slow", {"from_s": 25.0, "to_s": None, "hz": 3.0}, [], R_STOP, "not healthy", True),
     ("reboot-after-landing", "6 reboot", "healthy 60 s flight, 5 s silence, reboot, faulted flight",
      "reboot", {"gap_s": 5.0}, [], R_REBOOT, "fault", True),
     ("reboot-in-flight", "6 reboot", "healthy flight cut at 20 s (brownout), 3 s silence, faulted flight",

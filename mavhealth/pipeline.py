@@ -42,6 +42,7 @@ from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosi
 from .log_vehicle import autopilot_of, profile_from_params
 from .model import MAVLINK12, ModelParams
 from .steady import AIRFRAME_SIGMA, STEADY_WINDOW_S, Baseline, SteadyWindow, relative_loe, steady_judgement
+from .stream import StreamWatch
 from .thrust import MotorLag, ThrustCurve
 from .vehicle import VehicleProfile, load_profile
 
@@ -224,7 +225,7 @@ class HealthMonitor:
         self._last_att_ms: int | None = None  # the latest ATTITUDE time of the vehicle
         self._reboots_said = 0
         self._notices: list[Notice] = []  # for the next events returned
-        self._att_stopped_s: float | None = None  # ATTITUDE stopped while outputs went on, since
+        self._watch = StreamWatch(MIN_RATE_HZ, self.cfg.gap_s, self.notes)  # ATTITUDE stopped or slow: paused
         self._output_function: dict[int, int] = {}  # 0-based output → motor (SERVOn_FUNCTION 33..40)
         self._n_motors = profile.n_motors if profile is not None else 4
         self._d_m: float | None = None
@@ -285,6 +286,7 @@ class HealthMonitor:
             parts = "; ".join(f"component {c}: {', '.join(v)}" for c, v in by_comp.items())
             out.append(f"records of system {self.sysid} not from its autopilot (component {self.compid}) "
                        f"were not used: {parts}")
+        out += self._watch.summary_notes()
         if self.glitches:
             out.append(f"{self.glitches} times one motor's PWM jumped alone by more than {GLITCH_US:g} µs "
                        "(not a command the mixer produces): held at its last value for up to "
@@ -450,9 +452,12 @@ class HealthMonitor:
             return alerts
         if not isinstance(rec, Attitude):
             return []
-        notices = self._attitude_seen(rec)
+        self._last_att_ms = rec.t_boot_ms
         if self._too_slow(rec) or self._att_times is not None:
-            return notices  # refused, or the first ten samples that judge the rate
+            return []  # refused, or the first samples that judge the rate
+        notices = self._watch.attitude(rec.t_boot_ms)
+        if self._watch.paused:
+            return notices  # stopped or slow: nothing judged until it is back
         step = self._aligner.push(rec)
         if len(self._aligner.reboots) > self._reboots_said:
             self._reboots_said = len(self._aligner.reboots)
@@ -558,30 +563,12 @@ class HealthMonitor:
                         pwm.astype(int).tolist(), lo, hi)
         return False
 
-    def _attitude_seen(self, a: Attitude) -> list[Notice]:
-        self._last_att_ms = a.t_boot_ms
-        if self._att_stopped_s is None:
-            return []
-        t_s = a.t_boot_ms / 1000
-        self.notes.append(f"ATTITUDE came back at t = {t_s:.2f} s after {t_s - self._att_stopped_s:.1f} s "
-                          "without it")
-        self._att_stopped_s = None
-        return [Notice(t_s, "mavhealth: ATTITUDE back, health resumed")]
-
     def _attitude_stale(self, t_s: float) -> bool:
-        """ATTITUDE stopped (or lags by more than ``gap_s``) while the outputs go on: the gate and the
-        estimates are stale, so nothing is judged on them (the landing raised four false OUTPUT AT
-        MIN while the gate still said airborne). Said once per stop."""
-        last_s = self._last_att_ms / 1000 if self._last_att_ms is not None else None
-        if last_s is None or t_s - last_s <= self.cfg.gap_s:
-            return False
-        if self._att_stopped_s is None:
-            self._att_stopped_s = last_s
-            self.notes.append(f"ATTITUDE stopped at t = {last_s:.2f} s while SERVO_OUTPUT_RAW went on: "
-                              "nothing judged until it comes back")
-            log.warning("ATTITUDE stopped at t = %.2f s: nothing judged until it comes back", last_s)
-            self._notices.append(Notice(t_s, "mavhealth: no ATTITUDE, health paused"))
-        return True
+        """ATTITUDE stopped (or lags by more than ``gap_s``) while the outputs go on, or is too slow:
+        the gate and the estimates are stale, so nothing is judged on them (the landing raised four
+        false OUTPUT AT MIN while the gate still said airborne). Said once per pause (StreamWatch)."""
+        self._notices.extend(self._watch.output(t_s))
+        return self._watch.paused
 
     def _outputs(self, s: ServoOutput) -> list[Alert]:
         """Output anomalies (a motor at the bottom, at the top or frozen) while airborne."""
@@ -915,7 +902,7 @@ class HealthMonitor:
     def why_no_estimate(self) -> str | None:
         """Why no estimate came out, naming what was missing (None if that is not the reason)."""
         if self.too_slow_hz is not None:
-            return next(n for n in self.notes if "Hz" in n)
+            return next(n for n in self.notes if n.startswith("ATTITUDE arrives at"))
         if self.unsupported is not None:
             return self.unsupported
         if self._wait_from_s is not None and self.profile is None:

@@ -1,0 +1,135 @@
+"""Whether the vehicle's ATTITUDE stream is fit to estimate from, as a flight goes on.
+
+The estimator needs ATTITUDE at ``min_hz`` or more (``bench/rates.py``). A stream that *stops* while the
+outputs go on, or *slows* below that rate, pauses health: nothing is judged on stale or too sparse data,
+and the user is told once as it happens and once when it is back (a :class:`~mavhealth.events.Notice`
+for the GCS and the console, a note for the summary). The rate at the start of a stream is judged by the
+monitor before this watch takes over; this is what happens afterwards.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+
+import numpy as np
+
+from mavhealth.events import Notice
+
+log = logging.getLogger(__name__)
+
+WINDOW_S = 2.0  # the rate is the number of samples in the last WINDOW_S of vehicle time
+# health resumes when the last RESUME_N samples came at RESUME_FACTOR × min_hz or more on average
+# (above the pausing rate, so a stream near it does not flap)
+RESUME_N = 5
+SLOW_N = 4  # ... and pauses it when also the median of the last SLOW_N intervals is longer than 1/min_hz
+RESUME_FACTOR = 1.25
+# a stream that pauses again and again (a flooded link) is said as it happens at most every QUIET_S,
+# and in the summary in full for the first SAID pauses, then as a count
+QUIET_S = 30.0
+SAID = 2
+
+
+class StreamWatch:
+    """Pauses health while ATTITUDE is stopped or slow; says each pause and resume once.
+
+    *Stopped*: an output frame arrives more than ``gap_s`` after the latest ATTITUDE (see
+    :meth:`output`). *Slow*: over the last ``WINDOW_S`` of vehicle time fewer than ``min_hz`` samples a
+    second arrived and the median of the last ``SLOW_N`` intervals is longer than ``1/min_hz`` — a
+    single dropout in a 10 Hz log is a gap the filter restarts after, not a slow stream; a stream
+    delivered in bursts errs on the side of not pausing. Resumes when the last ``RESUME_N`` samples came at
+    ``RESUME_FACTOR × min_hz`` or more."""
+
+    def __init__(self, min_hz: float, gap_s: float, notes: list[str] | None = None):
+        self.min_hz = min_hz
+        self.gap_s = gap_s
+        self.notes: list[str] = [] if notes is None else notes  # what it said (for the summary)
+        self.last_ms: int | None = None  # the latest ATTITUDE time
+        self._times: deque[int] = deque()  # ATTITUDE times (ms) of the last WINDOW_S (and RESUME_N)
+        self._first_ms: int | None = None  # this stream's (this boot's) first ATTITUDE time
+        self._paused_s: float | None = None  # paused since (the last good sample's time)
+        self._why: str | None = None  # "stopped" or "slow"
+        self.pauses = 0
+        self.paused_total_s = 0.0  # time paused, over the pauses that ended
+        self._announced_s: float | None = None  # when a pause was last said to the GCS / console
+        self._announced = False  # the current pause was said (so its end is said too)
+
+    @property
+    def paused(self) -> bool:
+        return self._paused_s is not None
+
+    def attitude(self, t_ms: int) -> list[Notice]:
+        """Take one ATTITUDE time; returns the notices it causes (slowed, or back)."""
+        times = self._times
+        if times and t_ms < times[-1]:
+            times.clear()  # a reboot: its times start again (the monitor says the reboot)
+            self._first_ms = None
+        if self._first_ms is None:
+            self._first_ms = t_ms
+        self.last_ms = t_ms
+        times.append(t_ms)
+        while len(times) > RESUME_N and times[0] < t_ms - WINDOW_S * 1000:
+            times.popleft()
+        t_s = t_ms / 1000
+        if self._paused_s is not None:
+            return self._maybe_resume(t_s)
+        if t_ms - self._first_ms < WINDOW_S * 1000:
+            return []  # less than a window of this stream yet
+        in_window = [t for t in times if t >= t_ms - WINDOW_S * 1000]
+        span_s = (in_window[-1] - in_window[0]) / 1000
+        rate_hz = (len(in_window) - 1) / span_s if span_s > 0 else 0.0
+        last = list(times)[-(SLOW_N + 1):]
+        if len(last) < SLOW_N + 1:
+            return []
+        median_s = float(np.median(np.diff(last))) / 1000
+        if rate_hz >= self.min_hz or median_s <= 1.0 / self.min_hz:
+            return []
+        return self._pause(t_s, "slow", f"ATTITUDE slowed to {rate_hz:.1f} Hz at t = {t_s:.2f} s (the "
+                           f"estimator needs {self.min_hz:g} Hz, bench/rates.py): nothing judged until "
+                           "it is back", f"mavhealth: ATTITUDE {rate_hz:.1f} Hz, health paused")
+
+    def output(self, t_s: float) -> list[Notice]:
+        """Take one output frame's time; returns the notices it causes (ATTITUDE stopped)."""
+        if self.last_ms is None or self._paused_s is not None or t_s - self.last_ms / 1000 <= self.gap_s:
+            return []
+        last_s = self.last_ms / 1000
+        return self._pause(last_s, "stopped", f"ATTITUDE stopped at t = {last_s:.2f} s while "
+                           "SERVO_OUTPUT_RAW went on: nothing judged until it comes back",
+                           "mavhealth: no ATTITUDE, health paused", notice_s=t_s)
+
+    def _pause(self, since_s: float, why: str, note: str, text: str, notice_s: float | None = None
+               ) -> list[Notice]:
+        self._paused_s, self._why = since_s, why
+        self.pauses += 1
+        if self.pauses <= SAID:
+            self.notes.append(note)
+        at_s = since_s if notice_s is None else notice_s
+        last = self._announced_s
+        self._announced = last is None or not (0 <= at_s - last < QUIET_S)
+        if not self._announced:
+            return []
+        self._announced_s = at_s
+        log.warning("%s", note)
+        return [Notice(at_s, text)]
+
+    def summary_notes(self) -> list[str]:
+        """For the end of a run: how often ATTITUDE paused beyond the pauses said one by one."""
+        if self.pauses <= SAID:
+            return []
+        return [f"ATTITUDE stopped or slowed {self.pauses} times in all ({self.paused_total_s:.1f} s of the "
+                f"pauses that ended); the first {SAID} are said above"]
+
+    def _maybe_resume(self, t_s: float) -> list[Notice]:
+        times = self._times
+        recent = [t for t in times if t / 1000 > self._paused_s]
+        if len(recent) < RESUME_N:
+            return []
+        span_s = (recent[-1] - recent[-RESUME_N]) / 1000
+        if span_s > (RESUME_N - 1) / (RESUME_FACTOR * self.min_hz):
+            return []
+        what = "without it" if self._why == "stopped" else "slow"
+        if self.pauses <= SAID:
+            self.notes.append(f"ATTITUDE came back at t = {t_s:.2f} s after {t_s - self._paused_s:.1f} s {what}")
+        self.paused_total_s += t_s - self._paused_s
+        self._paused_s = self._why = None
+        return [Notice(t_s, "mavhealth: ATTITUDE back, health resumed")] if self._announced else []
