@@ -84,6 +84,8 @@ class InputStats:
     # MAVLink packets received and lost (gaps in the sequence numbers), per (sysid, compid)
     seq_received: dict = field(default_factory=dict)
     seq_lost: dict = field(default_factory=dict)
+    # MAVLink 2 signing on a live link (an object with ``as_dict()``: what it let in and dropped), or None
+    signing: object | None = None
 
 
 class Sink(Protocol):

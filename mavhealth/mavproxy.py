@@ -44,6 +44,8 @@ from .ingest.sources import (
     STREAM_RATES_HZ,
     StreamRequests,
     decode_stream,
+    flush_loss,
+    loss_counters,
     mavlink,
     request_params,
     request_streams,
@@ -105,6 +107,7 @@ class HealthModule(mp_module.MPModule):
         self.monitor = HealthMonitor(None, MonitorConfig(baseline=self._baseline, own_compid=OWN_COMPID,
                                                          param_wait_s=LIVE_PARAM_WAIT_S))
         self.stats = InputStats()
+        self._senders = loss_counters()  # packets lost per sender, across mavlink_packet calls
         mcap_path, summary_path = self._paths()
         self.mcap_path, self.summary_path = mcap_path, summary_path
 
@@ -149,6 +152,7 @@ class HealthModule(mp_module.MPModule):
     def _stop(self) -> dict | None:
         if self.session is None:
             return None
+        flush_loss(self._senders, self.stats)
         summary = self.session.close(self.stats)
         self.session = None
         return summary
@@ -157,7 +161,7 @@ class HealthModule(mp_module.MPModule):
     def mavlink_packet(self, m) -> None:
         if self.session is None:
             return
-        for rec, msg in decode_stream((m,), self.stats):  # counts the bad ones, skips unused types
+        for rec, msg in decode_stream((m,), self.stats, self._senders):  # counts the bad ones, skips unused types
             if not self._push(rec, msg):
                 return
             self._keep(rec, msg)

@@ -325,6 +325,9 @@ def _link_loss(summary: dict, stats: InputStats, monitor: HealthMonitor) -> None
     received = int(getattr(stats, "seq_received", {}).get(key, 0))
     lost = int(getattr(stats, "seq_lost", {}).get(key, 0))
     summary["input"]["received"], summary["input"]["lost"] = received, lost
+    signing = getattr(stats, "signing", None)
+    if signing is not None:
+        summary["input"]["signing"] = signing.as_dict()
     share = lost / (received + lost) if received + lost else 0.0
     if share > 0.02:
         summary["notes"].append(f"{100 * share:.1f} % of the vehicle's MAVLink packets were lost on the "

@@ -150,6 +150,33 @@ def test_attitude_that_stops_mid_flight_is_said_and_the_landing_raises_nothing(f
     assert any("ATTITUDE stopped at t = 19.9" in n or "ATTITUDE stopped at t = 20.0" in n for n in mon.notes)
 
 
+@pytest.mark.parametrize("hz", [3.0, 1.0])
+def test_attitude_that_slows_mid_flight_pauses_health_once_and_the_fault_is_named_after(flight, hz):
+    """ATTITUDE slowed to 3 Hz (every interval still under the gap) went on being estimated from without
+    a word; at 1 Hz 'no ATTITUDE' / 'back' alternated every second, ten times each."""
+    from mavhealth.events import Notice
+
+    out, next_ms = [], 20_000.0
+    for r in flight:
+        if isinstance(r, Attitude) and 20_000 <= r.t_boot_ms < 30_000:
+            if r.t_boot_ms < next_ms:
+                continue
+            next_ms += 1000.0 / hz
+        out.append(r)
+    mon, events = HealthMonitor(), []
+    for rec in out:
+        events += mon.feed(rec)
+    notices = [e.text for e in events if isinstance(e, Notice)]
+    assert len(notices) == 2 and notices[0].endswith("health paused") and "ATTITUDE" in notices[0], notices
+    assert notices[1] == "mavhealth: ATTITUDE back, health resumed"
+    alerts = [e for e in events if isinstance(e, Alert) and e.level != "ok"]
+    # nothing judged while slow; the fault (at 25 s, inside the slow part) is named once it is back
+    assert alerts and {a.motor for a in alerts} == {1} and 30.0 <= alerts[0].t_s <= 32.0, \
+        [(a.t_s, a.text) for a in alerts]
+    assert any("ATTITUDE slowed to" in n or "ATTITUDE stopped" in n for n in mon.notes)
+    assert any("ATTITUDE came back" in n for n in mon.notes)
+
+
 @pytest.mark.parametrize("bad", [(0, 0, 0, 0), (65535,) * 4, (2600, 1500, 1500, 1500)])
 def test_pwm_the_vehicle_cannot_have_sent_is_bad_input_not_a_failure(flight, bad):
     """All-0 or all-65535 frames raised four criticals."""
@@ -205,6 +232,35 @@ def test_packets_lost_on_the_link_are_counted_from_sequence_numbers(tmp_path_fac
     summary = json.loads(lossy.with_suffix(".summary.json").read_text())
     assert summary["input"]["lost"] == lost and summary["input"]["received"] == received
     assert any("14.3 % of the vehicle's MAVLink packets were lost" in n for n in summary["notes"])
+
+
+def _frames(path):
+    data, records, i = path.read_bytes(), [], 0
+    while i + 8 + 12 <= len(data):  # 8-byte time, then a MAVLink 2 frame: 10 header + payload + 2 crc
+        assert data[i + 8] == 0xFD
+        n = 8 + 10 + data[i + 9] + 2 + (13 if data[i + 10] & 1 else 0)
+        records.append(data[i:i + n])
+        i += n
+    return records
+
+
+@pytest.mark.parametrize("burst", [200, 300, 700])
+def test_a_burst_of_lost_packets_longer_than_the_sequence_counter_is_counted(tmp_path_factory, burst):
+    """The sequence number is a uint8: a burst of 300 lost looked like 44, one of 200 like a
+    reordering (0 counted); a flood at 10,000 msg/s counted 3,102 of ~3,570. A swapped pair of
+    packets is not loss."""
+    path = tmp_path_factory.mktemp("burst") / "sim.tlog"
+    assert sim_main(["--fast", "--tlog", str(path), "-q", "--mission", "hover", "--duration", "30"]) == 0
+    records = _frames(path)
+    start = len(records) // 2
+    kept = records[:start] + records[start + burst:]
+    kept[100], kept[101] = kept[101], kept[100]  # reordered, not lost
+    lossy = path.with_name("burst.tlog")
+    lossy.write_bytes(b"".join(kept))
+    src = TlogSource(lossy)
+    for _ in src:
+        pass
+    assert src.stats.seq_lost.get((1, 1), 0) == burst, src.stats.seq_lost
 
 
 def test_a_reboot_is_said_and_the_second_boots_fault_is_named(flight):

@@ -251,3 +251,25 @@ def test_setup_signing_refuses_a_key_that_is_not_32_bytes(port):
             setup_signing(link, KEY[:16], require=True)
     finally:
         link.close()
+
+
+def test_the_summary_says_what_signing_let_in_and_dropped(port):
+    """The counts were printed at the end of a listen but not kept in the summary JSON."""
+    from mavhealth.pipeline import HealthMonitor
+    from mavhealth.runner import run
+
+    link = open_link(f"udpin:127.0.0.1:{port}", signing_key=None)
+    setup_signing(link, KEY, require=True)
+    good, spoof = _sender(port, KEY), _sender(port, None)
+    try:
+        for k in range(10):
+            _attitude(good, k)
+            if k % 2 == 0:
+                _attitude(spoof, 1000 + k)
+        src = LinkSource(link, duration_s=3.0, idle_timeout_s=0.5)
+        summary = run(src, HealthMonitor(), lambda mon: [], "udp")
+    finally:
+        for c in (link, good, spoof):
+            c.close()
+    assert summary["input"]["signing"] == {"require": True, "good": 10, "bad_signature": 0, "rejected": 5,
+                                           "unsigned_accepted": 0}

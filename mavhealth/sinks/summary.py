@@ -17,7 +17,10 @@ the sinks), and at the end, also after an exception or a signal, calls
                  "first_warning_s": float|null, "first_critical_s": float|null}, ...],
      "alerts": [{"t_s": float|null, "motor": int, "level": "warning"|"critical"|"ok",
                  "loe": float|null, "text": str}, ...],
-     "input": {"messages": int, "bad": int, "gaps": int, "stopped": str|null}}
+     "input": {"messages": int, "bad": int, "gaps": int, "stopped": str|null,
+               "received": int, "lost": int,     (the vehicle's packets, from sequence numbers)
+               "signing": {"require": bool, "good": int, "bad_signature": int, "rejected": int,
+                           "unsigned_accepted": int}}}   (live links with --signing-key only)
 
 Times are seconds of vehicle boot time; floats are rounded to 4 decimals; NaN/inf become null.
 
