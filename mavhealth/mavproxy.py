@@ -161,7 +161,8 @@ class HealthModule(mp_module.MPModule):
     def mavlink_packet(self, m) -> None:
         if self.session is None:
             return
-        for rec, msg in decode_stream((m,), self.stats, self._senders):  # counts the bad ones, skips unused types
+        # counts the bad and the lost, skips unused types
+        for rec, msg in decode_stream((m,), self.stats, self._senders):
             if not self._push(rec, msg):
                 return
             self._keep(rec, msg)

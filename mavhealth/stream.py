@@ -129,7 +129,8 @@ class StreamWatch:
             return []
         what = "without it" if self._why == "stopped" else "slow"
         if self.pauses <= SAID:
-            self.notes.append(f"ATTITUDE came back at t = {t_s:.2f} s after {t_s - self._paused_s:.1f} s {what}")
+            self.notes.append(f"ATTITUDE came back at t = {t_s:.2f} s after {t_s - self._paused_s:.1f} s "
+                              f"{what}")
         self.paused_total_s += t_s - self._paused_s
         self._paused_s = self._why = None
         return [Notice(t_s, "mavhealth: ATTITUDE back, health resumed")] if self._announced else []

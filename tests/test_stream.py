@@ -49,7 +49,7 @@ def test_a_stream_that_pauses_again_and_again_is_said_once_and_counted():
     from mavhealth.stream import SAID
 
     w, times, t = StreamWatch(4.0, 0.5), [], 0
-    for burst in range(12):
+    for _ in range(12):
         times += [t + k * 20 for k in range(100)]  # 2 s at 50 Hz, then 1.5 s without ATTITUDE
         t = times[-1] + 1500
     texts, ends = [], {times[k] for k in range(99, len(times), 100)}
