@@ -37,7 +37,7 @@ from .events import (
 from .filters import DEFAULT_FILTER, FilterConfig, make_filter
 from .health import HealthConfig, HealthTracker, OutputAnomalies
 from .identity import check_baseline, vehicle_identity
-from .ingest.align import Aligner, Step
+from .ingest.align import Aligner, PortMerge, Step
 from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, ServoOutput
 from .log_vehicle import autopilot_of, profile_from_params
 from .model import MAVLINK12, ModelParams
@@ -65,7 +65,8 @@ NON_VEHICLE_TYPES = frozenset({6, 18, 26, 27, 30, 31, 32, 33, 34, 36, 37, 38, 39
 # parameters that shape the vehicle model: a change of one of these in flight waits for the landing
 MODEL_PARAM_PREFIXES = ("MOT_", "SERVO", "FRAME", "SIM_", "THR_MDL_FAC", "PWM_MAIN", "MPC_THR_HOVER",
                         "CA_", "RC3_", "THR_MID")
-N_SERVO_OUTPUTS = 16  # SERVO_OUTPUT_RAW port 0: outputs 1-16
+N_SERVO_OUTPUTS = 32  # ArduPilot's SERVO1-32; SERVO_OUTPUT_RAW port 0 carries 1-16, port 1 17-32
+PORT_WAIT_FRAMES = 50  # output frames of port 0 without port 1 before a motor above 16 is said unread
 UINT32_US = 1 << 32  # SERVO_OUTPUT_RAW.time_usec is a uint32: it wraps after 4,294.97 s of uptime
 # one output jumping alone (see HealthMonitor._deglitched): by more than this, and this many times
 # any other output's change in the same frame, held for at most this long
@@ -221,6 +222,8 @@ class HealthMonitor:
         self._servo_raw_us: int | None = None
         self._glitch: dict | None = None
         self.unsupported: str | None = None  # why this vehicle's outputs cannot be read (no estimation)
+        self._ports: PortMerge | None = None  # a motor above output 16: ports 0 and 1 paired
+        self._wide_motors = ""  # which motors are above output 16 (for what is said)
         self._deferred: dict[str, float] = {}  # model parameters changed in flight: applied on landing
         self._last_att_ms: int | None = None  # the latest ATTITUDE time of the vehicle
         self._reboots_said = 0
@@ -363,31 +366,58 @@ class HealthMonitor:
             self._thrust = None  # rebuilt from the parameters at the next step
 
     def _update_channels(self) -> None:
-        """Each motor's output: the lowest of 1-16 with its SERVOn_FUNCTION (ArduPilot lets several
-        outputs carry one motor), else output n for motor n. A motor found only on an output above 16
-        cannot be read (SERVO_OUTPUT_RAW port 0 carries 1-16): nothing is estimated, and it is said."""
+        """Each motor's output: the lowest with its SERVOn_FUNCTION (ArduPilot lets several outputs carry
+        one motor), else output n for motor n. A motor above output 16 is read from SERVO_OUTPUT_RAW
+        port 1 paired with port 0 (:class:`PortMerge`); one on an output mavhealth cannot read (above 32)
+        stops estimation, and it is said."""
         n = self._n_motors
-        chans, beyond = [], []
+        chans, beyond, wide = [], [], []
         for m in range(1, n + 1):
             outs = sorted(o for o, f in self._output_function.items() if f == m)
             readable = [o for o in outs if o < N_SERVO_OUTPUTS]
             if readable:
                 chans.append(readable[0])
+                if readable[0] >= 16:
+                    wide.append(f"motor {m} on output {readable[0] + 1} (SERVO{readable[0] + 1}_FUNCTION = "
+                                f"{m + 32})")
             elif outs:
                 chans.append(m - 1)
                 beyond.append(f"motor {m} on output {outs[0] + 1} (SERVO{outs[0] + 1}_FUNCTION = {m + 32})")
             else:
                 chans.append(m - 1)
+        self._wide_motors = "; ".join(wide)
+        if wide and self._ports is None:
+            self._ports = PortMerge()
+        elif not wide:
+            self._ports = None
         why = None
         if beyond:
-            why = (f"{'; '.join(beyond)}: mavhealth reads the motor outputs 1-{N_SERVO_OUTPUTS} "
-                   "(SERVO_OUTPUT_RAW port 0) only; no health estimate for this vehicle")
+            why = (f"{'; '.join(beyond)}: mavhealth reads the motor outputs 1-{N_SERVO_OUTPUTS} only; no "
+                   "health estimate for this vehicle")
+        self._set_unsupported(why)
+        self._aligner.set_motor_channels(chans)
+
+    def _set_unsupported(self, why: str | None) -> None:
         if why != self.unsupported:
             if why is not None:
                 log.warning("%s", why)
                 self.notes.append(why)
             self.unsupported = why
-        self._aligner.set_motor_channels(chans)
+
+    def _paired(self, s: ServoOutput) -> ServoOutput | None:
+        """Ports 0 and 1 of one output cycle as one record (a motor above output 16). While port 1 has
+        never come after ``PORT_WAIT_FRAMES`` frames of port 0, the motor cannot be read: said, and
+        nothing estimated, until it comes."""
+        ports = self._ports
+        out = ports.push(s)
+        if not ports.port1_seen and ports.unpaired >= PORT_WAIT_FRAMES and self.unsupported is None:
+            self._set_unsupported(f"{self._wide_motors}: SERVO_OUTPUT_RAW port 1 (outputs 17-32) has not "
+                                  f"arrived in {PORT_WAIT_FRAMES} frames of port 0; no health estimate "
+                                  "until it does")
+        elif ports.port1_seen and self.unsupported is not None and "port 1" in self.unsupported:
+            self.notes.append("SERVO_OUTPUT_RAW port 1 (outputs 17-32) arrived: health estimated from here")
+            self.unsupported = None
+        return out
 
     def thrust_curve(self) -> ThrustCurve:
         """The profile's curve with what the vehicle's MOT_* parameters say instead, where they say it."""
@@ -442,6 +472,10 @@ class HealthMonitor:
             return []
         if isinstance(rec, ServoOutput):
             rec = self._servo_time(rec)
+            if self._ports is not None:
+                rec = self._paired(rec)
+                if rec is None:
+                    return []
             if not self._plausible(rec):
                 return []
             rec = self._deglitched(rec)

@@ -109,6 +109,24 @@ def test_a_motor_on_an_output_above_16_is_said_not_a_silent_stop(flight):
     _named_only_motor_1(alerts)
 
 
+def test_a_motor_on_output_17_is_read_from_port_1(flight):
+    """Motors on outputs 17-32 (SERVO_OUTPUT_RAW port 1, as ArduPilot sends it after port 0) were
+    refused: a frame with motor 1 on output 17 gave no estimate at all."""
+    i = next(k for k, r in enumerate(flight) if isinstance(r, Heartbeat)) + 1
+    out = [r for r in flight[:i]] + [ParamValue("SERVO17_FUNCTION", 33.0), ParamValue("SERVO1_FUNCTION", 0.0)]
+    for r in flight[i:]:
+        if isinstance(r, ParamValue) and r.name == "SERVO1_FUNCTION":
+            continue
+        if isinstance(r, ServoOutput):
+            out.append(replace(r, pwm_us=(1500,) + r.pwm_us[1:]))  # output 1 is something else now
+            out.append(replace(r, port=1, t_boot_us=r.t_boot_us + 40, pwm_us=(r.pwm_us[0],) + (0,) * 15))
+            continue
+        out.append(r)
+    mon, alerts = _run(out)
+    assert mon.unsupported is None and mon.why_no_estimate() is None
+    _named_only_motor_1(alerts)
+
+
 def test_after_71_minutes_of_uptime_the_output_checks_still_work(flight):
     """SERVO_OUTPUT_RAW.time_usec is a uint32: at 4,280 s of uptime it wraps, and the output checks
     compared it with the attitude time and never fired again."""

@@ -17,7 +17,7 @@ next step carries ``restart=True`` and its predecessors' timing is forgotten.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -136,3 +136,32 @@ class Aligner:
     @property
     def has_position(self) -> bool:
         return self._pos is not None
+
+
+class PortMerge:
+    """SERVO_OUTPUT_RAW carries 16 outputs per ``port`` (0: outputs 1-16, 1: 17-32; ArduPilot sends
+    port 1 right after port 0 when one of 17-32 is enabled). For a vehicle with a motor above output
+    16, ``push`` pairs the two ports of one output cycle (times within ``match_us``) into one record
+    of 32 outputs, port 0, at port 0's time; an unpaired frame waits for its partner and is replaced
+    by the next of its port. ``unpaired`` counts port-0 frames that found no partner."""
+
+    def __init__(self, match_us: int = 10_000):
+        self.match_us = match_us
+        self.unpaired = 0
+        self.port1_seen = False
+        self._last: dict[int, ServoOutput] = {}
+
+    def push(self, s: ServoOutput) -> ServoOutput | None:
+        if s.port not in (0, 1):
+            return None
+        self.port1_seen |= s.port == 1
+        other = self._last.pop(1 - s.port, None)
+        if other is not None and abs(other.t_boot_us - s.t_boot_us) <= self.match_us:
+            p0, p1 = (s, other) if s.port == 0 else (other, s)
+            return replace(p0, pwm_us=tuple(p0.pwm_us[:16]) + tuple(p1.pwm_us[:16]))
+        if other is not None:
+            self._last[other.port] = other  # too far apart: not of one cycle; it may still pair
+        if s.port == 0 and 0 in self._last:
+            self.unpaired += 1  # the previous port-0 frame found no partner
+        self._last[s.port] = s
+        return None
