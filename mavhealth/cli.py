@@ -24,10 +24,11 @@ import time
 from pathlib import Path
 
 from .errors import MavhealthError
-from .events import Alert, Estimate, Notice
+from .events import NOT_JUDGED_MARK, Alert, Estimate, Notice
 from .filters import DEFAULT_FILTER, FILTERS
 from .health import HealthConfig
-from .pipeline import HealthMonitor, MonitorConfig
+from .ids import OWN_COMPID
+from .pipeline import LIVE_PARAM_WAIT_S, HealthMonitor, MonitorConfig
 from .sinks.summary import JudgedTracker
 from .vehicle import load_profile
 
@@ -36,8 +37,6 @@ log = logging.getLogger("mavhealth")
 
 # a live vehicle's parameters are asked for (again every 5 s) when it is seen; a vehicle already flying
 # sends steps before they arrive, and those wait for them this long
-LIVE_PARAM_WAIT_S = 30.0
-NOT_JUDGED_MARK = "—"  # what the tables show for a motor not judged (never 0.00)
 
 
 class _Terminate(KeyboardInterrupt):
@@ -326,7 +325,7 @@ def _live(args, connection: str, idle_timeout_s=None, out=None, judge=None) -> i
     out = out or sys.stdout  # looked up now, not at import: tests and wrappers replace sys.stdout
     base = baseline_of(args) if getattr(args, "baseline", None) else None  # a bad one fails before the link
     key = getattr(args, "signing_key", None)
-    link = _open(connection, source_component=191, signing_key=key,
+    link = _open(connection, source_component=OWN_COMPID, signing_key=key,
                  require_signing=getattr(args, "require_signing", False))
     gcs = ([] if args.no_send else [link]) + [_open(c, signing_key=key) for c in args.gcs]
     stem = args.name or f"live-{time.strftime('%Y%m%d-%H%M%S')}"

@@ -10,6 +10,7 @@ from typing import Protocol
 
 GATE_STATES = ("disarmed", "ground", "airborne")
 LEVELS = ("ok", "warning", "critical")
+NOT_JUDGED_MARK = "—"  # what tables and status lines show for a motor not judged (never 0.00)
 
 # why a motor is not judged at a step (Estimate.not_judged)
 NOT_JUDGED_SETTLING = "filter settling after a (re)start"

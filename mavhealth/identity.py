@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from .errors import InputError
+from .ids import MOTORS_OF_TYPE, SIM_PARAM
 from .log_vehicle import ARDUPILOT_FRAMES
 
 if TYPE_CHECKING:  # only for annotations: steady imports this module
@@ -47,13 +48,10 @@ FRAME_PARAMS = ("FRAME_CLASS", "FRAME_TYPE", "FRAME", "SYS_AUTOSTART", "CA_ROTOR
 ROTOR_FIELDS = ("PX", "PY", "KM")
 SYSID_PARAMS = ("SYSID_THISMAV", "MAV_SYS_ID")
 SENSOR_PARAMS = ("INS_ACC_ID", "INS_GYR_ID", "CAL_ACC0_ID", "CAL_GYRO0_ID")
-SIM_PARAM = "SIM_STUB"
 # the parameters the identity is made of, beyond the frame's (for a live link to ask for)
 IDENTITY_PARAMS = (*FRAME_PARAMS, *SYSID_PARAMS, "BRD_TYPE", "BRD_SERIAL_NUM", *SENSOR_PARAMS)
 MAX_ROTORS = 16
 PARAM_TOLERANCE = 1e-3  # parameters travel as float32: geometry compared to this, ids exactly after rounding
-# the monitor's vehicle_type (from MAV_TYPE) before a profile is chosen: as pipeline.MODELLED_TYPES
-MOTORS_OF_TYPE = {"QUADROTOR": 4, "HEXAROTOR": 6, "OCTOROTOR": 8}
 FIELDS = ("autopilot", "motors", "frame", "profile", "sysid", "board", "sensors", "uid")
 
 

@@ -34,10 +34,11 @@ from pathlib import Path
 
 from MAVProxy.modules.lib import mp_module
 
-from .cli import LIVE_PARAM_WAIT_S, NOT_JUDGED_MARK
+from .dialect import mavlink
 from .errors import MavhealthError
-from .events import Alert, Estimate, InputStats, Notice
+from .events import NOT_JUDGED_MARK, Alert, Estimate, InputStats, Notice
 from .identity import check_baseline, vehicle_identity
+from .ids import OWN_COMPID
 from .ingest.records import Heartbeat, ParamValue
 from .ingest.sources import (
     PARAMS_WANTED,
@@ -46,16 +47,14 @@ from .ingest.sources import (
     decode_stream,
     flush_loss,
     loss_counters,
-    mavlink,
     request_params,
     request_streams,
 )
-from .pipeline import HealthMonitor, MonitorConfig
+from .pipeline import LIVE_PARAM_WAIT_S, HealthMonitor, MonitorConfig
 from .runner import Session, read_baseline
 from .sinks import run_sinks
 
 log = logging.getLogger(__name__)
-OWN_COMPID = 191
 MAX_KEPT_PARAMS = 5000  # parameters of the vehicle kept to tell a new session what the vehicle is
 
 

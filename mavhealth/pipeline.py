@@ -37,6 +37,17 @@ from .events import (
 from .filters import DEFAULT_FILTER, FilterConfig, make_filter
 from .health import HealthConfig, HealthTracker, OutputAnomalies
 from .identity import check_baseline, vehicle_identity
+from .ids import (
+    MAV_AUTOPILOT_INVALID,
+    MODELLED_TYPES,
+    N_SERVO_OUTPUTS,
+    NON_VEHICLE_TYPES,
+    OWN_COMPID,
+    PORT_OUTPUTS,
+    SIM_PARAM,
+    TYPE_NAMES,
+    type_name,
+)
 from .ingest.align import Aligner, PortMerge, Step
 from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, ServoOutput
 from .log_vehicle import autopilot_of, profile_from_params
@@ -48,24 +59,11 @@ from .vehicle import VehicleProfile, load_profile
 
 log = logging.getLogger(__name__)
 
-MAV_AUTOPILOT_INVALID = 8
 MAV_LANDED_STATE_IN_AIR = 2
 MAV_LANDED_STATE_LANDING = 4
-MODELLED_TYPES = {2: ("QUADROTOR", 4), 13: ("HEXAROTOR", 6), 14: ("OCTOROTOR", 8)}
-TYPE_NAMES = {0: "GENERIC", 1: "FIXED_WING", 3: "COAXIAL", 4: "HELICOPTER", 5: "ANTENNA_TRACKER",
-              6: "GCS", 7: "AIRSHIP", 10: "GROUND_ROVER", 11: "SURFACE_BOAT", 12: "SUBMARINE",
-              15: "TRICOPTER", 19: "VTOL_TAILSITTER_DUOROTOR", 20: "VTOL_TAILSITTER_QUADROTOR",
-              21: "VTOL_TILTROTOR", 22: "VTOL_FIXEDROTOR", 29: "DODECAROTOR", 35: "DECAROTOR"}
-SIM_PARAM = "SIM_STUB"  # the bundled simulator announces itself with this parameter
-# MAV_TYPEs of components that are not the vehicle's autopilot even when their HEARTBEAT names an
-# autopilot (a companion computer often says MAV_AUTOPILOT_GENERIC): GCS, onboard controller, gimbal,
-# ADS-B, camera, charging station, FLARM, servo, Open Drone ID, battery, parachute, log, OSD, IMU, GPS,
-# winch
-NON_VEHICLE_TYPES = frozenset({6, 18, 26, 27, 30, 31, 32, 33, 34, 36, 37, 38, 39, 40, 41, 42})
 # parameters that shape the vehicle model: a change of one of these in flight waits for the landing
 MODEL_PARAM_PREFIXES = ("MOT_", "SERVO", "FRAME", "SIM_", "THR_MDL_FAC", "PWM_MAIN", "MPC_THR_HOVER",
                         "CA_", "RC3_", "THR_MID")
-N_SERVO_OUTPUTS = 32  # ArduPilot's SERVO1-32; SERVO_OUTPUT_RAW port 0 carries 1-16, port 1 17-32
 PORT_WAIT_FRAMES = 50  # output frames of port 0 without port 1 before a motor above 16 is said unread
 UINT32_US = 1 << 32  # SERVO_OUTPUT_RAW.time_usec is a uint32: it wraps after 4,294.97 s of uptime
 # one output jumping alone (see HealthMonitor._deglitched): by more than this, and this many times
@@ -77,6 +75,8 @@ PWM_MARGIN_US = 150.0  # a PWM further than this outside the output's range is n
 # Slowest ATTITUDE / SERVO_OUTPUT_RAW rate the estimator is used at: bench/rates.py (simulator box flight)
 # warns within 0.75 s at 4 Hz, 1.5 s at 2 Hz, and not at all at 1 Hz.
 MIN_RATE_HZ = 4.0
+# live links: how long (vehicle s) airborne steps wait for the vehicle's parameters (param_wait_s)
+LIVE_PARAM_WAIT_S = 30.0
 # a critical on the steady basis is confirmed by the output at its top within this long (see
 # HealthMonitor._at_top_recently)
 TOP_MEMORY_S = 0.5
@@ -89,7 +89,7 @@ class MonitorConfig:
     health: HealthConfig = field(default_factory=HealthConfig)
     sysid: int | None = None  # None: the first autopilot HEARTBEAT
     compid: int | None = None  # None: the component of the vehicle's first autopilot HEARTBEAT
-    own_compid: int = 191
+    own_compid: int = OWN_COMPID
     gap_s: float = 0.5
     liftoff_s: float = 1.0
     settle_s: float = 1.0
@@ -111,12 +111,6 @@ class MonitorConfig:
             raise ConfigError("health_basis", "auto, fast or steady", self.health_basis)
         if not (math.isfinite(self.steady_window_s) and self.steady_window_s > 0):
             raise ConfigError("steady_window_s", "a number of seconds > 0", self.steady_window_s)
-
-
-def _type_name(mav_type: int) -> str:
-    if mav_type in MODELLED_TYPES:
-        return MODELLED_TYPES[mav_type][0]
-    return TYPE_NAMES.get(mav_type, f"MAV_TYPE {mav_type}")
 
 
 class FlightGate:
@@ -278,7 +272,7 @@ class HealthMonitor:
         """What else was on the link (for the summary): other vehicles, other components' records."""
         out = []
         if len(self.vehicles_seen) > 1:
-            names = ", ".join(f"{sid} ({_type_name(t)})" for sid, t in sorted(self.vehicles_seen.items()))
+            names = ", ".join(f"{sid} ({type_name(t)})" for sid, t in sorted(self.vehicles_seen.items()))
             out.append(f"vehicles on the link: {names}; monitored: {self.sysid} "
                        f"({'--sysid' if self.cfg.sysid is not None else 'the first autopilot heartbeat'}; "
                        "--sysid N picks another)")
@@ -377,7 +371,7 @@ class HealthMonitor:
             readable = [o for o in outs if o < N_SERVO_OUTPUTS]
             if readable:
                 chans.append(readable[0])
-                if readable[0] >= 16:
+                if readable[0] >= PORT_OUTPUTS:
                     wide.append(f"motor {m} on output {readable[0] + 1} (SERVO{readable[0] + 1}_FUNCTION = "
                                 f"{m + 32})")
             elif outs:

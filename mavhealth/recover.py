@@ -37,8 +37,9 @@ from mcap.writer import CompressionType, Writer
 
 from .errors import InputError, OutputError
 from .events import GATE_STATES, Alert, Estimate, InputStats
+from .ids import MAX_MOTORS
 from .sinks.mcap_log import ALERT_TOPIC, LOE_TOPIC, MAVLINK_TOPIC_PREFIX
-from .sinks.summary import MAX_MOTORS, SummaryBuilder, write_summary
+from .sinks.summary import SummaryBuilder, write_summary
 
 log = logging.getLogger(__name__)
 

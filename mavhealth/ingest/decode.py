@@ -12,7 +12,6 @@ import math
 from ..errors import MavhealthError
 from .records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, Record, ServoOutput
 
-MAV_AUTOPILOT_INVALID = 8
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 USED = frozenset({"ATTITUDE", "LOCAL_POSITION_NED", "SERVO_OUTPUT_RAW", "HEARTBEAT", "PARAM_VALUE",
                   "EXTENDED_SYS_STATE", "SYS_STATUS"})

@@ -1,7 +1,6 @@
 """MAVLink sources: a live link (any pymavlink connection string) or a recorded tlog.
 
-This module and ``sinks/gcs.py`` are the only ones that import pymavlink (it sets MAVLINK20 and a dialect
-in the environment when imported; we choose MAVLink 2 and ardupilotmega explicitly, before the import).
+pymavlink comes from :mod:`mavhealth.dialect` (MAVLink 2, ardupilotmega), as for every module that uses it.
 
 A source yields decoded records (:mod:`mavhealth.ingest.records`) of every system; picking the vehicle
 is the pipeline's job. Corrupt frames (bad CRC, garbage bytes) and unusable fields (NaN) are counted in
@@ -14,7 +13,6 @@ import hashlib
 import logging
 import math
 import mmap
-import os
 import re
 import stat
 import time
@@ -22,23 +20,20 @@ import weakref
 from collections.abc import Iterator
 from pathlib import Path
 
+from ..dialect import mavlink, mavutil
 from ..errors import ConfigError, InputError
 from ..events import InputStats
+from ..ids import OWN_COMPID
 from .decode import USED, BadMessage, decode
 from .records import Record
 
-os.environ.setdefault("MAVLINK20", "1")  # must precede the pymavlink import
-os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
-from pymavlink import mavutil  # noqa: E402
-
 log = logging.getLogger(__name__)
-mavlink = mavutil.mavlink
 
 # bytes we are willing to read from one file: a day of telemetry is ~300 MB
 MAX_LOG_BYTES = 4 << 30
 
 
-def open_link(connection: str, source_system: int = 255, source_component: int = 191,
+def open_link(connection: str, source_system: int = 255, source_component: int = OWN_COMPID,
               signing_key: bytes | str | Path | None = None, require_signing: bool = False):
     """Open a pymavlink connection (``udpin:``, ``udpout:``, ``tcp:``, ``tcpin:``, serial device), with
     errors turned into one clear :class:`InputError` line.

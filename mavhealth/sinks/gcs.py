@@ -15,8 +15,9 @@ import logging
 import math
 import re
 
+from ..dialect import mavlink
 from ..events import Alert, Estimate, InputMessage
-from ..ingest.sources import mavlink
+from ..ids import OWN_COMPID
 from .summary import JudgedTracker
 
 log = logging.getLogger(__name__)
@@ -29,7 +30,7 @@ class GcsSink:
     """Send through pymavlink connections (``conn.mav``). ``source_system`` defaults to the vehicle's
     (set when it is identified), ``source_component`` to 191 (MAV_COMP_ID_ONBOARD_COMPUTER)."""
 
-    def __init__(self, links, n_motors: int, rate_hz: float = 5.0, source_component: int = 191,
+    def __init__(self, links, n_motors: int, rate_hz: float = 5.0, source_component: int = OWN_COMPID,
                  source_system: int | None = None, prefix: str = "LOE"):
         self.links = list(links)
         self.names = [f"{prefix}{i + 1}" for i in range(n_motors)]

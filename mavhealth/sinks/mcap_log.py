@@ -77,6 +77,7 @@ from mcap.writer import CompressionType, Writer
 from mavhealth import __version__
 from mavhealth.errors import ConfigError, OutputError
 from mavhealth.events import GATE_STATES, Alert, Estimate, InputMessage
+from mavhealth.ids import MAX_MOTORS
 from mavhealth.sinks.summary import JudgedTracker
 
 log = logging.getLogger(__name__)
@@ -95,7 +96,6 @@ STATE_FIELDS = (
 GATE_CODES = {gate: code for code, gate in enumerate(GATE_STATES)}  # disarmed 0, ground 1, airborne 2
 BASES = ("fast", "steady")
 FOXGLOVE_LOG_LEVELS = {"ok": 2, "warning": 3, "critical": 4}  # INFO, WARNING, ERROR (see module doc)
-MAX_MOTORS = 32
 FLUSH_EVERY_S = 0.5  # wall time between chunk flushes at most (see "Crash safety" in the module doc)
 FLUSH_EVERY_LOG_S = 1.0  # log (vehicle) time a chunk spans at most
 FSYNC_EVERY_S = 1.0  # wall time between fsyncs at most (at a flush)

@@ -78,11 +78,11 @@ import numpy as np
 
 from mavhealth.errors import ConfigError, OutputError
 from mavhealth.events import LEVELS, Alert, Estimate, InputMessage, InputStats
+from mavhealth.ids import MAX_MOTORS
 
 log = logging.getLogger(__name__)
 
 MAX_ALERTS = 1000
-MAX_MOTORS = 32
 MAX_STEP_S = 1.0  # a longer step between estimates is a gap: its time is not counted
 MIN_JUDGED_S = 5.0  # judged airborne seconds a motor needs for a "healthy" verdict
 MAX_SAMPLES = 100_000  # LOE samples kept per motor before thinning
