@@ -208,6 +208,7 @@ class HealthMonitor:
         self._att_times: list[int] | None = []
         self.loe_raw: np.ndarray | None = None
         self.seen: Counter = Counter()  # records of the vehicle, by type
+        self.last_accepted = False  # the last record fed was the vehicle's
         self.ignored: Counter = Counter()  # (compid, record type) of the vehicle's other components
         self.vehicles_seen: dict[int, int] = {}  # sysid → MAV_TYPE of every autopilot heartbeat
         self.bad_pwm = 0  # SERVO_OUTPUT_RAW frames dropped as impossible
@@ -442,8 +443,10 @@ class HealthMonitor:
 
     # -- the step -------------------------------------------------------------------------------
     def feed(self, rec) -> list[Estimate | Alert]:
-        """One record → the events it causes (an Estimate per filter step, Alerts on level changes)."""
-        if not self.accepts(rec):
+        """One record → the events it causes (an Estimate per filter step, Alerts on level changes).
+        ``last_accepted`` says whether it was the vehicle's (:meth:`accepts`)."""
+        self.last_accepted = self.accepts(rec)
+        if not self.last_accepted:
             return []
         if isinstance(rec, Heartbeat):
             self._heartbeat(rec)

@@ -149,9 +149,9 @@ class Session:
     def push(self, rec, msg) -> list:
         """Feed one record; returns the events it caused (already handed to the sinks)."""
         monitor = self.monitor
-        if not monitor.accepts(rec):
-            return []
         events = monitor.feed(rec)
+        if not monitor.last_accepted:
+            return []
         self._pushed += 1
         if self.on_record is not None:
             self.on_record(rec, monitor)

@@ -339,3 +339,25 @@ def test_streams_are_asked_for_again_after_a_reboot_or_a_heartbeat_gap(flight):
     assert due[0][0] < 20  # once the vehicle is known
     assert any(k >= len(first) for k, _ in due)  # after the gap and the reboot
     assert mon.reboots == 1
+
+
+def test_a_session_counts_each_record_of_the_vehicle_once(flight):
+    """Session.push and HealthMonitor.feed both asked ``accepts``, so ``seen`` counted every record
+    twice."""
+    from collections import Counter
+
+    from mavhealth.runner import Session
+
+    class Msg:
+        def get_type(self):
+            return "X"
+
+        def to_dict(self):
+            return {}
+
+    mon = HealthMonitor()
+    session = Session(mon, lambda m: [], "test")
+    for rec in flight[:500]:
+        session.push(rec, Msg())
+    expected = Counter(type(r).__name__ for r in flight[:500] if r.sysid == 1 and r.compid == 1)
+    assert mon.seen == expected
