@@ -154,6 +154,9 @@ class PortMerge:
     def push(self, s: ServoOutput) -> ServoOutput | None:
         if s.port not in (0, 1):
             return None
+        if s.port == 0 and len(s.pwm_us) > 16:
+            self.port1_seen = True  # a log's record that already holds outputs 17-32 (DataFlash RCO2/RCO3)
+            return s
         self.port1_seen |= s.port == 1
         other = self._last.pop(1 - s.port, None)
         if other is not None and abs(other.t_boot_us - s.t_boot_us) <= self.match_us:

@@ -22,6 +22,13 @@ is refused with an :class:`InputError` naming what is missing, as is pymavlink's
   makes attitude-only steps.
 * ``ServoOutput`` per RCOU (C1..C14, Ch1..Ch12 of 3.2/3.3 or Chan1..Chan8 of 3.0/3.1, as 16 channels,
   missing ones 0; a non-motor channel outside 0..3000 µs — the uninitialised outputs of 3.x logs — is 0).
+  A motor on an output above 14 (SERVO15..SERVO32_FUNCTION 33..40) is in RCO2 (C15..C18) or RCO3
+  (C19..C32), which ArduPilot writes right after RCOU, each only while one of its outputs is enabled:
+  then each RCOU is combined with the RCO2/RCO3 of its output cycle (≤ 2 ms after it) into one
+  ServoOutput of 32 channels (outputs 1..32, 0 where not logged) at the RCOU's time; an RCOU without the
+  message a motor is read from is dropped and counted bad, and a log without that message at all is
+  refused (:class:`InputError` naming the SERVOn_FUNCTION). Logs whose motors are all on outputs 1..14
+  give 16-channel outputs from RCOU alone.
 * ``ParamValue`` per PARM, all of them in log order (mid-flight changes included).
 * ``Battery`` per BAT instance 0 (Volt), or CURR in older logs (int16 centivolts in 3.x); 0 V means
   "not reported" (None).
@@ -112,7 +119,13 @@ LOST_MIN_S, LOST_FRACTION = 5.0, 0.05  # time not read beyond max(these) is repo
 TAIL_BYTES = 528  # garbage shorter than this at the end of a log is normal (DFReader's convention)
 MAX_PWM_US = 3000
 MAX_RATE_RAD_S = 40.0  # gyros of these autopilots saturate at 2000 °/s ≈ 35 rad/s
-N_SERVO = 16
+N_SERVO = 16  # the width of a ServoOutput read from RCOU alone (SERVO_OUTPUT_RAW port 0: outputs 1-16)
+N_OUTPUTS = 32  # SERVO1..SERVO32_FUNCTION; the width of a ServoOutput combined from RCOU, RCO2 and RCO3
+RCOU_OUTPUTS = 14  # RCOU carries outputs 1-14 (C1..C14)
+# the messages ArduPilot logs the outputs above 14 in, right after RCOU (each only while one of its
+# outputs is enabled): name, first and last output (1-based)
+OUTPUT_GROUPS = (("RCO2", 15, 18), ("RCO3", 19, 32))
+GROUP_US = 2_000  # an RCO2/RCO3 at most this long after an RCOU is of the same output cycle
 
 # FRAME_CLASS → MAV_TYPE, as ArduCopter reports it in its HEARTBEAT, for the frames the monitor models
 FRAME_MAV_TYPE = {1: 2, 2: 13, 3: 14, 4: 14, 5: 13}
@@ -155,7 +168,9 @@ class LogFacts:
     frame_class: int | None
     frame_from: str
     mav_type: int
-    motor_channels: tuple[int, ...]  # 0-based servo channels of the motors, as at the start of the log
+    # 0-based servo channels of the motors, as at the start of the log: every output with a motor's
+    # SERVOn_FUNCTION when all are below 15, else the lowest output of each motor (the one read)
+    motor_channels: tuple[int, ...]
     spin_arm_pwm_us: float
     first_arming: bool | None  # the first arming event: True armed, False disarmed, None: none at all
     rate_type: str | None  # "RATE" or "IMU"
@@ -168,6 +183,10 @@ class LogFacts:
     time_fields: dict = field(default_factory=dict)
     angle_scale: float = 1.0  # ATT Roll/Pitch/Yaw → degrees (0.01 where they are raw centidegrees)
     volt_scale: float = 1.0  # battery Volt → V (0.01 for the int16 centivolts of 3.x CURR)
+    # a motor on an output above 14: RCOU and the RCO2/RCO3 of the log are combined into 32-channel
+    # ServoOutputs; per message, its (field, 0-based output) pairs. Empty: RCOU alone, 16 channels
+    output_fields: dict = field(default_factory=dict)
+    needed_groups: frozenset[str] = field(default_factory=frozenset)  # RCO2/RCO3 a motor is read from
 
 
 @dataclass(frozen=True, slots=True)
@@ -507,6 +526,7 @@ def _first_pass(reader, path: Path) -> LogFacts:
     params: dict[str, float] = {}  # first value of each
     frame_msg: str | None = None
     first_arming: bool | None = None
+    high_motor_outputs: set[int] = set()  # 0-based outputs above 14 given a motor's function at any time
     for m in _matching(reader, ["PARM", "MSG", "ARM", "EV"], []):
         t = m.get_type()
         if t == "PARM":
@@ -515,15 +535,17 @@ def _first_pass(reader, path: Path) -> LogFacts:
                 continue
             if isinstance(v, float) and math.isfinite(v):
                 params.setdefault(m.Name, v)
+                out = _servo_function_output(m.Name)
+                if out is not None and out >= RCOU_OUTPUTS and 33 <= v <= 40:
+                    high_motor_outputs.add(out)
         elif t == "MSG":
             text = getattr(m, "Message", None)
             if frame_msg is None and isinstance(text, str) and text.startswith("Frame: "):
                 frame_msg = text[len("Frame: "):].split("/")[0].strip().upper()
         elif first_arming is None:
             first_arming = _arming_of(m)
-    channels = sorted((int(v) - 33, int(name[5:-9]) - 1) for name, v in params.items()
-                      if name.startswith("SERVO") and name.endswith("_FUNCTION") and name[5:-9].isdigit()
-                      and 33 <= v <= 40 and int(name[5:-9]) <= N_SERVO)
+    channels = sorted((int(v) - 33, out) for name, v in params.items()
+                      if (out := _servo_function_output(name)) is not None and 33 <= v <= 40)
     frame_class, frame_from = _frame_class(params, channels, frame_msg)
     if frame_class is None and "RCOU" in present:
         frame_class, frame_from = _frame_from_idle_outputs(reader, _spin_arm_pwm(params))
@@ -538,7 +560,15 @@ def _first_pass(reader, path: Path) -> LogFacts:
                 if frame_class is not None else "an unknown frame")
         log.warning("the log is of %s: reported as MAV_TYPE_GENERIC, which mavhealth does not model", what)
     n_motors = {2: 4, 13: 6, 14: 8}.get(mav_type, 4)
-    motor_channels = tuple(c for _, c in channels) if channels else tuple(range(n_motors))
+    if not channels:
+        motor_channels = tuple(range(n_motors))
+    elif all(c < RCOU_OUTPUTS for _, c in channels):
+        motor_channels = tuple(c for _, c in channels)
+    else:  # the lowest output of each motor (ArduPilot drives every output of a motor alike)
+        lowest: dict[int, int] = {}
+        for motor, c in channels:
+            lowest.setdefault(motor, c)
+        motor_channels = tuple(lowest[motor] for motor in sorted(lowest))
     rate_type = "RATE" if "RATE" in present else ("IMU" if "IMU" in present else None)
     position_type = "XKF1" if "XKF1" in present else ("NKF1" if "NKF1" in present else None)
     if position_type is None and "EKF1" in present:  # ArduCopter 3.1–3.3: EKF1 is the only EKF
@@ -555,7 +585,10 @@ def _first_pass(reader, path: Path) -> LogFacts:
             servo_fields = tuple(f"{prefix}{i}" for i in range(1, N_SERVO + 1) if f"{prefix}{i}" in cols)
             if servo_fields:
                 break
+    output_fields, needed_groups = _output_groups(reader, path, present, channels, motor_channels,
+                                                  high_motor_outputs, servo_fields)
     types = {"PARM", "ARM", "EV", "ATT", "RCOU"} | {t for t in (rate_type, position_type, battery_type) if t}
+    types |= set(output_fields) - {"RCOU"}
     types &= present
     if not types & {"ATT", "RCOU", "PARM"}:
         raise InputError(f"{path}: a DataFlash log without ATT, RCOU or PARM messages")
@@ -576,7 +609,74 @@ def _first_pass(reader, path: Path) -> LogFacts:
         raise InputError(f"{path}: ATT without Roll, Pitch and Yaw fields: no attitude to read")
     return LogFacts(frame_class, frame_from, mav_type, motor_channels, _spin_arm_pwm(params), first_arming,
                     rate_type, position_type, battery_type, servo_fields, frozenset(types), time_fields,
-                    _scale_of(reader, "ATT", "Roll", "hHiI"), _scale_of(reader, battery_type, "Volt", "hH"))
+                    _scale_of(reader, "ATT", "Roll", "hHiI"), _scale_of(reader, battery_type, "Volt", "hH"),
+                    output_fields, needed_groups)
+
+
+def _servo_function_output(name: str) -> int | None:
+    """The 0-based output of a SERVOn_FUNCTION parameter name (n 1..32), else None."""
+    if name.startswith("SERVO") and name.endswith("_FUNCTION") and name[5:-9].isdigit():
+        n = int(name[5:-9])
+        if 1 <= n <= N_OUTPUTS:
+            return n - 1
+    return None
+
+
+def _group_of(out: int) -> tuple[str, int, int] | None:
+    """The message (name, first, last output) that logs 0-based output ``out`` above 14."""
+    return next((g for g in OUTPUT_GROUPS if g[1] <= out + 1 <= g[2]), None)
+
+
+def _output_groups(reader, path: Path, present: set[str], channels: list, motor_channels: tuple[int, ...],
+                   high_motor_outputs: set[int], servo_fields: tuple[str, ...]) -> tuple[dict, frozenset]:
+    """Whether RCO2/RCO3 are read with RCOU: ``({type: ((field, 0-based output), ...)}, the groups a
+    motor is read from)``, or ``({}, ∅)`` (RCOU alone) when no motor is on an output above 14.
+
+    A motor whose lowest output is above 14 needs the message that logs it: without it (or without its
+    field) the log is refused with an :class:`InputError` naming the parameter. An output above 14 that
+    becomes a motor's only later in the log, or is a motor's second output, is read too where the log
+    has its message; a later one the log lacks is warned about (that motor then reads 0)."""
+    start_high = {c for c in motor_channels if c >= RCOU_OUTPUTS}
+    if not start_high and not high_motor_outputs:
+        missing = sorted(c for c in motor_channels if c >= len(servo_fields))
+        if missing and "RCOU" in present:
+            log.warning("%s: %s not in the log's RCOU (%s): read as 0", path.name,
+                        ", ".join(f"output {c + 1}" for c in missing),
+                        f"{servo_fields[0]}..{servo_fields[-1]}" if servo_fields else "no output fields")
+        return {}, frozenset()
+    function_of = {c: motor + 33 for motor, c in channels}
+    why, needed, fields = [], set(), {}
+    for name, first, last in OUTPUT_GROUPS:
+        cols = set(_columns(reader, name)) if name in present else set()
+        if "TimeUS" in cols:
+            fields[name] = tuple((f"C{n}", n - 1) for n in range(first, last + 1) if f"C{n}" in cols)
+    for c in sorted(start_high):
+        name, first, last = _group_of(c)
+        motor = f"motor {function_of[c] - 32} on output {c + 1} (SERVO{c + 1}_FUNCTION = {function_of[c]})"
+        if name not in present:
+            why.append(f"{motor} but the log has no {name} (outputs {first}-{last})")
+        elif name not in fields:
+            why.append(f"{motor} but the log's {name} has no TimeUS field")
+        elif (f"C{c + 1}", c) not in fields[name]:
+            why.append(f"{motor} but the log's {name} has no C{c + 1} field")
+        else:
+            needed.add(name)
+    if why:
+        raise InputError(f"{path}: {'; '.join(why)}: no PWM to read for the motor")
+    for c in sorted(high_motor_outputs - start_high):
+        name = _group_of(c)[0]
+        if c in function_of:
+            continue  # a second output of a motor read from a lower one
+        if name not in fields or (f"C{c + 1}", c) not in fields[name]:
+            log.warning("%s: output %d is given a motor's SERVO%d_FUNCTION during the log, but the log "
+                        "has no %s with C%d: that motor's output is read as 0 from then on", path.name,
+                        c + 1, c + 1, name, c + 1)
+    if not {_group_of(c)[0] for c in start_high | high_motor_outputs} & fields.keys():
+        return {}, frozenset()  # no motor output in the RCO2/RCO3 this log has
+    rcou = tuple((f, int(f[len(f.rstrip("0123456789")):]) - 1) for f in servo_fields)  # C7 → output 6
+    log.info("%s: a motor on an output above 14: RCOU and %s combined into 32-channel outputs (%s needed)",
+             path.name, " and ".join(fields), " and ".join(sorted(needed)) or "none")
+    return {"RCOU": rcou, **fields}, frozenset(needed)
 
 
 def _columns(reader, name: str) -> list[str]:
@@ -770,11 +870,22 @@ def _timed(msgs, facts: LogFacts, stats: InputStats):
 def _read(msgs, facts: LogFacts, stats: InputStats):
     """Items ``(t_us, prio, record, raw)`` in file order from ``(t_us, message)``; an ATT waits for its
     rate sample (≤ PAIR_US). A message with a NaN/infinite or implausible value, or a field pymavlink
-    cannot decode, is skipped and counted bad."""
+    cannot decode, is skipped and counted bad.
+
+    With ``facts.output_fields`` (a motor on an output above 14) an RCOU waits for the RCO2/RCO3 of its
+    output cycle (written right after it, ≤ GROUP_US): one 32-channel ServoOutput at the RCOU's time,
+    yielded once every group read has come, or when the cycle ends (the next RCOU, a message later than
+    GROUP_US) with the groups the motors need; without them it is dropped and counted bad."""
     rate_type, pos_type, bat_type = facts.rate_type, facts.position_type, facts.battery_type
     servo_fields = facts.servo_fields
     motors = [c for c in facts.motor_channels if c < len(servo_fields)]
     pad = (0,) * (N_SERVO - len(servo_fields))
+    wide = facts.output_fields  # {} unless a motor is on an output above 14
+    groups = frozenset(wide) - {"RCOU"}
+    needed = facts.needed_groups
+    frame = None  # a wide RCOU waiting for its groups: (t_us, pwm list, groups seen, raw fields)
+    incomplete: Counter = Counter()  # wide RCOU dropped: the needed group(s) that did not come
+    orphans = 0  # RCO2/RCO3 without an RCOU just before them
     angle, volt_scale = facts.angle_scale, facts.volt_scale
     rate: tuple[int, tuple[float, float, float]] | None = None  # the latest (t_us, p, q, r)
     pending = None  # an ATT (t_us, roll, pitch, yaw, msg) waiting for the rate sample logged with it
@@ -790,8 +901,26 @@ def _read(msgs, facts: LogFacts, stats: InputStats):
         t_us, roll, pitch, yaw, msg = att
         return (t_us, PRIO_ATTITUDE, Attitude(t_us // 1000, roll, pitch, yaw, *pqr), msg)
 
+    def combined(f):
+        """The item of a wide RCOU with its groups, or None (counted bad)."""
+        t0, pwm, seen, fields = f
+        if not needed <= seen:
+            stats.bad += 1
+            incomplete["+".join(sorted(needed - seen))] += 1
+            return None
+        if not all(0 <= pwm[c] <= MAX_PWM_US for c in facts.motor_channels):
+            bad("RCOU")
+            return None
+        fields["synthesised_from"] = "+".join(["RCOU", *sorted(seen)])
+        return (t0, PRIO_SERVO, ServoOutput(t0, tuple(v if 0 <= v <= MAX_PWM_US else 0 for v in pwm)),
+                Synthesised("RCOU", fields))
+
     for t_us, m in msgs:
         t = m.get_type()
+        if frame is not None and (t == "RCOU" or t_us - frame[0] > GROUP_US or t in frame[2]):
+            item, frame = combined(frame), None
+            if item is not None:
+                yield item
         if pending is not None and (t_us - pending[0] > PAIR_US or t == "ATT"):
             if rate is not None:
                 yield attitude(pending, rate[1])
@@ -827,6 +956,26 @@ def _read(msgs, facts: LogFacts, stats: InputStats):
                     yield attitude(pending, pqr if abs(t_us - pending[0]) <= before else rate[1])
                     pending = None
                 rate = (t_us, pqr)
+            elif t == "RCOU" and wide:
+                pwm = [0] * N_OUTPUTS
+                for f, i in wide["RCOU"]:
+                    pwm[i] = int(getattr(m, f))
+                fields = m.to_dict()
+                fields.pop("mavpackettype", None)
+                frame = (t_us, pwm, set(), fields)
+            elif t in groups:
+                if frame is None or t_us < frame[0]:
+                    orphans += 1
+                    continue
+                values = [(f, i, int(getattr(m, f))) for f, i in wide[t]]
+                for f, i, v in values:
+                    frame[1][i] = v
+                    frame[3][f] = v
+                frame[2].add(t)
+                if frame[2] == groups:
+                    item, frame = combined(frame), None
+                    if item is not None:
+                        yield item
             elif t == "RCOU":
                 pwm = [int(getattr(m, c)) for c in servo_fields]
                 if not all(0 <= pwm[c] <= MAX_PWM_US for c in motors):
@@ -863,10 +1012,20 @@ def _read(msgs, facts: LogFacts, stats: InputStats):
                     yield (t_us, PRIO_STATE, _Arming(armed, t), m)
         except (AttributeError, TypeError, ValueError, OverflowError, UnicodeError, struct.error):
             bad(t)  # a field a corrupt format or body left undecodable
+    if frame is not None:
+        item = combined(frame)
+        if item is not None:
+            yield item
     if pending is not None and rate is not None:
         yield attitude(pending, rate[1])
     if bad_names:
         log.warning("skipped for NaN/infinite/implausible fields: %s", dict(bad_names))
+    if incomplete:
+        log.warning("dropped %d RCOU not followed within %.0f ms by the message of a motor's output (%s)",
+                    sum(incomplete.values()), GROUP_US / 1000,
+                    ", ".join(f"{n} without {g}" for g, n in sorted(incomplete.items())))
+    if orphans:
+        log.debug("ignored %d RCO2/RCO3 without an RCOU just before them", orphans)
 
 
 def _ordered(items, stats: InputStats):
