@@ -26,8 +26,8 @@ demo: $(STAMP)
 	$(BIN)/mavhealth demo
 
 bench: $(STAMP)
-	$(BIN)/python bench/paper_scenarios.py
-	$(BIN)/python bench/speed.py
+	$(BIN)/python -m bench.paper_scenarios
+	$(BIN)/python -m bench.speed
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,6 +1,6 @@
 """SIGKILL mid-replay and mid-listen: what a kill loses, and whether ``mavhealth recover`` rebuilds it.
 
-    python bench/crash_trials.py [--quick]    # bench/results/crash_trials{,_quick}.{md,json}
+    python -m bench.crash_trials [--quick]    # bench/results/crash_trials{,_quick}.{md,json}
 
 Each trial runs ``mavhealth`` in a real process wrapped so that it prints the vehicle time of every
 record it has pushed, SIGKILLs it at a seeded random point, then runs ``mavhealth recover`` on the MCAP
@@ -16,7 +16,6 @@ loopback (127.0.0.1) to the simulator at 2× real time. Bounded: each trial ends
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -30,8 +29,8 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
-REPO = Path(__file__).resolve().parents[1]
-RESULTS = Path(__file__).resolve().parent / "results"
+from bench._common import REPO, RESULTS, parser, start
+
 ENV = {**os.environ, "PYTHONPATH": str(REPO), "MAVLINK20": "1"}
 LOSS_BOUND_S = 1.5
 TIMED_TOPICS = ("/mavlink/ATTITUDE", "/mavlink/LOCAL_POSITION_NED", "/mavlink/SERVO_OUTPUT_RAW")
@@ -132,8 +131,7 @@ def _free_port() -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="2 trials of each kind")
+    ap = parser(__doc__, quick_help="2 trials of each kind")
     args = ap.parse_args(argv)
     n = 2 if args.quick else 10
     rng = np.random.default_rng(2026)
@@ -185,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{name}.json").write_text(json.dumps({"wall_s": wall_s, "rows": rows}, indent=1) + "\n")
     lines = [f"# SIGKILL mid-run{' (quick)' if args.quick else ''}", "",
-             f"Produced by `python bench/crash_trials.py{' --quick' if args.quick else ''}` in {wall_s} s. "
+             f"Produced by `python -m bench.crash_trials{' --quick' if args.quick else ''}` in {wall_s} s. "
              "t_kill: vehicle time of the last record the killed process pushed; lost: t_kill − the newest "
              "message of the recovered MCAP; missing: messages older than t_kill − 1.5 s that a complete run "
              "writes and the recovered file lacks.", "",
@@ -229,4 +227,4 @@ def _judge_listen(k: int, kill_at: float, t_kill: float | None, mcap: Path, live
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    start(main)

@@ -1,6 +1,6 @@
 """Logs with flipped bytes: how much of the flight is still read, and nothing ends in a traceback.
 
-    python bench/damaged_logs.py [--quick]    # bench/results/damaged_logs{,_quick}.{md,json}
+    python -m bench.damaged_logs [--quick]    # bench/results/damaged_logs{,_quick}.{md,json}
 
 Each input log gets N random bytes XOR-ed with random values (the first 64 bytes, the magic, are kept;
 ``numpy.random.default_rng(seed)``), for several N and seeds, and is read through ``open_log`` as a
@@ -13,7 +13,6 @@ log of the rrc_ftc prototype, a ULog of RflyMAD and the 1 Hz Mission Planner tlo
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import tempfile
@@ -23,13 +22,13 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from bench._common import REAL_DATA as REAL
+from bench._common import RESULTS, parser, start
 from mavhealth.errors import InputError
 from mavhealth.ingest.records import Attitude
 from mavhealth.ingest.sources import open_log
 from sitl_stub.__main__ import main as sim_main
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
-RESULTS = Path(__file__).resolve().parent / "results"
 REAL_INPUTS = ["rrc_ftc/prototype/Hover_good_prop_hover_good_prop_hover_1.BIN",
                "rflymad/TestCase_1_1000000000.ulg", "phoenix/mission1_2018-09-17_16-44-06.tlog"]
 
@@ -52,8 +51,7 @@ def flight_read_s(path: Path) -> tuple[float, str | None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="3 seeds, one damage size")
+    ap = parser(__doc__, quick_help="3 seeds, one damage size")
     args = ap.parse_args(argv)
     threadpool_limits(1)
     logging.disable(logging.WARNING)  # each damaged file logs its skipped bytes; counted here instead
@@ -96,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{name}.json").write_text(json.dumps({"wall_s": wall_s, "rows": rows}, indent=1) + "\n")
     lines = [f"# Logs with flipped bytes{' (quick)' if args.quick else ''}", "",
-             f"Produced by `python bench/damaged_logs.py{' --quick' if args.quick else ''}` in {wall_s} s. "
+             f"Produced by `python -m bench.damaged_logs{' --quick' if args.quick else ''}` in {wall_s} s. "
              "Fraction of the undamaged file's flight time (ATTITUDE) still read; refused = one-line "
              "InputError; stopped = the reader kept what it had read and said why; tracebacks are defects.",
              "", "| log | bytes flipped | seeds | clean flight (s) | read: mean | read: min | refused "
@@ -111,4 +109,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    start(main)

@@ -1,7 +1,7 @@
 """False alarms and the right motor, on held-out simulator flights replayed like ``mavhealth replay``.
 
-    python bench/false_alarms.py            # 198 flights, ~5-10 min on 2 cores: bench/results/false_alarms.*
-    python bench/false_alarms.py --quick    # 2 fault-free flights per mission + 4 faulted, < 1 minute
+    python -m bench.false_alarms            # 198 flights, ~5-10 min on 2 cores: bench/results/false_alarms.*
+    python -m bench.false_alarms --quick    # 2 fault-free flights per mission + 4 faulted, < 1 minute
 
 Each flight: ``python -m sitl_stub --fast --tlog`` (MAVLink at the default 50/25/25 Hz), then the same
 path as ``mavhealth replay`` (``mavhealth.runner.run`` with a default ``HealthMonitor`` over ``open_log``).
@@ -32,12 +32,10 @@ thread may do, and the replay is pure Python, so threads would share one core.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shlex
 import statistics
-import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -45,13 +43,13 @@ from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
+from bench._common import add_out, parser, start
 from mavhealth.health import HealthConfig
 from mavhealth.ingest.sources import open_log
 from mavhealth.pipeline import HealthMonitor
 from mavhealth.runner import run
 from sitl_stub.__main__ import main as sim_main
 
-RESULTS = Path(__file__).resolve().parent / "results"
 DURATION = {"hover": 60.0, "takeoff-hover-land": 60.0, "box": 90.0}
 # fault onsets, one per seed of a case: hover phases; the box's hover (20 s), then cruise on legs 1 and 2
 FAULT_T = {"hover": (20.0, 30.0, 40.0), "takeoff-hover-land": (20.0, 30.0, 35.0), "box": (20.0, 30.0, 40.0)}
@@ -242,7 +240,7 @@ def report(rows: list[dict], elapsed_s: float, quick: bool, jobs: int) -> tuple[
     faulted = [r for r in rows if r["motor"] is not None]
     seeds_free = sorted({r["seed"] for r in free})
     seeds_fault = sorted({r["seed"] for r in faulted})
-    cmd = f"python bench/false_alarms.py{' --quick' if quick else ''}"
+    cmd = f"python -m bench.false_alarms{' --quick' if quick else ''}"
     span_free = f"{seeds_free[0]}…{seeds_free[-1]}" if seeds_free else "—"
     span_fault = f"{seeds_fault[0]}…{seeds_fault[-1]}" if seeds_fault else "—"
     title = "False alarms and the right motor, replayed simulator flights"
@@ -320,10 +318,9 @@ def _row(mission: str, label: str, sel: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="2 fault-free flights per mission + 4 faulted")
+    ap = parser(__doc__, quick_help="2 fault-free flights per mission + 4 faulted")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    add_out(ap)
     args = ap.parse_args(argv)
     cases = all_cases(args.quick)
     t0 = time.perf_counter()
@@ -343,5 +340,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    os.environ.setdefault("MAVLINK20", "1")
-    raise SystemExit(main(sys.argv[1:]))
+    start(main)

@@ -1,8 +1,8 @@
 """Hostile-link probes: simulator tlogs with a motor fault, rewritten the way real links and vehicles differ
 from the simulator, replayed like ``mavhealth replay`` (and, for the flood, streamed to ``mavhealth listen``).
 
-    python bench/link_faults.py          # every probe, 2 seeds, 3-6 min, 2 cores: bench/results/link_faults.*
-    python bench/link_faults.py --quick  # 14 cases (every probe), 1 seed, < 2 min: link_faults_quick.*
+    python -m bench.link_faults          # every probe, 2 seeds, 3-6 min, 2 cores: bench/results/link_faults.*
+    python -m bench.link_faults --quick  # 14 cases (every probe), 1 seed, < 2 min: link_faults_quick.*
 
 Each probe starts from ``python -m sitl_stub --fast --tlog`` (takeoff-hover-land, 60 s, fault
 ``1:step:0.4@35``, seed S; a healthy flight of seed S + 500 where a second flight or vehicle is needed),
@@ -52,7 +52,6 @@ The current code is expected to fail several cases: this bench shows which.
 
 from __future__ import annotations
 
-import argparse
 import bisect
 import heapq
 import json
@@ -75,14 +74,14 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav2  # noqa: E402
 from threadpoolctl import threadpool_limits  # noqa: E402
 
+from bench._common import REPO as ROOT  # noqa: E402
+from bench._common import add_out, parser, start  # noqa: E402
 from mavhealth.events import Alert  # noqa: E402
 from mavhealth.ingest.sources import TlogSource  # noqa: E402
 from mavhealth.pipeline import HealthMonitor, MonitorConfig  # noqa: E402
 from mavhealth.runner import run  # noqa: E402
 from sitl_stub.__main__ import main as sim_main  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "bench" / "results"
 MISSION, DURATION_S = "takeoff-hover-land", 60.0
 MOTOR, T_FAULT_S, LOSS = 1, 35.0, 0.4
 FAULT = f"{MOTOR}:step:{LOSS:g}@{T_FAULT_S:g}"
@@ -732,7 +731,7 @@ def table(rows: list[dict]) -> list[str]:
 
 
 def report(rows: list[dict], elapsed_s: float, quick: bool, jobs: int) -> list[str]:
-    cmd = f"python bench/link_faults.py{' --quick' if quick else ''}"
+    cmd = f"python -m bench.link_faults{' --quick' if quick else ''}"
     n_ok = sum(r["meets"] for r in rows)
     lines = [f"# Hostile-link probes ({'quick' if quick else 'full'})", "",
              f"Produced by `{cmd}` in {elapsed_s:.0f} s ({jobs} worker processes, {os.cpu_count()} cores). "
@@ -749,7 +748,7 @@ def report(rows: list[dict], elapsed_s: float, quick: bool, jobs: int) -> list[s
              "",
              f"**{n_ok} of {len(rows)} cases meet \"fault named, 0 false alerts, loss reported\".**", ""]
     lines += table(rows)
-    lines += ["", "To look at one case by hand: `python bench/link_faults.py --seeds S --keep DIR` keeps "
+    lines += ["", "To look at one case by hand: `python -m bench.link_faults --seeds S --keep DIR` keeps "
               "every probe's tlog, then `python -m mavhealth replay DIR/<case>.tlog` (add the case's "
               "`--sysid 1` where it has one).", "", "## Cases", ""]
     for r in rows:
@@ -807,10 +806,9 @@ def tree_line(before: dict, after: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="a subset: every probe, one seed (< 2 min)")
+    ap = parser(__doc__, quick_help="a subset: every probe, one seed (< 2 min)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    add_out(ap)
     ap.add_argument("--seeds", type=int, nargs="+", help=f"simulator seeds (default {SEEDS_FULL}, quick "
                     f"{SEEDS_QUICK})")
     ap.add_argument("--keep", type=Path, help="keep every probe's tlog in this folder (to replay it by hand)")
@@ -842,4 +840,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1:]))
+    start(main)

@@ -1,7 +1,7 @@
 """A motor switched off in flight, on held-out simulator flights: named, how fast, and nothing else.
 
-    python bench/motor_off.py            # bench/results/motor_off.{json,md}, ~1 minute
-    python bench/motor_off.py --quick    # quad motors 1 and 4, one seed
+    python -m bench.motor_off            # bench/results/motor_off.{json,md}, ~1 minute
+    python -m bench.motor_off --quick    # quad motors 1 and 4, one seed
 
 Each flight: ``python -m sitl_stub --fast --tlog`` flying the box (MAVLink at 50/25/25 Hz), motor N
 off (LOE 1) at 40 s, then the ``mavhealth replay`` path. The quad uses the simulator's own profile
@@ -12,10 +12,7 @@ naming another motor (after the loss a quad tumbles and its opposite motor is dr
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -23,12 +20,12 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from bench._common import add_out, parser, start
 from mavhealth.ingest.sources import TlogSource
 from mavhealth.pipeline import HealthMonitor
 from mavhealth.runner import run
 from sitl_stub.__main__ import main as sim_main
 
-RESULTS = Path(__file__).resolve().parent / "results"
 FAULT_T = 40.0
 
 
@@ -48,9 +45,8 @@ def one(frame: str, motor: int, seed: int, tmp: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap = parser(__doc__)
+    add_out(ap)
     args = ap.parse_args(argv)
     threadpool_limits(1)
     cases = ([("quad", m, s) for m in (1, 4) for s in (0,)] if args.quick else
@@ -67,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{stem}.json").write_text(json.dumps(rows, indent=1) + "\n")
     lines = [f"# A motor switched off in flight ({'quick' if args.quick else 'full'})", "",
-             f"Produced by `python bench/motor_off.py{' --quick' if args.quick else ''}` in {elapsed:.0f} s: "
+             f"Produced by `python -m bench.motor_off{' --quick' if args.quick else ''}` in {elapsed:.0f} s: "
              f"{len(rows)} box flights, motor off at {FAULT_T:g} s.", "",
              "| frame | basis | runs | dead motor named first | delay median / max (s) | level | "
              "alerts on another motor | alerts before the loss |", "|---|---|---|---|---|---|---|---|"]
@@ -89,5 +85,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    os.environ.setdefault("MAVLINK20", "1")
-    raise SystemExit(main(sys.argv[1:]))
+    start(main)

@@ -1,7 +1,7 @@
 """The paper's section 4, reproduced: scenarios, faults, Q^γ matched and mismatched, on two truths.
 
-    python bench/paper_scenarios.py          # everything, ~2 minutes: bench/results/paper_scenarios.*
-    python bench/paper_scenarios.py --quick  # a subset on the stub truth, ~10 s
+    python -m bench.paper_scenarios          # everything, ~2 minutes: bench/results/paper_scenarios.*
+    python -m bench.paper_scenarios --quick  # a subset on the stub truth, ~10 s
 
 Scenario 1: motor 1 degrades; scenario 2: all motors degrade together (eq. (53)): F1 = 0.02 (t − 30)
 (a ramp, reaching 0.6 at 60 s), F2 = 0.4 (a step at 30 s). Q^γ matched 1e-2·I or mismatched 1e-7·I,
@@ -24,10 +24,8 @@ Metrics: see ``bench/harness.py``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -35,18 +33,15 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench._common import add_out, parser, start
+from bench.harness import fmt, metrics, run_filter
+from bench.paper_truth import run_paper_truth
+from bench.stub_truth import run_stub_truth
+from mavhealth.filters import FilterConfig
+from mavhealth.filters.base import PAPER_R, Q_LOE_MATCHED, Q_LOE_MISMATCHED
+from mavhealth.model import MAVLINK12, PAPER6, ModelParams
+from mavhealth.vehicle import load_profile
 
-from harness import fmt, metrics, run_filter  # noqa: E402
-from paper_truth import run_paper_truth  # noqa: E402
-from stub_truth import run_stub_truth  # noqa: E402
-
-from mavhealth.filters import FilterConfig  # noqa: E402
-from mavhealth.filters.base import PAPER_R, Q_LOE_MATCHED, Q_LOE_MISMATCHED  # noqa: E402
-from mavhealth.model import MAVLINK12, PAPER6, ModelParams  # noqa: E402
-from mavhealth.vehicle import load_profile  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results"
 T_FAULT = 30.0
 DT = 0.01
 FIELDS = ["scenario", "fault", "q_gamma", "filter", "truth", "rmse", "ss_err", "detect_delay_s", "t90_s",
@@ -98,11 +93,10 @@ def make_truth(truth: str, scenario: str, fault: str, duration_s: float, seed: i
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="a subset on the stub truth (< 2 min)")
+    ap = parser(__doc__, quick_help="a subset on the stub truth (< 2 min)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-figures", action="store_true")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    add_out(ap)
     args = ap.parse_args(argv)
     # the filters multiply 4×4 to 33×16 matrices: BLAS threads only spin against each other
     threadpool_limits(1)
@@ -169,7 +163,7 @@ def _json(v):
 
 
 def markdown(rows, extra, args, elapsed) -> str:
-    cmd = "python bench/paper_scenarios.py" + (" --quick" if args.quick else "") + \
+    cmd = "python -m bench.paper_scenarios" + (" --quick" if args.quick else "") + \
         (f" --seed {args.seed}" if args.seed else "")
     out = [f"# Paper scenarios ({'quick' if args.quick else 'full'})", "",
            f"Produced by `{cmd}` in {elapsed:.0f} s. Metrics are defined in `bench/harness.py`; "
@@ -226,4 +220,4 @@ def figures(traces, folder: Path, stem: str) -> None:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    start(main)

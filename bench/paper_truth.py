@@ -1,7 +1,7 @@
 """The paper's own truth: its model (eq. (1)–(3)) integrated with Euler at t_s, as the authors did,
 flown in hover by a small PID controller that does not know the LOE.
 
-Used by ``bench/paper_scenarios.py``; separate from ``sitl_stub`` (the independent truth) on purpose.
+Used by ``bench.paper_scenarios``; separate from ``sitl_stub`` (the independent truth) on purpose.
 """
 
 from __future__ import annotations

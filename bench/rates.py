@@ -1,6 +1,6 @@
 """How slow a stream the estimator can use: the simulator's box flight replayed at lower rates.
 
-    python bench/rates.py     # bench/results/rates.{json,md}, ~2 minutes
+    python -m bench.rates     # bench/results/rates.{json,md}, ~2 minutes
 
 ATTITUDE, LOCAL_POSITION_NED and SERVO_OUTPUT_RAW all at R Hz (R = 50, 10, 5, 4, 2, 1), seeds 101–102,
 fault-free and with a 0.4 step on motor 2 at 40 s, through the replay path. The threshold the plugin
@@ -11,24 +11,23 @@ faulted run still warns within 1.0 s and no fault-free run warns.
 from __future__ import annotations
 
 import json
-import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
+from bench._common import RESULTS, parser, start
 from mavhealth.ingest.sources import TlogSource
 from mavhealth.pipeline import HealthMonitor
 from mavhealth.runner import run
 from sitl_stub.__main__ import main as sim_main
 
-RESULTS = Path(__file__).resolve().parent / "results"
 RATES = (50, 10, 5, 4, 2, 1)
 
 
 def main(argv: list[str] | None = None) -> int:
+    parser(__doc__, quick=False).parse_args(argv)  # no options: --help
     threadpool_limits(1)
     rows = []
     t0 = time.perf_counter()
@@ -51,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "rates.json").write_text(json.dumps(rows, indent=1) + "\n")
     lines = ["# Stream rate the estimator can use", "",
-             f"Produced by `python bench/rates.py` in {time.perf_counter() - t0:.0f} s "
+             f"Produced by `python -m bench.rates` in {time.perf_counter() - t0:.0f} s "
              "(simulator box flight, "
              "all three streams at the rate; 0.4 step on motor 2 at 40 s or no fault; seeds 101–102).", "",
              "| rate (Hz) | estimates (fault-free runs) | warning delay (s), faulted runs | false warnings |",
@@ -68,5 +67,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    os.environ.setdefault("MAVLINK20", "1")
-    raise SystemExit(main(sys.argv[1:]))
+    start(main)

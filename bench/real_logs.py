@@ -1,6 +1,6 @@
 """Every real log in ../shared/data/real through the replay path, reported as it comes out.
 
-    python bench/real_logs.py      # bench/results/real_logs.{json,md} + figures/real_*.png, ~1 minute
+    python -m bench.real_logs      # bench/results/real_logs.{json,md} + figures/real_*.png, ~1 minute
 
 Per log: whether it was refused (and why), the health basis used, the per-motor LOE as reported
 (median over airborne estimates after the first 5 s, and the maximum) and the filter's raw LOE, the
@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from bench._common import REAL_DATA as REAL
+from bench._common import RESULTS, parser, start
 from mavhealth.errors import MavhealthError
 from mavhealth.events import Estimate
 from mavhealth.ingest.records import ParamValue, ServoOutput
@@ -29,9 +31,6 @@ from mavhealth.ingest.sources import open_log
 from mavhealth.pipeline import HealthMonitor, MonitorConfig
 from mavhealth.runner import baseline_from_log, run
 from mavhealth.steady import AIRFRAME_SIGMA, STEADY_WINDOW_S
-
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
-RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict:
@@ -241,7 +240,8 @@ def _sensitivity_run(logs: list[Path], window_s: float, spread: str) -> list[dic
     return out
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    parser(__doc__, quick=False).parse_args(argv)  # no options: --help
     threadpool_limits(1)
     logs = sorted(p for p in REAL.rglob("*") if p.suffix.lower() in (".bin", ".ulg", ".tlog"))
     rows, base = [], {}
@@ -282,7 +282,7 @@ def main() -> int:
         {"criterion": c, "met": m, "measured": v} for c, m, v in checks], "sensitivity": sens},
         indent=1, default=float) + "\n")
     lines = ["# Real logs through the replay path", "",
-             "Produced by `python bench/real_logs.py`. LOE: median over airborne estimates after the "
+             "Produced by `python -m bench.real_logs`. LOE: median over airborne estimates after the "
              "first 5 s, as reported (steady basis: the 10 s median made relative to the baseline "
              "and the strongest motor), the filter's raw step-by-step value after it, and the "
              "maximum reported. First warning or critical per motor. Figures: LOE over time per log "
@@ -327,4 +327,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    start(main)

@@ -1,7 +1,7 @@
 """Alerts from replayed simulator tlogs, over missions, seeds and faulted motors (held-out runs).
 
-    python bench/replay_alerts.py            # 2 missions × 5 seeds × 3 cases: bench/results/replay_alerts.*
-    python bench/replay_alerts.py --quick    # 1 mission × 2 seeds
+    python -m bench.replay_alerts            # 2 missions × 5 seeds × 3 cases: bench/results/replay_alerts.*
+    python -m bench.replay_alerts --quick    # 1 mission × 2 seeds
 
 Each run: ``python -m sitl_stub --fast --tlog`` (MAVLink at the default 50/25/25 Hz), then the same
 path as ``mavhealth replay``. Per run: the delay from the fault to the first warning on the faulted
@@ -11,22 +11,19 @@ motor, any warning on another motor (a false alarm), whether a critical was rais
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
+from bench._common import add_out, parser, start
 from mavhealth.ingest.sources import TlogSource
 from mavhealth.pipeline import HealthMonitor
 from mavhealth.runner import run
 from sitl_stub.__main__ import main as sim_main
 
-RESULTS = Path(__file__).resolve().parent / "results"
 FAULT_T = {"box": 40.0, "takeoff-hover-land": 30.0}
 DURATION = {"box": 90.0, "takeoff-hover-land": 45.0}
 
@@ -51,9 +48,8 @@ def one(mission: str, seed: int, motor: int | None, tmp: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap = parser(__doc__)
+    add_out(ap)
     args = ap.parse_args(argv)
     threadpool_limits(1)
     missions = ["takeoff-hover-land"] if args.quick else ["takeoff-hover-land", "box"]
@@ -74,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     faulted = [r for r in rows if r["faulted_motor"]]
     delays = [r["warning_delay_s"] for r in faulted if r["warning_delay_s"] is not None]
     lines = [f"# Alerts from replayed simulator tlogs ({'quick' if args.quick else 'full'})", "",
-             f"Produced by `python bench/replay_alerts.py{' --quick' if args.quick else ''}` in "
+             f"Produced by `python -m bench.replay_alerts{' --quick' if args.quick else ''}` in "
              f"{elapsed:.0f} s: {len(rows)} runs, faults 0.4 steps (at {FAULT_T['takeoff-hover-land']:g} s "
              f"of the 45 s takeoff-hover-land, at {FAULT_T['box']:g} s of the 90 s box), seeds "
              f"{seeds.start}…{seeds.stop - 1}.", "",
@@ -97,5 +93,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    os.environ.setdefault("MAVLINK20", "1")
-    raise SystemExit(main(sys.argv[1:]))
+    start(main)

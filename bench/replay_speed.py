@@ -1,8 +1,8 @@
 """Replay throughput: a 10-minute simulator tlog through the whole pipeline, against pymavlink
 decoding the same file alone, in the same run.
 
-    python bench/replay_speed.py            # 10-minute box flight: bench/results/replay_speed.{json,md}
-    python bench/replay_speed.py --quick    # 2 minutes
+    python -m bench.replay_speed            # 10-minute box flight: bench/results/replay_speed.{json,md}
+    python -m bench.replay_speed --quick    # 2 minutes
 
 Rows: ``pymavlink decode`` (mavutil reading every message, nothing else), ``replay, no output``
 (decode + align + gate + filter + health), ``replay`` (the same plus the MCAP and summary, as
@@ -12,11 +12,9 @@ second; ``ratio`` is the wall time relative to decoding alone.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,6 +23,7 @@ from threadpoolctl import threadpool_limits
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from bench._common import add_out, parser, start  # noqa: E402
 from mavhealth.events import Estimate  # noqa: E402
 from mavhealth.ingest.sources import TlogSource, mavutil  # noqa: E402
 from mavhealth.pipeline import HealthMonitor  # noqa: E402
@@ -32,8 +31,6 @@ from mavhealth.runner import run  # noqa: E402
 from mavhealth.sinks.mcap_log import McapSink  # noqa: E402
 from mavhealth.sinks.summary import SummarySink  # noqa: E402
 from sitl_stub.__main__ import main as sim_main  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def decode_only(path: Path) -> tuple[float, int]:
@@ -71,9 +68,8 @@ def replay(path: Path, out_dir: Path | None) -> tuple[float, int, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap = parser(__doc__)
+    add_out(ap)
     args = ap.parse_args(argv)
     threadpool_limits(1)
     minutes = 2 if args.quick else 10
@@ -104,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{stem}.json").write_text(json.dumps(rows, indent=1) + "\n")
     lines = [f"# Replay throughput ({minutes}-minute simulator box flight)", "",
-             f"Produced by `python bench/replay_speed.py{' --quick' if args.quick else ''}` on "
+             f"Produced by `python -m bench.replay_speed{' --quick' if args.quick else ''}` on "
              f"{platform.machine()} ({os.cpu_count()} cores), Python {platform.python_version()}: a "
              f"{size / 1e6:.1f} MB tlog of {n_msgs} messages (generated in {gen_s:.1f} s), "
              f"{t_end:.0f} s of vehicle time.", "",
@@ -118,4 +114,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1:]))
+    start(main)

@@ -1,10 +1,10 @@
 """Held-out validation: the estimator on sitl_stub flights it was never tuned on.
 
-    python bench/robustness.py           # 5 seeds per case, ~3 minutes: bench/results/robustness.{json,md}
-    python bench/robustness.py --quick   # 2 seeds, fewer cases, ~30 s
+    python -m bench.robustness           # 5 seeds per case, ~3 minutes: bench/results/robustness.{json,md}
+    python -m bench.robustness --quick   # 2 seeds, fewer cases, ~30 s
 
 The robust filter's settings were chosen on seeds 101–103 of motor-1 steps and ramps
-(``bench/paper_scenarios.py`` runs seed 0); here every case uses seeds 0, 1, … and varies what those
+(``python -m bench.paper_scenarios`` runs seed 0); here every case uses seeds 0, 1, … and varies what those
 runs did not: the faulted motor, the fault size and shape, sensor noise, wind, and a true vehicle that
 differs from the profile the filter believes (motor lag, mass). Q^γ is the mismatched 1e-7 throughout.
 
@@ -15,28 +15,22 @@ alarm, and the mean steady-state error over the last 5 s.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench._common import add_out, parser, start
+from bench.harness import fmt, metrics, run_filter
+from bench.stub_truth import run_stub_truth
+from mavhealth.filters import FilterConfig
+from mavhealth.model import MAVLINK12, ModelParams
+from mavhealth.vehicle import load_profile
+from sitl_stub import SensorNoise, VehicleParams, WindModel
 
-from harness import fmt, metrics, run_filter  # noqa: E402
-from stub_truth import run_stub_truth  # noqa: E402
-
-from mavhealth.filters import FilterConfig  # noqa: E402
-from mavhealth.model import MAVLINK12, ModelParams  # noqa: E402
-from mavhealth.vehicle import load_profile  # noqa: E402
-from sitl_stub import SensorNoise, VehicleParams, WindModel  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results"
 T_FAULT = 20.0
 DURATION = 35.0
 
@@ -73,10 +67,9 @@ FILTERS = ("tsukf", "atsukf")
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true")
+    ap = parser(__doc__)
     ap.add_argument("--seeds", type=int, default=None, help="seeds per case (default 5, quick 2)")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    add_out(ap)
     args = ap.parse_args(argv)
     threadpool_limits(1)
     n_seeds = args.seeds or (2 if args.quick else 5)
@@ -120,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{stem}.json").write_text(json.dumps(rows, indent=1) + "\n")
     lines = [f"# Robustness on held-out simulator flights ({'quick' if args.quick else 'full'})", "",
-             f"Produced by `python bench/robustness.py{' --quick' if args.quick else ''}` "
+             f"Produced by `python -m bench.robustness{' --quick' if args.quick else ''}` "
              f"in {elapsed:.0f} s; "
              f"{n_seeds} seeds per case (0…{n_seeds - 1}), fault at {T_FAULT:g} s of a {DURATION:g} s hover, "
              "Q^γ = 1e-7. Worst over seeds except ss_err (mean). — : not applicable.", "",
@@ -149,4 +142,4 @@ def _nan(v):
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    start(main)

@@ -1,7 +1,7 @@
 """Median time of one filter step, every filter side by side with filterpy's UKF, on the same data.
 
-    python bench/speed.py            # writes bench/results/speed.json and speed.md
-    python bench/speed.py --quick    # fewer steps
+    python -m bench.speed            # writes bench/results/speed.json and speed.md
+    python -m bench.speed --quick    # fewer steps
 
 The data: a 20 s ``sitl_stub`` hover with a step fault on motor 1 at 10 s (100 Hz), observed through the
 twelve MAVLink outputs and, for the ``outputs = 6`` rows, through the paper's six. ``filterpy-aukf`` is
@@ -12,28 +12,21 @@ filter's estimate at the end is printed, so a row that was fast because it did s
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
-import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from harness import run_filter  # noqa: E402
-from stub_truth import run_stub_truth  # noqa: E402
-
-from mavhealth.filters import FILTERS, FilterConfig  # noqa: E402
-from mavhealth.model import MAVLINK12, PAPER6, ModelParams, f_d  # noqa: E402
-from mavhealth.vehicle import load_profile  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results"
+from bench._common import add_out, parser, start
+from bench.harness import run_filter
+from bench.stub_truth import run_stub_truth
+from mavhealth.filters import FILTERS, FilterConfig
+from mavhealth.model import MAVLINK12, PAPER6, ModelParams, f_d
+from mavhealth.vehicle import load_profile
 
 
 def filterpy_aukf(model: ModelParams, meas, cfg: FilterConfig, t_s, u, y):
@@ -66,9 +59,8 @@ def filterpy_aukf(model: ModelParams, meas, cfg: FilterConfig, t_s, u, y):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap = parser(__doc__)
+    add_out(ap)
     args = ap.parse_args(argv)
     # the filters multiply 4×4 to 33×16 matrices: BLAS threads only spin against each other
     threadpool_limits(1)
@@ -98,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     import filterpy
 
     lines = [f"# Filter step time ({'quick' if args.quick else 'full'})", "",
-             f"Produced by `python bench/speed.py{' --quick' if args.quick else ''}` on "
+             f"Produced by `python -m bench.speed{' --quick' if args.quick else ''}` on "
              f"{platform.machine()} ({os.cpu_count()} cores), "
              f"Python {platform.python_version()}, numpy {np.__version__}, filterpy {filterpy.__version__}; "
              f"{len(run.t_s) - 1} steps of a sitl_stub hover with a step fault; median µs per step.", "",
@@ -110,4 +102,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    start(main)

@@ -1,7 +1,7 @@
 """The steady-state health basis on held-out simulator flights logged like a real vehicle.
 
-    python bench/steady_sim.py            # bench/results/steady_sim.{json,md}, ~2.5 minutes
-    python bench/steady_sim.py --quick    # quad only, 2 seeds
+    python -m bench.steady_sim            # bench/results/steady_sim.{json,md}, ~2.5 minutes
+    python -m bench.steady_sim --quick    # quad only, 2 seeds
 
 Each flight: ``python -m sitl_stub --fast --tlog`` flying the 90 s box at 10 Hz ATTITUDE /
 LOCAL_POSITION_NED / SERVO_OUTPUT_RAW (what an SD-card log has), replayed on the steady basis
@@ -20,10 +20,7 @@ flights are also replayed without a baseline (uncalibrated: σ 0.15, a warning n
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -31,13 +28,13 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from bench._common import add_out, parser, start
 from mavhealth.ingest.records import ParamValue
 from mavhealth.ingest.sources import TlogSource
 from mavhealth.pipeline import HealthMonitor, MonitorConfig
 from mavhealth.runner import baseline_from_log, run
 from sitl_stub.__main__ import main as sim_main
 
-RESULTS = Path(__file__).resolve().parent / "results"
 FAULT_T = 40.0
 RATES = "att=10,pos=10,servo=10,sys=1,ext=1"
 BASELINE_SEED = 100
@@ -96,9 +93,8 @@ def one(tlog: Path, profile: str, baseline, motor: int | None, size: float | Non
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap = parser(__doc__)
+    add_out(ap)
     args = ap.parse_args(argv)
     threadpool_limits(1)
     frames = ["quad"] if args.quick else ["quad", "hexa"]
@@ -130,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / f"{stem}.json").write_text(json.dumps(rows, indent=1) + "\n")
     kind = "quick" if args.quick else "full"
     lines = [f"# Steady-state basis on held-out simulator flights, 10 Hz ({kind})",
-             "", f"Produced by `python bench/steady_sim.py{' --quick' if args.quick else ''}` in "
+             "", f"Produced by `python -m bench.steady_sim{' --quick' if args.quick else ''}` in "
              f"{elapsed:.0f} s: "
              f"{len(rows)} replays; box flights of 90 s, LOE steps at {FAULT_T:g} s, seeds {seeds.start}…"
              f"{seeds.stop - 1}, baseline: a fault-free flight with seed {BASELINE_SEED}.", "",
@@ -164,5 +160,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    os.environ.setdefault("MAVLINK20", "1")
-    raise SystemExit(main(sys.argv[1:]))
+    start(main)

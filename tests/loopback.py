@@ -1,11 +1,9 @@
 """Helpers of the tests that send MAVLink over loopback: free ports and a GCS stand-in."""
 
-import os
 import socket
 import threading
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil  # MAVLink 2: MAVLINK20=1, set by conftest.py before this import
 
 
 def free_port() -> int:

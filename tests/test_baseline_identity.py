@@ -2,10 +2,11 @@
 
 import json
 import logging
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import REAL_DATA as REAL
+from conftest import needs_real_data
 
 from mavhealth.errors import InputError
 from mavhealth.identity import VehicleIdentity, check_baseline, vehicle_identity
@@ -16,7 +17,6 @@ from mavhealth.runner import baseline_from_log, read_baseline, write_baseline
 from mavhealth.steady import Baseline, baseline_outlier
 from sitl_stub.__main__ import main as sim_main
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 PROTO = REAL / "rrc_ftc" / "prototype"
 RATES_10HZ = "att=10,pos=10,servo=10,sys=1,ext=1"  # what an SD-card log has
 QUAD_X = VehicleIdentity(autopilot=3, profile="from-log", motors=4,
@@ -158,7 +158,7 @@ def _known(path, max_records=200_000) -> HealthMonitor:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not REAL.is_dir(), reason="../shared/data/real is not there")
+@needs_real_data
 def test_a_simulator_baseline_is_refused_on_a_real_airframe_and_one_real_airframe_on_another(tmp_path):
     sim = _sim(tmp_path, "sim", "--mission", "hover", "--duration", "30")
     base = baseline_from_log(open_log(sim), _steady(), sim.name)
@@ -180,7 +180,7 @@ def test_a_simulator_baseline_is_refused_on_a_real_airframe_and_one_real_airfram
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not REAL.is_dir(), reason="../shared/data/real is not there")
+@needs_real_data
 @pytest.mark.parametrize("log, refused", [("Hover_25_mm_cut_hover_25_mm_cut_hover_1.BIN", "motor 1"),
                                           ("Hover_good_prop_hover_good_prop_hover_1.BIN", None)])
 def test_the_real_25_mm_cut_is_no_baseline_the_good_propeller_is(log, refused):

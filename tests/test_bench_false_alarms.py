@@ -6,12 +6,8 @@ import json
 import shlex
 import subprocess
 import sys
-from pathlib import Path
 
-BENCH = Path(__file__).resolve().parents[1] / "bench"
-sys.path.insert(0, str(BENCH))
-
-import false_alarms as fa  # noqa: E402
+from bench import false_alarms as fa
 
 
 def _alert(t, motor, level="warning", loe=0.3, text=None):

@@ -4,17 +4,12 @@ flood sender is paced and bounded. Two simulator flights, no replay: a few secon
 from __future__ import annotations
 
 import socket
-import sys
 import time
 from itertools import pairwise
-from pathlib import Path
 
 import pytest
 
-BENCH = Path(__file__).resolve().parents[1] / "bench"
-sys.path.insert(0, str(BENCH))
-
-import link_faults as lf  # noqa: E402
+from bench import link_faults as lf
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,10 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+# PACED_REPLAY: `mavhealth replay` in a real process, slowed down (a sleep per record) and printing the
+# vehicle time of every record it has pushed, so that the test knows how far it got when it was killed (the
+# wrapper the bench kills, too)
+from bench.crash_trials import PACED as PACED_REPLAY
 from mavhealth.cli import main
 from mavhealth.errors import OutputError
 from mavhealth.recover import recover
@@ -25,11 +29,6 @@ from mavhealth.sinks import McapSink
 REPO = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(REPO), "MAVLINK20": "1"}
 LOSS_BOUND_S = 1.5
-
-# `mavhealth replay` in a real process, slowed down (a sleep per record) and printing the vehicle time of
-# every record it has pushed, so that the test knows how far it got when it was killed
-sys.path.insert(0, str(REPO / "bench"))
-from crash_trials import PACED as PACED_REPLAY  # noqa: E402  (the wrapper the bench kills, too)
 
 
 @pytest.fixture(scope="module")
@@ -245,8 +244,6 @@ def test_an_unwritable_summary_is_said_and_exits_2(sim_tlog, tmp_path, capsys):
 
 
 def test_a_full_disk_mid_flight_stops_only_the_recording_on_listen(tmp_path, monkeypatch, caplog):
-    os.environ.setdefault("MAVLINK20", "1")
-    sys.path.insert(0, str(Path(__file__).parent))
     from loopback import GcsReceiver, free_port
 
     add = McapSink._add

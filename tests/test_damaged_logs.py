@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import REAL_DATA as DATA
 from pymavlink import DFReader
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -18,7 +19,6 @@ from mavhealth.ingest.dataflash import DataflashSource
 from mavhealth.ingest.records import Attitude, ServoOutput
 from mavhealth.ingest.sources import TlogSource, open_log
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 HOVER = "rrc_ftc/prototype/Hover_good_prop_hover_good_prop_hover_1.BIN"
 ULOG = "misc/pyulog_sample_px4_events.ulg"
 

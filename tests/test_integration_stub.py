@@ -3,22 +3,16 @@
 Seeds 7–9 are not the ones the filter's settings were chosen on (101–103)."""
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-BENCH = Path(__file__).resolve().parents[1] / "bench"
-sys.path.insert(0, str(BENCH))
-
-from harness import metrics, run_filter  # noqa: E402
-from stub_truth import run_stub_truth  # noqa: E402
-
-from mavhealth.filters import FilterConfig  # noqa: E402
-from mavhealth.model import MAVLINK12, ModelParams  # noqa: E402
-from mavhealth.thrust import MotorLag  # noqa: E402
-from mavhealth.vehicle import load_profile  # noqa: E402
+from bench.harness import metrics, run_filter
+from bench.stub_truth import run_stub_truth
+from mavhealth.filters import FilterConfig
+from mavhealth.model import MAVLINK12, ModelParams
+from mavhealth.thrust import MotorLag
+from mavhealth.vehicle import load_profile
 
 PROFILE = load_profile("sitl-quad")
 MODEL = ModelParams.from_profile(PROFILE)
@@ -64,7 +58,7 @@ def test_motor_lag_mean_thrust_over_a_step():
 
 @pytest.mark.slow
 def test_quick_paper_bench_writes_the_agreed_rows(tmp_path):
-    import paper_scenarios
+    from bench import paper_scenarios
 
     assert paper_scenarios.main(["--quick", "--no-figures", "--out", str(tmp_path)]) == 0
     rows = json.loads((tmp_path / "paper_scenarios_quick.json").read_text())

@@ -9,12 +9,10 @@ import threading
 import time
 
 import pytest
+from loopback import GcsReceiver, free_port
+from pymavlink import mavutil
 
-os.environ.setdefault("MAVLINK20", "1")
-from loopback import GcsReceiver, free_port  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
-
-from mavhealth.cli import main  # noqa: E402
+from mavhealth.cli import main
 
 
 @pytest.mark.slow

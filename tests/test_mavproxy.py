@@ -1,7 +1,6 @@
 """The MAVProxy module: handed packets one at a time, health out to MAVProxy's outputs and console."""
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -12,7 +11,6 @@ import numpy as np
 import pytest
 
 pytest.importorskip("MAVProxy")
-os.environ.setdefault("MAVLINK20", "1")
 from loopback import GcsReceiver, free_port  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402

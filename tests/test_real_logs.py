@@ -2,14 +2,14 @@
 
 import json
 import re
-from pathlib import Path
 
 import pytest
+from conftest import REAL_DATA as REAL
+from conftest import needs_real_data
 
 from mavhealth.cli import main
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
-pytestmark = pytest.mark.skipif(not REAL.is_dir(), reason="../shared/data/real is not there")
+pytestmark = needs_real_data
 
 
 def test_one_hz_telemetry_ends_with_a_clear_line(tmp_path, capsys):

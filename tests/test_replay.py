@@ -1,19 +1,16 @@
 """Replay of simulator tlogs through the CLI, and what bad input does to it."""
 
 import json
-import os
 import re
 import struct
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-os.environ.setdefault("MAVLINK20", "1")
-from mcap.reader import make_reader  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
-
-from mavhealth.cli import main  # noqa: E402
-from sitl_stub.__main__ import main as sim_main  # noqa: E402
+from mavhealth.cli import main
+from sitl_stub.__main__ import main as sim_main
 
 
 def _tlog(tmp_path_factory, name, *args):

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import REAL_DATA as REAL
 from pyulog import ULog
 
 from mavhealth.errors import InputError
@@ -24,7 +25,6 @@ from mavhealth.ingest.ulog import (
 from mavhealth.pipeline import HealthMonitor
 from mavhealth.vehicle import load_profile
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 SIL = REAL / "rflymad" / "TestCase_1_1000000000.ulg"
 HIL = REAL / "rflymad" / "TestCase_1_2000000000.ulg"
 SAMPLE = REAL / "misc" / "pyulog_sample_px4_events.ulg"

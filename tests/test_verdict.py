@@ -7,19 +7,16 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
 import re
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from test_sinks import foxglove_parse_errors, read_mcap, schema_errors
 
-os.environ.setdefault("MAVLINK20", "1")
-from mcap.reader import make_reader  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
-from test_sinks import foxglove_parse_errors, read_mcap, schema_errors  # noqa: E402
-
-from mavhealth import cli  # noqa: E402
-from mavhealth.events import (  # noqa: E402
+from mavhealth import cli
+from mavhealth.events import (
     NOT_JUDGED_FLOOR,
     NOT_JUDGED_LOST,
     NOT_JUDGED_SETTLING,
@@ -28,11 +25,11 @@ from mavhealth.events import (  # noqa: E402
     Estimate,
     InputStats,
 )
-from mavhealth.sinks import McapSink, SummaryBuilder  # noqa: E402
-from mavhealth.sinks import summary as summary_mod  # noqa: E402
-from mavhealth.sinks.gcs import GcsSink  # noqa: E402
-from mavhealth.sinks.mcap_log import FOXGLOVE_LOG_SCHEMA, STATE_FIELDS, _Counts  # noqa: E402
-from sitl_stub.__main__ import main as sim_main  # noqa: E402
+from mavhealth.sinks import McapSink, SummaryBuilder
+from mavhealth.sinks import summary as summary_mod
+from mavhealth.sinks.gcs import GcsSink
+from mavhealth.sinks.mcap_log import FOXGLOVE_LOG_SCHEMA, STATE_FIELDS, _Counts
+from sitl_stub.__main__ import main as sim_main
 
 NAN = math.nan
 STATE = (0.0,) * 12
