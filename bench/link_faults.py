@@ -503,9 +503,9 @@ class _Tracked:
         self.src, self.stats, self.last_ts = src, src.stats, None
 
     def __iter__(self):
-        for rec, msg in self.src:
-            self.last_ts = msg._timestamp
-            yield rec, msg
+        for rec, raw in self.src:
+            self.last_ts = self.src.stamp_s
+            yield rec, raw
 
     def progress(self) -> float:
         return self.src.progress()

@@ -113,28 +113,28 @@ class HealthModule(mp_module.MPModule):
         make_sinks = run_sinks(mcap_path, summary_path, "mavproxy", [_OutputLink(self.mpstate)])
         self.session = Session(self.monitor, make_sinks, "mavproxy", on_event=self._on_event)
         kept = [self._vehicle_heartbeat] if self._vehicle_heartbeat is not None else []
-        for rec, msg in kept + list(self._vehicle_params.values()):
-            if not self._push(rec, msg):
+        for rec, raw in kept + list(self._vehicle_params.values()):
+            if not self._push(rec, raw):
                 break
 
-    def _keep(self, rec, msg) -> None:
+    def _keep(self, rec, raw) -> None:
         """Remember what the vehicle says about itself, for the next session."""
         mon = self.monitor
         if rec.sysid != mon.sysid or rec.compid == OWN_COMPID:
             return
         if isinstance(rec, Heartbeat) and rec.compid == mon.compid:
-            self._vehicle_heartbeat = (rec, msg)
+            self._vehicle_heartbeat = (rec, raw)
         elif isinstance(rec, ParamValue) and (rec.name in self._vehicle_params
                                               or len(self._vehicle_params) < MAX_KEPT_PARAMS):
-            self._vehicle_params[rec.name] = (rec, msg)
+            self._vehicle_params[rec.name] = (rec, raw)
 
-    def _push(self, rec, msg) -> bool:
+    def _push(self, rec, raw) -> bool:
         """One record into the session; False if the session had to stop. A baseline the monitor refuses
         once it knows the vehicle is dropped and a new session goes on without it: a bad baseline never
         stops the health output. Any other error (a vehicle that cannot be modelled) is said once and
         stops the session."""
         try:
-            self.session.push(rec, msg)
+            self.session.push(rec, raw)
             return True
         except MavhealthError as exc:
             if self._baseline is None:  # a vehicle we cannot model: say so once and stop listening
@@ -161,10 +161,10 @@ class HealthModule(mp_module.MPModule):
         if self.session is None:
             return
         # counts the bad and the lost, skips unused types
-        for rec, msg in decode_stream((m,), self.stats, self._senders):
-            if not self._push(rec, msg):
+        for rec, raw in decode_stream((m,), self.stats, self._senders):
+            if not self._push(rec, raw):
                 return
-            self._keep(rec, msg)
+            self._keep(rec, raw)
             self._ask_for_streams(rec)
 
     def unload(self) -> None:

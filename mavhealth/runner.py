@@ -37,7 +37,7 @@ import numpy as np
 from .errors import InputError
 from .events import Alert, Estimate, InputMessage, InputStats, Notice
 from .identity import source_uid, vehicle_identity
-from .ingest.sources import message_fields, open_log
+from .ingest.sources import open_log
 from .pipeline import HealthMonitor
 from .sinks import FailedOutput
 from .sinks.summary import SummaryBuilder, write_summary
@@ -118,7 +118,8 @@ def _t_of(rec, monitor: HealthMonitor) -> float:
 
 
 class Session:
-    """One run, push-driven: ``push(rec, msg)`` each decoded record (and the message it came from),
+    """One run, push-driven: ``push(rec, raw)`` each decoded record (and the
+    :class:`~mavhealth.ingest.records.Raw` it was made of),
     ``close(stats)`` once at the end, whatever ended it. Used by :func:`run` and by the MAVProxy module,
     which is handed packets one at a time."""
 
@@ -146,7 +147,7 @@ class Session:
         self.output_errors: list[dict] = []
         self._output_notes: list[str] = []
 
-    def push(self, rec, msg) -> list:
+    def push(self, rec, raw) -> list:
         """Feed one record; returns the events it caused (already handed to the sinks)."""
         monitor = self.monitor
         events = monitor.feed(rec)
@@ -155,7 +156,7 @@ class Session:
         self._pushed += 1
         if self.on_record is not None:
             self.on_record(rec, monitor)
-        m = InputMessage(_t_of(rec, monitor), msg.get_type(), message_fields(msg))
+        m = InputMessage(_t_of(rec, monitor), raw.type, raw.fields)
         if self.sinks is None:
             if len(self._pending) < self.buffer_limit:
                 self._pending.append(m)
@@ -282,8 +283,8 @@ def run(source, monitor: HealthMonitor, make_sinks: Callable[[HealthMonitor], li
     STOP.enter(source)
     try:
         try:
-            for rec, msg in source:
-                session.push(rec, msg)
+            for rec, raw in source:
+                session.push(rec, raw)
                 if STOP.signal_name is not None:
                     break
         finally:

@@ -211,7 +211,7 @@ def test_flipped_bytes_in_a_ulog_end_in_records_or_one_input_error(tmp_path):
 
 def test_whatever_pyulog_raises_on_damage_is_one_line_not_a_traceback(tmp_path, monkeypatch):
     """pyulog parses the whole file at once and raises struct.error, IndexError, … on some damage."""
-    from mavhealth.ingest import ulog as ulog_module
+    from mavhealth.ingest.ulog import source as ulog_module
 
     path = tmp_path / "x.ulg"
     path.write_bytes(b"ULog\x01\x12\x35" + b"\x00" * 64)

@@ -73,7 +73,7 @@ def arming_changes(name: str) -> list[tuple[float | None, bool, str]]:
     for (rec, raw), (t, _) in zip(records(name), timeline(name), strict=True):
         if isinstance(rec, Heartbeat) and rec.armed != armed:
             armed = rec.armed
-            changes.append((t, armed, raw.to_dict()["synthesised_from"]))
+            changes.append((t, armed, raw.fields["synthesised_from"]))
     return changes
 
 
@@ -154,7 +154,7 @@ def test_the_first_record_is_a_heartbeat_of_the_right_frame(name):
     mav_type, _ = FRAMES[name]
     assert isinstance(first, Heartbeat)
     assert (first.mav_type, first.autopilot, first.sysid, first.compid) == (mav_type, 3, 1, 1)
-    assert raw.get_type() == "HEARTBEAT" and raw.to_dict()["type"] == mav_type
+    assert raw.type == "HEARTBEAT" and raw.fields["type"] == mav_type
     assert {r.mav_type for r, _ in records(name) if isinstance(r, Heartbeat)} == {mav_type}
 
 
@@ -168,7 +168,7 @@ def test_times_are_monotonic_and_heartbeats_come_every_second(name):
         if isinstance(rec, Heartbeat):
             t_hb = None
             continue
-        assert raw.get_type() and isinstance(raw.to_dict(), dict)
+        assert raw.type and isinstance(raw.fields, dict)
         if t is None:
             continue
         assert t >= t_prev, f"{type(rec).__name__} at {t} ms after {t_prev} ms"

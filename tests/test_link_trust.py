@@ -346,18 +346,12 @@ def test_a_session_counts_each_record_of_the_vehicle_once(flight):
     twice."""
     from collections import Counter
 
+    from mavhealth.ingest.records import Raw
     from mavhealth.runner import Session
-
-    class Msg:
-        def get_type(self):
-            return "X"
-
-        def to_dict(self):
-            return {}
 
     mon = HealthMonitor()
     session = Session(mon, lambda m: [], "test")
     for rec in flight[:500]:
-        session.push(rec, Msg())
+        session.push(rec, Raw("X", {}))
     expected = Counter(type(r).__name__ for r in flight[:500] if r.sysid == 1 and r.compid == 1)
     assert mon.seen == expected

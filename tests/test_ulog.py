@@ -19,6 +19,7 @@ from mavhealth.ingest.ulog import (
     _channel_order,
     _motor_channels,
     _pwm_limits,
+    _servo,
     looks_like_ulog,
     quat_to_euler_zyx,
 )
@@ -161,7 +162,7 @@ def test_arming_changes_are_found(read):
 
 
 def test_time_order_is_monotonic(read):
-    stamps = [raw.to_dict()["timestamp"] for _, raw in read.pairs]
+    stamps = [raw.fields["timestamp"] for _, raw in read.pairs]
     assert all(a <= b for a, b in zip(stamps, stamps[1:], strict=False))
     t_us = [r.t_boot_ms * 1000 if hasattr(r, "t_boot_ms") else r.t_boot_us
             for r in read.records if isinstance(r, (Attitude, LocalPosition, ServoOutput))]
@@ -171,12 +172,12 @@ def test_time_order_is_monotonic(read):
 
 def test_raw_messages_are_plain_and_named_by_topic(read):
     for _, raw in read.pairs[:50] + read.pairs[-50:]:
-        d = raw.to_dict()
-        assert raw.get_type() in {"vehicle_status", "parameter", "vehicle_attitude", "vehicle_local_position",
+        d = dict(raw.fields)
+        assert raw.type in {"vehicle_status", "parameter", "vehicle_attitude", "vehicle_local_position",
                                   "actuator_outputs", "vehicle_land_detected", "battery_status"}
         assert all(type(v) in (int, float, str, bool, type(None)) for v in d.values())
         d["timestamp"] = -1  # a copy
-        assert raw.to_dict()["timestamp"] != -1
+        assert raw.fields["timestamp"] != -1
 
 
 def test_landed_state_says_in_air_while_flying(read):
@@ -277,7 +278,7 @@ def test_a_tlog_is_not_a_ulog():
 
 
 def test_a_log_larger_than_the_limit_is_refused(tmp_path, monkeypatch):
-    from mavhealth.ingest import ulog
+    from mavhealth.ingest.ulog import source as ulog
 
     monkeypatch.setattr(ulog, "MAX_ULOG_BYTES", 1000)
     with pytest.raises(InputError, match="larger than"):
@@ -318,14 +319,14 @@ def test_normalised_outputs_become_pwm_in_motor_order():
     t = np.array([1000, 2000], dtype=np.uint64)
     topics = {"actuator_motors": {"timestamp": t, **{f"control[{i}]": np.array([0.0, 0.5]) for i in range(4)},
                                   **{f"control[{i}]": np.array([np.nan, np.nan]) for i in range(4, 12)}}}
-    stream, source, scale = src._servo(topics, {"PWM_MAIN_MIN": 1100, "PWM_MAIN_MAX": 1900})
+    stream, source, scale = _servo(src, topics, {"PWM_MAIN_MIN": 1100, "PWM_MAIN_MAX": 1900})
     assert (source, scale) == ("actuator_motors", "normalised")
     rec, _ = stream.make(1)
     assert rec.pwm_us[:4] == (1500,) * 4 and rec.pwm_us[4:] == (0,) * 12
     outs = {"timestamp": t, "noutputs": np.array([4, 4]),
             **{f"output[{i}]": np.array([0.0, 0.25 * i]) for i in range(16)}}
-    stream, source, scale = src._servo({"actuator_outputs": outs},
-                                       {"PWM_MAIN_FUNC1": 102, "PWM_MAIN_FUNC2": 101})
+    stream, source, scale = _servo(src, {"actuator_outputs": outs},
+                                   {"PWM_MAIN_FUNC1": 102, "PWM_MAIN_FUNC2": 101})
     assert (source, scale) == ("actuator_outputs", "normalised")
     rec, _ = stream.make(1)
     assert rec.pwm_us[:4] == (1250, 1000, 1500, 1750) and set(rec.pwm_us[4:]) == {0}

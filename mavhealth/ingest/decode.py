@@ -2,7 +2,8 @@
 
 :func:`decode` returns a record, ``None`` for a message type we do not use, or raises
 :class:`BadMessage` for one we use whose fields are unusable (NaN or infinite values, a time that
-cannot be one). The caller counts those under ``input.bad`` and goes on.
+cannot be one). The caller counts those under ``input.bad`` and goes on. :func:`raw_of` is the
+message itself as a :class:`~mavhealth.ingest.records.Raw`: what the record was made of.
 """
 
 from __future__ import annotations
@@ -10,7 +11,17 @@ from __future__ import annotations
 import math
 
 from ..errors import MavhealthError
-from .records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, Record, ServoOutput
+from .records import (
+    Attitude,
+    Battery,
+    Heartbeat,
+    LandedState,
+    LocalPosition,
+    ParamValue,
+    Raw,
+    Record,
+    ServoOutput,
+)
 
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 USED = frozenset({"ATTITUDE", "LOCAL_POSITION_NED", "SERVO_OUTPUT_RAW", "HEARTBEAT", "PARAM_VALUE",
@@ -25,6 +36,14 @@ def _finite(msg_type: str, **fields: float) -> None:
     for name, v in fields.items():
         if not math.isfinite(v):
             raise BadMessage(f"{msg_type}.{name}: expected a finite number, got {v!r}")
+
+
+def raw_of(msg) -> Raw:
+    """A pymavlink message (MAVLink, or DataFlash from ``DFReader``) as plain values: its type name and
+    its fields (``to_dict()`` less ``mavpackettype``)."""
+    fields = msg.to_dict()
+    fields.pop("mavpackettype", None)
+    return Raw(msg.get_type(), fields)
 
 
 def decode(msg) -> Record | None:

@@ -1,4 +1,5 @@
-"""The project's own small typed records, built from MAVLink messages at the boundary.
+"""The project's own small typed records, built from MAVLink messages at the boundary, and
+:class:`Raw`, the message each was made of, as plain values.
 
 Times are the vehicle's: ``t_boot_ms`` / ``t_boot_us`` since its boot. ``sysid``/``compid`` name the
 sender. Tests build these by hand, without sockets or files.
@@ -87,3 +88,14 @@ class Battery:
 
 
 Record = Attitude | LocalPosition | ServoOutput | Heartbeat | ParamValue | LandedState | Battery
+
+
+@dataclass(frozen=True, slots=True)
+class Raw:
+    """What a record was made of, for the log: every source yields ``(record, Raw)``. ``type`` is the
+    message's type name (a MAVLink message, a DataFlash message type, a ULog topic or ``parameter``;
+    ``HEARTBEAT`` for the heartbeats a log reader makes), ``fields`` its fields as plain Python values,
+    in the message's order (a MAVLink message's ``to_dict()`` less ``mavpackettype``)."""
+
+    type: str
+    fields: dict

@@ -1,0 +1,163 @@
+"""A live MAVLink link: opening it (with signing), reading records from it until stopped, and asking
+the vehicle for the streams and parameters the monitor needs (ArduPilot streams nothing by default).
+
+pymavlink comes from :mod:`mavhealth.dialect` (MAVLink 2, ardupilotmega), as for every module that uses it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from ..dialect import mavlink, mavutil
+from ..errors import ConfigError, InputError
+from ..events import InputStats
+from ..ids import OWN_COMPID
+from .loss import decode_stream
+from .records import Raw, Record
+from .signing import INVALID_SIGNATURE, _check_key, read_signing_key, setup_signing, signing_counts
+
+log = logging.getLogger("mavhealth.ingest.sources")  # the name it had before the split: kept for -v output
+
+
+def open_link(connection: str, source_system: int = 255, source_component: int = OWN_COMPID,
+              signing_key: bytes | str | Path | None = None, require_signing: bool = False):
+    """Open a pymavlink connection (``udpin:``, ``udpout:``, ``tcp:``, ``tcpin:``, serial device), with
+    errors turned into one clear :class:`InputError` line.
+
+    ``signing_key``: the MAVLink 2 signing secret — 32 bytes, or the path of a key file
+    (:func:`read_signing_key`); everything sent on the link is then signed, and with ``require_signing``
+    what arrives unsigned or wrongly signed is dropped and counted (:func:`setup_signing`). The key is
+    read before the link is opened, so a bad key file fails without touching the port."""
+    if require_signing and signing_key is None:
+        raise ConfigError("require_signing", "a signing_key to check signatures with", None, connection)
+    key = None if signing_key is None else (
+        signing_key if isinstance(signing_key, bytes) else read_signing_key(signing_key))
+    if key is not None:
+        _check_key(key, "signing_key")
+    try:
+        conn = mavutil.mavlink_connection(connection, source_system=source_system,
+                                          source_component=source_component, dialect="ardupilotmega",
+                                          autoreconnect=False)
+    except OSError as exc:
+        raise InputError(f"cannot open MAVLink connection {connection!r}: {exc.strerror or exc}") from None
+    except Exception as exc:  # pymavlink raises plain Exceptions for bad strings
+        raise InputError(f"cannot open MAVLink connection {connection!r}: {exc}") from None
+    if key is not None:
+        setup_signing(conn, key, require_signing)
+    return conn
+
+
+class LinkSource:
+    """A live link. Iterating yields records as they arrive until ``stop()`` is called or
+    ``duration_s`` of host time has passed; host time is only used for that and for timeouts.
+
+    On a link with signing (:func:`setup_signing`), what signing dropped is not corrupt input: it is
+    not in ``stats.bad`` and does not keep the link alive (``idle_timeout_s``); ``rejected_unsigned``
+    counts it and ``signing`` has the link's :class:`SigningCounts` (None without signing)."""
+
+    def __init__(self, conn, duration_s: float | None = None, idle_timeout_s: float | None = None):
+        self.conn = conn
+        self.duration_s = duration_s
+        self.idle_timeout_s = idle_timeout_s  # stop when nothing arrived for this long (after the first)
+        self._last_rx: float | None = None
+        self.stats = InputStats()
+        self.signing = signing_counts(conn)
+        self.stats.signing = self.signing  # for the summary
+        self._stop = False
+        self._t0 = time.monotonic()
+
+    @property
+    def rejected_unsigned(self) -> int:
+        """Messages dropped because signing is required and they were unsigned or badly signed."""
+        return self.signing.rejected if self.signing is not None else 0
+
+    def stop(self) -> None:
+        self._stop = True
+
+    def _done(self) -> bool:
+        now = time.monotonic()
+        if self.idle_timeout_s is not None and self._last_rx is not None \
+                and now - self._last_rx >= self.idle_timeout_s:
+            return True
+        return self._stop or (self.duration_s is not None and now - self._t0 >= self.duration_s)
+
+    def _recv(self):
+        while not self._done():
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            except OSError as exc:  # e.g. ICMP port unreachable bounced back on a udpout link
+                log.debug("receive: %s", exc)
+                continue
+            if msg is None:
+                continue
+            if self.signing is not None and msg.get_type() == "BAD_DATA" \
+                    and getattr(msg, "reason", "") == INVALID_SIGNATURE:
+                continue  # dropped by signing: counted there (rejected_unsigned), not as corrupt
+            self._last_rx = time.monotonic()
+            yield msg
+
+    def __iter__(self) -> Iterator[tuple[Record, Raw]]:
+        self._t0 = time.monotonic()
+        try:
+            yield from decode_stream(self._recv(), self.stats)
+        finally:
+            if self.rejected_unsigned:  # the caller reports it (rejected_unsigned); here for -v
+                log.info("%d messages dropped: unsigned or not signed with the signing key",
+                         self.rejected_unsigned)
+
+    def progress(self) -> float:
+        return 0.0
+
+
+# what a live link is asked for (the estimator's inputs and what gates and calibrates it)
+STREAM_RATES_HZ = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 25.0, "SERVO_OUTPUT_RAW": 25.0,
+                   "EXTENDED_SYS_STATE": 1.0, "SYS_STATUS": 1.0}
+PARAMS_WANTED = ["SIM_STUB", "MOT_THST_EXPO", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_PWM_MIN", "MOT_PWM_MAX",
+                 "MOT_BAT_VOLT_MAX", "MOT_BAT_VOLT_MIN", "FRAME_CLASS", "FRAME_TYPE",
+                 *[f"SERVO{i}_FUNCTION" for i in range(1, 9)]]
+
+
+class StreamRequests:
+    """When to ask a live vehicle for its streams and parameters (ArduPilot streams nothing by default):
+    once it is known; again every ``retry_s`` until the monitor takes a step; after a reboot the monitor
+    saw (its time going back); and after ``heartbeat_gap_s`` without the vehicle's HEARTBEAT (a reboot
+    whose new time is already past the old one, or a link that came back: rates set before may be gone).
+    ``due(monitor, rec, now_s)`` is asked for every record the monitor accepted; host time only."""
+
+    def __init__(self, retry_s: float = 5.0, heartbeat_gap_s: float = 3.0):
+        self.retry_s, self.heartbeat_gap_s = retry_s, heartbeat_gap_s
+        self.asked_s: float | None = None
+        self._boots = 0
+        self._heartbeat_s: float | None = None
+
+    def due(self, monitor, rec, now_s: float) -> bool:
+        if monitor.sysid is None or monitor.compid is None:
+            return False
+        gap = False
+        if type(rec).__name__ == "Heartbeat":
+            gap = self._heartbeat_s is not None and now_s - self._heartbeat_s > self.heartbeat_gap_s
+            self._heartbeat_s = now_s
+        rebooted = monitor.reboots > self._boots
+        if self.asked_s is None or rebooted or gap or \
+                (now_s - self.asked_s > self.retry_s and monitor.t_s is None):
+            self.asked_s, self._boots = now_s, monitor.reboots
+            return True
+        return False
+
+
+def request_streams(conn, target_system: int, target_component: int, rates_hz: dict[str, float]) -> None:
+    """Ask the vehicle for the messages we need (MAV_CMD_SET_MESSAGE_INTERVAL); ArduPilot streams
+    nothing by default, PX4 sends SERVO_OUTPUT_RAW at 1 Hz in its normal mode."""
+    for name, hz in rates_hz.items():
+        msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
+        conn.mav.command_long_send(target_system, target_component,
+                                   mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
+                                   int(round(1e6 / hz)), 0, 0, 0, 0, 0)
+
+
+def request_params(conn, target_system: int, target_component: int, names: list[str]) -> None:
+    for name in names:
+        conn.mav.param_request_read_send(target_system, target_component, name.encode("ascii"), -1)

@@ -1,0 +1,138 @@
+"""pymavlink messages → ``(record, raw)`` pairs, counting what is bad and what the link lost: the
+packets each sender lost, from its MAVLink sequence numbers (:class:`_SeqLoss`), in
+``stats.seq_received`` / ``stats.seq_lost``. Every MAVLink source (a tlog, a live link, the MAVProxy
+module) decodes through :func:`decode_stream`; the message becomes a
+:class:`~mavhealth.ingest.records.Raw` here, at the boundary.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterator
+
+from ..events import InputStats
+from .decode import USED, BadMessage, decode, raw_of
+from .records import Raw, Record
+
+log = logging.getLogger("mavhealth.ingest.sources")  # the name it had before the split: kept for -v output
+
+
+class _SeqLoss:
+    """Packets a sender's link lost, from its uint8 sequence number and the time its ATTITUDE carries.
+
+    A jump of the sequence number by k means k − 1 lost, modulo 256: a burst of 300 lost looks like 44.
+    Between two of the sender's ATTITUDE messages the sum of the jumps is the loss modulo 256 whatever
+    the order (a swapped pair adds 1 + 254 + 1 ≡ 0); the number of packets the sender sends per second
+    of its own time (learnt from stretches whose loss is unambiguous) says how many should have come,
+    which picks the multiple of 256. Without a rate (the first second, a time going back) the loss is
+    the residue, taken in −``REORDER``…255 − ``REORDER`` (a packet overtaken across the boundary of a
+    stretch gives −1 there and +1 in the next)."""
+
+    TAU_S = 10.0  # the rate is learnt over about this much of the sender's time
+    REORDER = 8
+
+    def __init__(self):
+        self.seq: int | None = None
+        self.modsum = 0  # Σ jumps since the last ATTITUDE (the loss modulo 256)
+        self.received = 0  # packets since the last ATTITUDE
+        self.t_ms: int | None = None
+        self.pkts = 0.0  # decayed packets and seconds of unambiguous stretches: the rate
+        self.secs = 0.0
+        self.total = 0  # the loss counted so far (signed: see the class docstring)
+
+    def packet(self, seq: int) -> None:
+        if self.seq is not None:
+            self.modsum += (seq - self.seq - 1) & 0xFF
+        self.seq = seq
+        self.received += 1
+
+    def _residue(self) -> int:
+        r = self.modsum % 256
+        return r - 256 if r >= 256 - self.REORDER else r
+
+    def attitude(self, t_ms: int) -> int:
+        """Close the stretch since the sender's last ATTITUDE; returns the packets it lost."""
+        lost = self._residue()
+        dt_s = (t_ms - self.t_ms) / 1000 if self.t_ms is not None else 0.0
+        if 0 < dt_s <= 60.0 and self.secs >= 1.0:
+            expected = self.pkts / self.secs * dt_s - self.received
+            k = round((expected - self.modsum) / 256)
+            if self.modsum + 256 * k >= -self.REORDER:
+                lost = self.modsum + 256 * k
+        if dt_s > 0 and abs(lost) < 64:  # unambiguous: learn the rate from it
+            decay = math.exp(-dt_s / self.TAU_S)
+            self.pkts = self.pkts * decay + self.received + lost
+            self.secs = self.secs * decay + dt_s
+        self.t_ms = t_ms
+        self.modsum = self.received = 0
+        return lost
+
+    def flush(self) -> int:
+        """The loss of the stretch after the last ATTITUDE (no time to check it by)."""
+        lost, self.modsum, self.received = self._residue(), 0, 0
+        return lost
+
+
+def decode_stream(msgs, stats: InputStats, senders: dict | None = None) -> Iterator[tuple[Record, Raw]]:
+    """Decode pymavlink messages, counting the bad and the lost; yields (record, the message as a
+    :class:`~mavhealth.ingest.records.Raw`).
+
+    Loss is counted per sender (system and component) from its MAVLink sequence number
+    (:class:`_SeqLoss`). Without this, 15 % of packets lost on a flooded link showed as 'gaps 0, bad 0'.
+    A caller that decodes one message at a time keeps ``senders`` (from :func:`loss_counters`) across
+    calls and calls :func:`flush_loss` at the end."""
+    own = senders is None
+    senders = {} if own else senders
+    received, lost = stats.seq_received, stats.seq_lost
+
+    def add_lost(key, n):
+        if n:
+            sender = senders[key]
+            sender.total += n  # a reordering can give −1 here and +1 in the next stretch
+            lost[key] = max(0, sender.total)
+
+    try:
+        for msg in msgs:
+            t = msg.get_type()
+            if t == "BAD_DATA":
+                stats.bad += 1
+                continue
+            key = (msg.get_srcSystem(), msg.get_srcComponent())
+            sender = senders.get(key)
+            if sender is None:
+                sender = senders[key] = _SeqLoss()
+            sender.packet(msg.get_seq())
+            received[key] = received.get(key, 0) + 1
+            if t == "ATTITUDE":
+                t_ms = getattr(msg, "time_boot_ms", None)
+                if isinstance(t_ms, int):
+                    add_lost(key, sender.attitude(t_ms))
+            if t not in USED:
+                continue
+            try:
+                rec = decode(msg)
+            except BadMessage as exc:
+                stats.bad += 1
+                if stats.bad <= 5:
+                    log.warning("skipped: %s", exc)
+                continue
+            stats.messages += 1
+            yield rec, raw_of(msg)
+    finally:
+        if own:
+            flush_loss(senders, stats)
+
+
+def loss_counters() -> dict:
+    """Per-sender loss state for :func:`decode_stream` fed one message at a time."""
+    return {}
+
+
+def flush_loss(senders: dict, stats: InputStats) -> None:
+    """Count the loss after each sender's last ATTITUDE (no later time to check it by)."""
+    for key, sender in senders.items():
+        n = sender.flush()
+        if n:
+            sender.total += n
+            stats.seq_lost[key] = max(0, sender.total)

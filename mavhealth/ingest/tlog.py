@@ -1,0 +1,134 @@
+"""A recorded tlog (8-byte big-endian µs timestamp + MAVLink packet per record), framed here and
+read to its end, recovering past corrupt bytes.
+"""
+
+from __future__ import annotations
+
+import logging
+import mmap
+from collections.abc import Iterator
+from pathlib import Path
+
+from ..dialect import mavlink
+from ..errors import InputError
+from ..events import InputStats
+from .loss import decode_stream
+from .records import Raw, Record
+
+log = logging.getLogger("mavhealth.ingest.sources")  # the name it had before the split: kept for -v output
+
+# bytes we are willing to read from one file: a day of telemetry is ~300 MB
+MAX_LOG_BYTES = 4 << 30
+
+
+def _messages(conn) -> Iterator:
+    """Every message of a log connection, to its end."""
+    while (msg := conn.recv_msg()) is not None:
+        yield msg
+
+
+class TlogSource:
+    """A recorded tlog (8-byte big-endian µs timestamp + packet per record), read to its end.
+
+    The records are framed here, not by pymavlink's log readers: those lose the rest of a file to one
+    corrupt byte (``mavmmaplog``'s index parses a packet at every offset where a marker byte appears
+    and crashes on ``None`` — ``AttributeError: '_instance_field'`` — and ``mavlogfile`` after a bad
+    packet scans for a timestamp within 3 days of the last one, which a corrupt stamp of a good record
+    makes it never find). Each packet is decoded (CRC checked) by pymavlink's ``MAVLink.decode``; where a
+    record is not a valid packet, the next position followed by a packet marker is tried, so reading
+    recovers past corrupt bytes. Each corrupt region (garbage, bad CRC, unknown message id) counts once
+    in ``stats.bad``; a truncated last record is not counted. Should reading fail all the same, what was
+    read is kept and ``stats.stopped`` says why. ``progress()`` is the fraction of the file read;
+    ``stamp_s`` the tlog stamp (host time, s) of the record just yielded (None before the first).
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise InputError(f"{self.path}: no such file")
+        self.size = self.path.stat().st_size
+        if self.size > MAX_LOG_BYTES:
+            raise InputError(f"{self.path}: {self.size} bytes is larger than the {MAX_LOG_BYTES} we read")
+        self.stats = InputStats()
+        self.skipped_bytes = 0  # in corrupt regions
+        self._pos = 0
+        self.stamp_s: float | None = None
+
+    def __iter__(self) -> Iterator[tuple[Record, Raw]]:
+        self._pos = 0
+        self.stamp_s = None
+        self.stats.stopped = None
+        try:
+            fh = open(self.path, "rb")
+        except OSError as exc:
+            raise InputError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
+        with fh:
+            if self.size == 0:
+                return
+            try:
+                data = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+            except (OSError, ValueError) as exc:
+                raise InputError(f"{self.path}: cannot read: {exc}") from None
+            try:
+                yield from decode_stream(self._packets(data), self.stats)
+            finally:
+                data.close()
+                if self.skipped_bytes:
+                    log.warning("%s: skipped %d bytes of corrupt data (%d bad)", self.path.name,
+                                self.skipped_bytes, self.stats.bad)
+
+    def _packets(self, data) -> Iterator:
+        """pymavlink messages of the records of ``data``, resynchronising after corrupt bytes."""
+        mav = mavlink.MAVLink(None)
+        mav.robust_parsing = True
+        n = len(data)
+        pos = 0
+        bad_from: int | None = None  # start of the corrupt region we are in
+        while pos + 8 + 8 <= n:  # stamp + the smallest packet (MAVLink 1, no payload)
+            marker = data[pos + 8]
+            msg = None
+            if marker == MARKER_V2:
+                flags = data[pos + 10] if pos + 10 < n else 0
+                total = 12 + data[pos + 9] + (13 if flags & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+                ok_flags = not flags & ~mavlink.MAVLINK_IFLAG_SIGNED
+            elif marker == MARKER_V1:
+                total = 8 + data[pos + 9]
+                ok_flags = True
+            else:
+                total, ok_flags = 0, False
+            end = pos + 8 + total
+            if ok_flags and end > n and bad_from is None:
+                break  # a truncated last record
+            if ok_flags and end <= n:
+                try:
+                    msg = mav.decode(bytearray(data[pos + 8:end]))
+                except Exception:  # noqa: BLE001 - MAVError, or whatever a garbage packet raises
+                    msg = None
+            if msg is None:
+                if bad_from is None:
+                    bad_from = pos
+                    self.stats.bad += 1
+                pos = _next_marker(data, pos + 9, n) - 8
+                continue
+            if bad_from is not None:
+                self.skipped_bytes += pos - bad_from
+                bad_from = None
+            msg._timestamp = self.stamp_s = int.from_bytes(data[pos:pos + 8], "big") * 1e-6
+            pos = end
+            self._pos = pos
+            yield msg
+        if bad_from is not None:
+            self.skipped_bytes += n - bad_from
+        self._pos = n
+
+    def progress(self) -> float:
+        return min(1.0, self._pos / self.size) if self.size else 1.0
+
+
+MARKER_V1, MARKER_V2 = 0xFE, 0xFD
+
+
+def _next_marker(data, start: int, n: int) -> int:
+    """The offset of the first MAVLink packet marker at or after ``start`` (``n`` + 8 when none)."""
+    found = [i for i in (data.find(b"\xfd", start), data.find(b"\xfe", start)) if i >= 0]
+    return min(found) if found else n + 8
