@@ -210,7 +210,7 @@ class HealthModule(mp_module.MPModule):
             why = mon.why_no_estimate() or "waiting for the vehicle to fly"
             return f"mavhealth: no estimate yet ({why})"
         # t_s is set: the monitor has taken a step, so its levels and reported LOE exist
-        levels, loe = mon.levels(), mon._loe
+        levels, loe = mon.levels(), mon.reported_loe
         cells = "  ".join(f"M{i + 1} {v:.2f} {lv}" if math.isfinite(v) else
                           f"M{i + 1} {NOT_JUDGED_MARK} not judged"
                           for i, (v, lv) in enumerate(zip(loe, levels, strict=True)))

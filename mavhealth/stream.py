@@ -134,3 +134,50 @@ class StreamWatch:
         self.paused_total_s += t_s - self._paused_s
         self._paused_s = self._why = None
         return [Notice(t_s, "mavhealth: ATTITUDE back, health resumed")] if self._announced else []
+
+
+def reboot_note(old_s: float, new_s: float) -> str:
+    """What is said when the vehicle's time went back (it rebooted)."""
+    log.warning("the vehicle rebooted (time %.2f s -> %.2f s)", old_s, new_s)
+    return (f"the vehicle rebooted (its time went back from {old_s:.2f} s to {new_s:.2f} s): the boots' "
+            "times are kept apart; on a live link its streams are asked for again")
+
+
+class RateCheck:
+    """The rate at the start of the stream, judged once: the mean ATTITUDE rate over the first 50
+    samples or 5 s of vehicle time, whichever comes first (a median would be fooled by the bursts a
+    ground station's stream requests cause). A stream slower than ``min_hz`` is refused for the run,
+    with a note. ``take(t_ms)``: True while the sample is not to be used (judging, or refused)."""
+
+    def __init__(self, min_hz: float, notes: list[str]):
+        self.min_hz = min_hz
+        self.notes = notes
+        self.too_slow_hz: float | None = None
+        self._times: list[int] | None = []  # None: judged
+
+    def take(self, t_ms: int) -> bool:
+        if self.too_slow_hz is not None:
+            return True
+        if self._times is None:
+            return False
+        times = self._times
+        if times and t_ms < times[-1]:
+            times.clear()  # a reboot while judging: start again
+        times.append(t_ms)
+        span_ms = times[-1] - times[0]
+        if len(times) < 50 and span_ms < 5000:
+            return True  # still judging: these samples are not used
+        rate = 1000.0 * (len(times) - 1) / span_ms if span_ms > 0 else 0.0
+        self._times = None  # judged once
+        if rate < self.min_hz:
+            self.too_slow_hz = rate
+            self.notes.append(f"ATTITUDE arrives at {rate:.1f} Hz; the estimator needs at least "
+                              f"{self.min_hz:g} Hz (bench/rates.py): no health estimate from this stream")
+            return True
+        return False  # the sample that completed the judgement is used
+
+    def refusal(self) -> str | None:
+        """The note that refused the stream, if it was."""
+        if self.too_slow_hz is None:
+            return None
+        return next(n for n in self.notes if n.startswith("ATTITUDE arrives at"))

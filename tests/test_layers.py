@@ -15,18 +15,20 @@ PKG = ROOT / "mavhealth"
 # the numeric core and the judgement: no MAVLink, no files, no sinks, no shell
 CORE = ("mavhealth.filters", "mavhealth.model", "mavhealth.thrust", "mavhealth.vehicle", "mavhealth.health",
         "mavhealth.steady", "mavhealth.stream", "mavhealth.ids", "mavhealth.errors", "mavhealth.events",
-        "mavhealth.log_vehicle", "mavhealth.identity")
+        "mavhealth.log_vehicle", "mavhealth.identity", "mavhealth.estimate", "mavhealth.judge",
+        "mavhealth.config")
 OUTSIDE = ("mavhealth.ingest", "mavhealth.sinks", "mavhealth.runner", "mavhealth.cli", "mavhealth.mavproxy",
-           "mavhealth.recover", "mavhealth.dialect", "mavhealth.pipeline", "pymavlink", "mcap", "MAVProxy")
+           "mavhealth.recover", "mavhealth.dialect", "mavhealth.pipeline", "mavhealth.monitor",
+           "mavhealth.vehicle_setup", "pymavlink", "mcap", "MAVProxy")
+MONITOR = ("mavhealth.pipeline", "mavhealth.monitor", "mavhealth.vehicle_setup")
+SHELLS = ("mavhealth.sinks", "mavhealth.runner", "mavhealth.cli", "mavhealth.mavproxy", "mavhealth.recover")
 RULES = [
     (CORE, OUTSIDE),
-    (("mavhealth.ingest",), ("mavhealth.pipeline", "mavhealth.health", "mavhealth.steady", "mavhealth.stream",
-                             "mavhealth.sinks", "mavhealth.runner", "mavhealth.cli", "mavhealth.mavproxy",
-                             "mavhealth.recover", "mcap")),
-    (("mavhealth.sinks",), ("mavhealth.ingest", "mavhealth.pipeline", "mavhealth.runner", "mavhealth.cli",
+    (("mavhealth.ingest",), (*MONITOR, "mavhealth.estimate", "mavhealth.judge", "mavhealth.health",
+                             "mavhealth.steady", "mavhealth.stream", *SHELLS, "mcap")),
+    (("mavhealth.sinks",), ("mavhealth.ingest", *MONITOR, "mavhealth.runner", "mavhealth.cli",
                             "mavhealth.mavproxy", "mavhealth.recover")),
-    (("mavhealth.pipeline",), ("mavhealth.sinks", "mavhealth.runner", "mavhealth.cli", "mavhealth.mavproxy",
-                               "mavhealth.recover", "pymavlink", "mcap")),
+    (MONITOR, (*SHELLS, "pymavlink", "mcap")),
     (("mavhealth.mavproxy",), ("mavhealth.cli",)),
     (("sitl_stub",), ("mavhealth",)),
 ]
@@ -80,5 +82,5 @@ def test_imports_follow_the_layers(path):
 
 def test_the_walker_sees_relative_and_late_imports():
     """The test itself can fail: a function-level relative import is found and resolved."""
-    imports = _imports(PKG / "cli.py")
+    imports = _imports(PKG / "cli" / "commands.py")
     assert "mavhealth.runner" in imports and "mavhealth.ingest.sources" in imports

@@ -142,8 +142,9 @@ def test_after_71_minutes_of_uptime_the_output_checks_still_work(flight):
     mon, alerts, checked_s = HealthMonitor(), [], 0.0
     for rec in map(shifted, flight):
         alerts += [e for e in mon.feed(rec) if isinstance(e, Alert) and e.level != "ok"]
-        if mon._anomalies is not None and mon._anomalies._window:
-            checked_s = max(checked_s, mon._anomalies._window[-1][0])
+        checks = mon.judge.outputs.anomalies if mon.judge is not None else None
+        if checks is not None and checks._window:
+            checked_s = max(checked_s, checks._window[-1][0])
     _named_only_motor_1([replace(a, t_s=a.t_s - shift_ms / 1e3) for a in alerts])
     # the output checks kept looking at the outputs after the wrap (at 4,294.97 s)
     assert checked_s > (1 << 32) / 1e6 + 5.0

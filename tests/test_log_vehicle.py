@@ -31,7 +31,7 @@ def test_a_px4_vehicle_ignores_mot_parameters_in_the_monitor():
     for name, value in {**PX4, "MOT_PWM_MIN": 1300.0, "CA_ROTOR_COUNT": 0.0}.items():
         mon.feed(ParamValue(name, value))
     mon.feed(Attitude(0, 0, 0, 0, 0, 0, 0))
-    mon._ensure_ready()
+    mon.vehicle.ensure_profile()
     assert mon.thrust_curve().kind == "px4"
     assert mon.thrust_curve().pwm_min_us == 1100.0
 

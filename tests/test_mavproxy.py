@@ -229,7 +229,8 @@ def test_the_console_status_says_not_judged_not_a_number(fault_tlog, tmp_path):
     while (m := log.recv_match()) is not None:
         module.mavlink_packet(m)
         mon = module.monitor
-        if mon.gate_state == "airborne" and mon._loe is not None and not np.isfinite(mon._loe).any():
+        loe = mon.reported_loe
+        if mon.gate_state == "airborne" and loe is not None and not np.isfinite(loe).any():
             break
     module.cmd_mavhealth(["status"])
     line = state.console.lines[-1]

@@ -133,6 +133,13 @@ class Aligner:
             return None
         return pwm
 
+    def notes(self) -> list[str]:
+        """What alignment could not use, for the summary."""
+        if not self.stale_pwm:
+            return []
+        return [f"{self.stale_pwm} ATTITUDE samples had no SERVO_OUTPUT_RAW in the {self.gap_s:g} s before "
+                "them (outputs stopped, or their time did): not judged"]
+
     @property
     def has_position(self) -> bool:
         return self._pos is not None

@@ -1,0 +1,46 @@
+"""What a run of the health monitor is configured with (:class:`MonitorConfig`), checked when made."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .errors import ConfigError
+from .filters import DEFAULT_FILTER
+from .health import HealthConfig
+from .ids import OWN_COMPID
+from .steady import STEADY_WINDOW_S, Baseline
+
+# live links: how long (vehicle s) airborne steps wait for the vehicle's parameters (param_wait_s)
+LIVE_PARAM_WAIT_S = 30.0
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    filter_name: str = DEFAULT_FILTER
+    q_loe: float = 1e-7
+    health: HealthConfig = field(default_factory=HealthConfig)
+    sysid: int | None = None  # None: the first autopilot HEARTBEAT
+    compid: int | None = None  # None: the component of the vehicle's first autopilot HEARTBEAT
+    own_compid: int = OWN_COMPID
+    gap_s: float = 0.5
+    liftoff_s: float = 1.0
+    settle_s: float = 1.0
+    ground_margin_m: float = 0.5
+    rollback_s: float = 0.5
+    baseline: Baseline | None = None  # a healthy flight of this vehicle: report relative to it
+    # None: on for a profile built from a log or with a baseline, off for a known vehicle
+    relative_to_strongest: bool | None = None
+    # "fast": health from the filter's LOE and σ each step; "steady": from the 10 s median
+    # (mavhealth.steady); "auto": steady for a profile built from a log or with a baseline, else fast
+    health_basis: str = "auto"
+    steady_window_s: float = STEADY_WINDOW_S
+    # live links: how long (vehicle s) airborne steps wait for the parameters a profile is built from
+    # before the monitor gives up on them (0: not at all — a log has them all at the start)
+    param_wait_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.health_basis not in ("auto", "fast", "steady"):
+            raise ConfigError("health_basis", "auto, fast or steady", self.health_basis)
+        if not (math.isfinite(self.steady_window_s) and self.steady_window_s > 0):
+            raise ConfigError("steady_window_s", "a number of seconds > 0", self.steady_window_s)

@@ -1,0 +1,86 @@
+"""The filter's life cycle over a flight: made when the vehicle first gets airborne, (re)started from
+the measurement at each airborne segment, stepped with the motor commands through the motor lag,
+restarted when it diverges; and how far its own σ can be trusted (the NIS consistency)."""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+
+import numpy as np
+
+from ..errors import FilterDivergence
+from ..filters import FilterConfig, make_filter
+from ..model import MAVLINK12, ModelParams
+from ..thrust import MotorLag
+from ..vehicle import VehicleProfile
+
+log = logging.getLogger(__name__)
+NIS_WINDOW_S = 5.0
+
+
+class Estimator:
+    """``step(t_s, dt_s, y, mask, frac, y0)`` while airborne; ``stop()`` when the gate closes (the next
+    airborne step starts a new segment); ``restart()`` after a gap in the input. ``segment_start_s`` is
+    when the current segment started (health waits ``settle_s`` after it)."""
+
+    def __init__(self, filter_name: str, q_loe: float):
+        self.filter_name = filter_name
+        self.q_loe = q_loe
+        self.filter = None
+        self.restarts = 0  # input gaps and reboots
+        self.divergences = 0
+        self.segment_start_s = -math.inf
+        self._need_reset = True
+        self._lag: MotorLag | None = None
+        self._nis_hist: deque = deque()
+
+    def restart(self) -> None:
+        """The input restarted (a gap, a reboot): the next step starts a new segment."""
+        self.restarts += 1
+        self._need_reset = True
+
+    def stop(self) -> None:
+        self._need_reset = True
+
+    def step(self, profile: VehicleProfile, t_s: float, dt_s: float, y, mask, frac, y0) -> bool:
+        """One airborne step; returns True when the filter diverged and was restarted (degraded)."""
+        if self.filter is None or self._need_reset:
+            self._start(profile, t_s, frac, y0)
+            return False
+        u = self._lag.advance(frac, dt_s)
+        try:
+            self.filter.step(u, dt_s, y, None if mask.all() else mask)
+        except FilterDivergence as exc:
+            log.warning("t=%.2f s: %s; restarting the filter", t_s, exc)
+            self.divergences += 1
+            self.filter = None
+            self._start(profile, t_s, frac, y0)
+            return True
+        return False
+
+    def consistency(self, t_s: float, n_measured: int) -> float:
+        """√(median NIS / outputs) over the last 5 s, at least 1: how much the filter's own σ understates
+        its error when the model does not fit (a real vehicle at 10 Hz gives NIS of hundreds). The
+        health test uses σ times this, so an inconsistent filter cannot alert on confident-looking
+        noise."""
+        self._nis_hist.append((t_s, self.filter.nis / max(n_measured, 1)))
+        while self._nis_hist and self._nis_hist[0][0] < t_s - NIS_WINDOW_S:
+            self._nis_hist.popleft()
+        return max(1.0, float(np.median([v for _, v in self._nis_hist])) ** 0.5)
+
+    def _start(self, profile: VehicleProfile, t_s: float, frac, y0) -> None:
+        x0 = MAVLINK12.state_from(y0)
+        self._lag = MotorLag(profile.motor_tau_s, frac)
+        if self.filter is None:
+            model = ModelParams.from_profile(profile)
+            # a profile built from a log is approximate: let the LOE go below 0 (a motor stronger than
+            # the model) instead of forcing the imbalance onto the other motors
+            lower = -0.5 if profile.source == "log" else 0.0
+            cfg = FilterConfig(r=profile.sensor_noise.r_diag(), q_loe=self.q_loe, loe_lower=lower)
+            self.filter = make_filter(self.filter_name, model, MAVLINK12, cfg, x0)
+        else:
+            self.filter.reset_state(x0)
+        self._need_reset = False
+        self.segment_start_s = t_s

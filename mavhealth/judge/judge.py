@@ -1,0 +1,138 @@
+"""The one owner of the health levels and of the LOE that is reported: each airborne step's estimate
+goes in, the reported LOE and σ (NaN with a reason where a motor is not judged) and the alerts come
+out; each airborne output frame goes through the output checks.
+
+On the ground the reported LOE is frozen, not reset; since a touchdown is only seen after it happened,
+the frozen value is the one from ``rollback_s`` before the gate closed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from ..events import (
+    NOT_JUDGED_FLOOR,
+    NOT_JUDGED_LOST,
+    NOT_JUDGED_SETTLING,
+    NOT_JUDGED_WINDOW,
+    Alert,
+    Estimate,
+)
+from ..health import HealthTracker
+from ..vehicle import VehicleProfile
+from .basis import HealthBasis
+from .outputs import OutputChecks
+from .policy import LostQuad, TopMemory, explained_low, observable
+
+
+class HealthJudge:
+    """Made when the vehicle's profile is known. ``loe`` / ``loe_std``: what is reported now;
+    ``fast_loe``: the filter's LOE relative to the reference (None before the first airborne step)."""
+
+    def __init__(self, cfg, profile: VehicleProfile, notes: list[str], identity):
+        n = profile.n_motors
+        self.cfg = cfg
+        self.n = n
+        self.tracker = HealthTracker(n, cfg.health)
+        self.basis = HealthBasis(cfg, profile, notes, identity)
+        self.outputs = OutputChecks(n)
+        self.top = TopMemory()
+        self.lost = LostQuad(n, notes)
+        self.loe = np.zeros(n)
+        self.loe_std = np.zeros(n)
+        self.fast_loe: np.ndarray | None = None
+        self.fast_std: np.ndarray | None = None
+        self.loe_is_steady = False  # the reported LOE is the steady window's (else the filter's)
+        self._history: deque = deque()
+
+    def levels(self) -> list[str]:
+        return self.tracker.levels()
+
+    def _critical(self) -> list[bool]:
+        return [m.level == 2 for m in self.tracker.motors]
+
+    def top_recently(self, t_s: float) -> np.ndarray:
+        return self.top.recently(t_s, self.n, self.outputs.at_top())
+
+    def airborne(self, t_s: float, loe_raw: np.ndarray, fast_std: np.ndarray, settled: bool
+                 ) -> tuple[list[Alert], tuple[str, ...]]:
+        """One airborne step: ``(alerts, reasons not judged)``."""
+        self.fast_loe = self.basis.relative(loe_raw)
+        self.fast_std = fast_std
+        self.loe, self.loe_std, steady, judged, judged_std = self.basis.judge_on(
+            t_s, loe_raw, self.fast_loe, self.fast_std, lambda: self.top_recently(t_s))
+        if self.basis.basis == "steady":
+            self.loe_is_steady = steady
+        held = self.basis.held(t_s, judged)
+        judged = self.lost.judged(t_s, observable(judged, self.outputs.at_bottom()), self._critical())
+        not_judged = self._report(t_s, judged, judged_std, held, settled)
+        self._history.append((t_s, self.loe, self.loe_std, self.fast_loe, self.loe_is_steady))
+        while self._history and self._history[0][0] < t_s - self.cfg.rollback_s:
+            self._history.popleft()
+        alerts = []
+        if settled:
+            alerts = [a for a in self.tracker.update(t_s, judged, judged_std)
+                      if a.level == "critical" or not self.outputs.active(a.motor)]
+        return alerts, not_judged
+
+    def _report(self, t_s: float, judged, judged_std, held, settled: bool) -> tuple[str, ...]:
+        """Sets the reported LOE and σ to what the health levels judge — the fast estimate of a motor
+        held critical — and NaN with a reason for every motor not judged at this step (a 0.00 there
+        would read as healthy). Returns the reasons ("" where judged; empty when all are)."""
+        reasons = [""] * self.n
+        low = self.outputs.at_bottom()
+        for i in range(self.n):
+            if self.lost.motor is not None and self.n == 4 and i != self.lost.motor:
+                reasons[i] = NOT_JUDGED_LOST
+            elif low[i]:
+                reasons[i] = NOT_JUDGED_FLOOR
+            elif not settled:
+                reasons[i] = NOT_JUDGED_SETTLING
+            elif not held[i] and not math.isfinite(float(judged[i])):
+                reasons[i] = NOT_JUDGED_WINDOW if self.basis.basis == "steady" else NOT_JUDGED_SETTLING
+        ok = np.array([r == "" for r in reasons])
+        loe = np.where(held, self.fast_loe, judged)
+        std = np.where(held, self.fast_std, judged_std)
+        self.loe = np.where(ok, loe, np.nan)
+        self.loe_std = np.where(ok, std, np.nan)
+        return () if ok.all() else tuple(reasons)
+
+    def estimate(self, t_s: float, gate: str, state: tuple, filt, degraded: bool,
+                 not_judged: tuple[str, ...]) -> Estimate:
+        """The step's :class:`Estimate`: what is reported, and the filter's own per-step LOE."""
+        step_loe = self.loe if self.fast_loe is None else self.fast_loe
+        return Estimate(t_s, tuple(float(x) for x in self.loe), tuple(float(x) for x in self.loe_std),
+                        float(filt.adapt) if filt is not None else 1.0, gate, state,
+                        float(filt.nis) if filt is not None else 0.0, degraded,
+                        "steady" if self.loe_is_steady else "fast", tuple(float(x) for x in step_loe),
+                        not_judged)
+
+    def landed(self) -> None:
+        """The gate closed: the reported LOE rolls back ``rollback_s`` (the last of it may have touched
+        the ground), and the flight's rules start again at the next take-off."""
+        if self._history:
+            _, self.loe, self.loe_std, self.fast_loe, self.loe_is_steady = self._history[0]
+            self._history.clear()
+        self.basis.landed()
+        self.lost.reset()
+        self.top.reset()
+
+    def output_frame(self, t_s: float, pwm: np.ndarray, frac: np.ndarray, floor_us: float, settled: bool,
+                     last_step_s: float | None) -> list[Alert]:
+        """An airborne output frame through the anomaly checks (``settled``: the filter's segment is
+        older than ``settle_s``; ``last_step_s``: the time of the last filter step)."""
+        self.outputs.take(frac, floor_us)
+        if not settled:
+            return []
+        return self.outputs.anomalies.update(t_s, pwm, frac, self.explained_low(last_step_s))
+
+    def explained_low(self, last_step_s: float | None) -> np.ndarray | None:
+        if self.fast_loe is None or self.outputs.frac is None:
+            return None
+        floor = self.outputs.at_bottom()
+        top = self.top_recently(last_step_s) if last_step_s is not None else np.zeros(self.n, dtype=bool)
+        h = self.cfg.health
+        return explained_low(self.fast_loe, np.array(self._critical()), floor, top, h.warning, h.critical)

@@ -1,0 +1,89 @@
+"""Which motors can be judged, and what explains a motor at its floor.
+
+- A motor commanded to its floor has no observable LOE: thrust × (1 − γ) with no thrust says nothing
+  about γ (a quad losing motor 1 drives the opposite motor to its floor, and the filter then puts LOE
+  1 on it too).
+- A quad that lost a motor is outside the model: once one motor is critical the others are not judged
+  for the rest of that flight (hexa- and octocopters keep control and stay judged).
+- A motor at its floor is the controller's answer to another motor's loss when another motor, itself
+  not at its floor, is weak as the model sees it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# a critical on the steady basis is confirmed by the output at its top within this long (TopMemory)
+TOP_MEMORY_S = 0.5
+
+
+class TopMemory:
+    """Per motor: its output was at the top of its range within the last ``TOP_MEMORY_S``. After a loss
+    the controller's demand on the weak motor oscillates about its top (RflyMAD HIL: at the top for
+    0.17 s, off it for 0.15 s, back), so "at the top at this very step" would let the confirmation of a
+    critical lapse on every swing."""
+
+    def __init__(self):
+        self._seen_s: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._seen_s = None
+
+    def recently(self, t_s: float, n: int, at_top_now: np.ndarray | None) -> np.ndarray:
+        if self._seen_s is None or len(self._seen_s) != n:
+            self._seen_s = np.full(n, -np.inf)
+        if at_top_now is not None:
+            self._seen_s[at_top_now] = t_s
+        return t_s - self._seen_s <= TOP_MEMORY_S + 1e-9
+
+
+def explained_low(fast_loe: np.ndarray, critical_levels: np.ndarray, floor: np.ndarray, top: np.ndarray,
+                  warning: float, critical: float) -> np.ndarray:
+    """Motors whose output at the floor is the controller's answer to another motor's loss, as the
+    model sees it: another motor, itself not at its floor, whose loss the filter estimates at the
+    critical level, or at the warning level while the controller asks all it has of it (its output
+    at the top within TOP_MEMORY_S), or whose level is critical. A motor at its floor cannot explain
+    another one: its own LOE is unobservable there (the filter often reads 1.0 on it), and a motor
+    switched off drives its opposite to the floor too."""
+    loss = (fast_loe >= critical) | ((fast_loe >= warning) & top)
+    weak = (loss & ~floor) | critical_levels
+    return weak.sum() - weak > 0  # another motor than this one is weak
+
+
+def observable(loe: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """NaN (hold the level) for the motors at their floor."""
+    if not floor.any():
+        return loe
+    loe = np.array(loe, dtype=float)
+    loe[floor] = np.nan
+    return loe
+
+
+class LostQuad:
+    """A quad needs all four motors for attitude control: once one is critical on its LOE, the vehicle
+    tumbles out of what the model describes, and the others' LOE follows the tumble (on the simulator
+    the two motors beside a dead one read 0.3-1.0 within a second). So for a quad the other motors are
+    held (NaN) for the rest of the flight, and the summary says so."""
+
+    def __init__(self, n_motors: int, notes: list[str]):
+        self.n_motors = n_motors
+        self.notes = notes
+        self.motor: int | None = None  # the quad's motor found critical this flight (0-based)
+
+    def reset(self) -> None:
+        self.motor = None
+
+    def judged(self, t_s: float, loe: np.ndarray, critical_levels: list[bool]) -> np.ndarray:
+        if self.n_motors != 4:
+            return loe
+        if self.motor is None:
+            crit = [i for i, c in enumerate(critical_levels) if c]
+            if not crit:
+                return loe
+            self.motor = crit[0]
+            self.notes.append(f"motor {crit[0] + 1} critical at t = {t_s:.2f} s: a quad that lost a motor "
+                              "is outside the model, so the other motors were not judged for the rest of "
+                              "that flight")
+        loe = np.array(loe, dtype=float)
+        loe[np.arange(len(loe)) != self.motor] = np.nan
+        return loe

@@ -1,0 +1,201 @@
+"""The health monitor: records in, estimates and alerts out, push-driven and without I/O.
+
+``HealthMonitor.feed(record)`` composes the parts, one way: the vehicle's records
+(:mod:`mavhealth.vehicle_setup`) → outputs conditioned (:mod:`mavhealth.ingest.conditioning`) and the
+attitude stream watched (:mod:`mavhealth.stream`) → aligned into steps (:mod:`mavhealth.ingest.align`)
+→ the flight gate (:mod:`mavhealth.estimate.gate`) → the filter (:mod:`mavhealth.estimate.estimator`)
+→ the judgement (:mod:`mavhealth.judge`) → events. The live loop, the replay loop and the MAVProxy
+module are thin shells over it (:mod:`mavhealth.runner`).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from .config import MonitorConfig
+from .estimate.estimator import Estimator
+from .estimate.gate import FlightGate
+from .events import Alert, Estimate, Notice
+from .identity import vehicle_identity
+from .ingest.align import Aligner, Step
+from .ingest.conditioning import OutputConditioner
+from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosition, ParamValue, ServoOutput
+from .judge.judge import HealthJudge
+from .model import MAVLINK12
+from .stream import RateCheck, StreamWatch, reboot_note
+from .vehicle import VehicleProfile
+from .vehicle_setup import VehicleSetup
+
+log = logging.getLogger(__name__)
+# Slowest ATTITUDE / SERVO_OUTPUT_RAW rate the estimator is used at: bench/rates.py (simulator box flight)
+# warns within 0.75 s at 4 Hz, 1.5 s at 2 Hz, and not at all at 1 Hz.
+MIN_RATE_HZ = 4.0
+
+
+def _of(part: str, name: str):
+    return property(lambda self: getattr(getattr(self, part), name), doc=f"``{part}.{name}``")
+
+
+class HealthMonitor:
+    """Feed records of every system; the first autopilot HEARTBEAT (or ``config.sysid``) picks the
+    vehicle, the rest is ignored. ``profile`` None: the simulator's own when it announces itself
+    (parameter SIM_STUB), else one built from the vehicle's parameters at the first airborne step."""
+
+    def __init__(self, profile: VehicleProfile | None = None, config: MonitorConfig | None = None):
+        cfg = self.cfg = config or MonitorConfig()
+        self.notes: list[str] = []  # what the user must know about this run (also in the summary)
+        self.aligner = Aligner(list(range(8)), gap_s=cfg.gap_s)
+        self.vehicle = VehicleSetup(profile, cfg, self.notes, self.aligner.set_motor_channels)
+        self.conditioner = OutputConditioner(self.aligner, self.vehicle, cfg.gap_s)
+        self.rate = RateCheck(MIN_RATE_HZ, self.notes)
+        self.watch = StreamWatch(MIN_RATE_HZ, cfg.gap_s, self.notes)  # ATTITUDE stopped or slow: paused
+        self.gate = FlightGate(None, cfg.liftoff_s, cfg.ground_margin_m)
+        self.estimator = Estimator(cfg.filter_name, cfg.q_loe)
+        self.judge: HealthJudge | None = None  # once the vehicle's profile is known
+        self.filter_name = cfg.filter_name
+        self.t_s: float | None = None  # the last step's time
+        self.loe_raw: np.ndarray | None = None  # the filter's LOE at the last airborne step
+        self.last_accepted = False  # the last record fed was the vehicle's
+        self._last_att_ms: int | None = None
+        self._notices: list[Notice] = []  # for the next events returned
+        self._reboots_said = 0
+        self._d_m: float | None = None
+
+    reboots = property(lambda self: len(self.aligner.reboots), doc="Reboots seen (ATTITUDE time going back)")
+    input_gaps = property(lambda self: self.aligner.gaps)
+    gate_state = property(lambda self: self.gate.current)
+    basis = property(lambda self: self.judge.basis.basis if self.judge else None)  # "fast" or "steady"
+    steady_raw = property(lambda self: self.judge.basis.steady_raw if self.judge else None)
+    reported_loe = property(lambda self: self.judge.loe if self.judge else None)
+
+    def levels(self) -> list[str]:
+        """Each motor's health level now (empty until the vehicle is known and flying)."""
+        return self.judge.levels() if self.judge is not None else []
+
+    def why_no_estimate(self) -> str | None:
+        """Why no estimate came out, naming what was missing (None if that is not the reason)."""
+        return self.rate.refusal() or self.vehicle.why_not()
+
+    def link_notes(self) -> list[str]:
+        """What else was on the link and what was done to the input (for the summary)."""
+        return [*self.vehicle.link_notes(), *self.watch.summary_notes(), *self.conditioner.notes(),
+                *self.aligner.notes(), *self.conditioner.bad_note()]
+
+    def feed(self, rec) -> list[Estimate | Alert | Notice]:
+        """One record → the events it causes (an Estimate per filter step, Alerts on level changes,
+        Notices about the stream). ``last_accepted`` says whether it was the vehicle's."""
+        v = self.vehicle
+        self.last_accepted = v.accepts(rec)
+        if not self.last_accepted:
+            return []
+        if isinstance(rec, Heartbeat):
+            v.heartbeat(rec)
+        elif isinstance(rec, ParamValue):
+            v.param(rec, self.gate.current == "airborne", self.t_s)
+        elif isinstance(rec, LandedState):
+            v.landed_state = rec.landed_state
+        elif isinstance(rec, Battery):
+            v.battery_v = rec.voltage_v
+        elif isinstance(rec, LocalPosition):
+            self.gate.position(rec.d_m, v.armed)
+            self.aligner.push(rec)
+        elif isinstance(rec, ServoOutput):
+            return self._outputs(rec)
+        elif isinstance(rec, Attitude):
+            return self._attitude(rec)
+        return []
+
+    def _outputs(self, s: ServoOutput) -> list[Alert | Notice]:
+        s = self.vehicle.paired(self.conditioner.unwrapped(s, self._last_att_ms))
+        if s is None or not self.conditioner.plausible(s):
+            return []
+        s = self.conditioner.deglitched(s)
+        self.aligner.push(s)
+        alerts = self._output_checks(s)
+        if self._notices:
+            alerts, self._notices = [*self._notices, *alerts], []
+        return alerts
+
+    def _output_checks(self, s: ServoOutput) -> list[Alert]:
+        """Output anomalies (a motor at the bottom, at the top or frozen) while airborne and while the
+        ATTITUDE stream is fit (the gate and the estimates are stale otherwise: the landing raised four
+        false OUTPUT AT MIN while the gate still said airborne)."""
+        t_s = s.t_boot_us / 1e6
+        if self.gate.current != "airborne" or self.vehicle.profile is None or s.port != 0 \
+                or self._notices.extend(self.watch.output(t_s)) or self.watch.paused:
+            if self.judge is not None:
+                self.judge.outputs.off()
+            return []
+        pwm = self.aligner.motor_pwm(s)
+        if pwm is None:
+            return []
+        curve = self.vehicle.thrust_curve()
+        settled = t_s - self.estimator.segment_start_s >= self.cfg.settle_s
+        return self.judge.output_frame(t_s, pwm, curve.fraction(pwm, self.vehicle.battery_v),
+                                       curve.pwm_min_us, settled, self.t_s)
+
+    def _attitude(self, a: Attitude) -> list[Estimate | Alert | Notice]:
+        self._last_att_ms = a.t_boot_ms
+        if self.rate.take(a.t_boot_ms):
+            return []  # refused, or the first samples that judge the rate
+        notices = self.watch.attitude(a.t_boot_ms)
+        if self.watch.paused:
+            return notices  # stopped or slow: nothing judged until it is back
+        step = self.aligner.push(a)
+        if len(self.aligner.reboots) > self._reboots_said:
+            self._reboots_said = len(self.aligner.reboots)
+            self.notes.append(reboot_note(*self.aligner.reboots[-1]))
+        if step is None or self.vehicle.vehicle_type is None:
+            return notices
+        return notices + self._step(step)
+
+    def _step(self, step: Step) -> list[Estimate | Alert]:
+        v = self.vehicle
+        if v.waiting_for_params(step.t_s) or v.unsupported is not None:
+            return []
+        profile = v.ensure_profile()
+        if self.judge is None:
+            v.update_channels()
+            self.gate.configure(profile.hover_fraction)
+            self.judge = HealthJudge(self.cfg, profile, self.notes, lambda: vehicle_identity(self))
+        if len(step.pwm_us) != profile.n_motors:
+            return []
+        self.t_s = step.t_s
+        frac = v.thrust_curve().fraction(step.pwm_us, v.battery_v)
+        if step.mask[2]:
+            self._d_m = float(step.y[2])
+        gate = self.gate.update(step.t_s, v.armed, v.landed_state, float(np.mean(frac)), self._d_m)
+        j, est = self.judge, self.estimator
+        if step.restart:
+            est.restart()
+            j.basis.restart()
+        alerts, not_judged, degraded = [], (), False
+        y0 = np.where(step.mask, step.y, 0.0)
+        if gate == "airborne":
+            degraded = est.step(profile, step.t_s, step.dt_s, step.y, step.mask, frac, y0)
+            self.loe_raw = est.filter.loe.copy()
+            fast_std = est.filter.loe_std * est.consistency(step.t_s, int(step.mask.sum()))
+            settled = step.t_s - est.segment_start_s >= self.cfg.settle_s
+            alerts, not_judged = j.airborne(step.t_s, self.loe_raw, fast_std, settled)
+            state = tuple(float(x) for x in est.filter.x)
+        else:
+            j.landed()
+            est.stop()
+            v.landed()
+            state = tuple(float(x) for x in MAVLINK12.state_from(y0))
+        return [j.estimate(step.t_s, gate, state, est.filter, degraded, not_judged), *alerts]
+
+
+# what the monitor's parts know, read through it (the summary, the CLI, the MAVProxy module)
+_READ_THROUGH = {
+    "vehicle": ("sysid", "compid", "vehicle_type", "autopilot", "params", "armed", "landed_state",
+                "battery_v", "profile", "profile_from", "profile_notes", "seen", "ignored", "vehicles_seen",
+                "unsupported", "thrust_curve", "accepts"),
+    "estimator": ("filter", "restarts", "divergences"), "rate": ("too_slow_hz",),
+    "conditioner": ("bad_pwm", "glitches")}
+for _part, _names in _READ_THROUGH.items():
+    for _name in _names:
+        setattr(HealthMonitor, _name, _of(_part, _name))
+HealthMonitor.restamped_servo = _of("conditioner", "restamped")
