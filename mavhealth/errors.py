@@ -37,6 +37,21 @@ class FilterDivergence(MavhealthError, ArithmeticError):
         self.step = step
 
 
+class UsageError(MavhealthError, ValueError):
+    """mavhealth was asked for something it cannot do: a command-line argument it cannot use, a call
+    out of order (a baseline measured by a monitor that already has one)."""
+
+
+class MismatchError(MavhealthError, ValueError):
+    """Two inputs that are each fine do not fit together: a baseline of another vehicle, motor count or
+    steady window; a vehicle profile with another motor count than the vehicle reports."""
+
+
+class BadMessage(MavhealthError, ValueError):
+    """One message of the input whose fields are unusable (NaN or infinite values, a time that cannot
+    be): skipped and counted, never taken for what the vehicle did."""
+
+
 class InputError(MavhealthError, OSError):
     """An input we cannot use at all: a missing or unreadable log, a link that will not open, a log with
     no usable message, a vehicle we cannot model. One clear line, a non-zero exit."""

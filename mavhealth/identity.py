@@ -35,7 +35,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from .errors import InputError
+from .errors import InputError, MismatchError
 from .ids import MOTORS_OF_TYPE, SIM_PARAM
 from .log_vehicle import ARDUPILOT_FRAMES
 
@@ -231,16 +231,16 @@ def check_baseline(baseline: Baseline, flight: VehicleIdentity, window_s: float 
     baseline file too old to carry an identity, an outlier its maker accepted."""
     src = baseline.source or "(unnamed)"
     if window_s is not None and abs(baseline.window_s - window_s) > 1e-9:
-        raise InputError(f"the baseline {src} was measured with a {baseline.window_s:g} s steady window, "
+        raise MismatchError(f"the baseline {src} was measured with a {baseline.window_s:g} s steady window, "
                          f"this run uses {window_s:g} s")
     notes = []
     base = baseline.identity
     if base is None:
         if baseline.vehicle and flight.profile and baseline.vehicle != flight.profile:
-            raise InputError(f"the baseline {src} was modelled as {baseline.vehicle!r}, this flight as "
+            raise MismatchError(f"the baseline {src} was modelled as {baseline.vehicle!r}, this flight as "
                              f"{flight.profile!r}: a baseline must be a flight of the same vehicle")
         if flight.motors is not None and len(baseline.loe) != flight.motors:
-            raise InputError(f"the baseline {src} has {len(baseline.loe)} motors, this vehicle "
+            raise MismatchError(f"the baseline {src} has {len(baseline.loe)} motors, this vehicle "
                              f"{flight.motors}: a baseline must be a flight of the same vehicle")
         notes.append(f"the baseline {src} does not say which vehicle it was made on (an old, format-1 "
                      "file): it could not be checked to be of this one (remake it with 'mavhealth "
@@ -248,7 +248,7 @@ def check_baseline(baseline: Baseline, flight: VehicleIdentity, window_s: float 
     else:
         differs, unchecked = _differences(base, flight)
         if differs:
-            raise InputError(f"the baseline {src} was made on another vehicle: " + "; ".join(differs)
+            raise MismatchError(f"the baseline {src} was made on another vehicle: " + "; ".join(differs)
                              + f" (baseline: {base.describe()}; this flight: {flight.describe()}): a "
                              "baseline must be a flight of the same vehicle")
         if unchecked:

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, UsageError
 from .events import Alert, Estimate, InputMessage, InputStats, Notice
 from .identity import source_uid, vehicle_identity
 from .ingest.sources import open_log
@@ -397,7 +397,7 @@ def baseline_from_log(source, monitor: HealthMonitor, source_name: str, spread: 
     steady LOE is more than the monitor's warning level below the strongest is refused
     (:func:`mavhealth.steady.baseline_outlier`), unless ``allow_outlier`` (then kept and flagged)."""
     if monitor.cfg.baseline is not None or monitor.cfg.health_basis == "fast":
-        raise ValueError("a baseline is measured by a monitor with no baseline, on the steady basis")
+        raise UsageError("a baseline is measured by a monitor with no baseline, on the steady basis")
     windows, times = [], []
 
     def collect(ev, mon: HealthMonitor) -> None:
@@ -407,7 +407,7 @@ def baseline_from_log(source, monitor: HealthMonitor, source_name: str, spread: 
 
     run(source, monitor, lambda mon: [], source_name, on_event=collect)
     if monitor.basis != "steady":
-        raise ValueError("a baseline is measured on the steady basis (health_basis 'steady' or 'auto' "
+        raise UsageError("a baseline is measured on the steady basis (health_basis 'steady' or 'auto' "
                          "with a profile from the log)")
     dt = np.diff(times)
     span_s = float(dt[(dt > 0) & (dt < 1.0)].sum()) if len(times) > 1 else 0.0

@@ -13,7 +13,7 @@ import logging
 from collections import Counter
 from dataclasses import replace
 
-from .errors import InputError
+from .errors import InputError, MismatchError
 from .ids import (
     MAV_AUTOPILOT_INVALID,
     MODELLED_TYPES,
@@ -132,8 +132,7 @@ class VehicleSetup:
             self.n_motors = n
             self.update_channels()
             if self.profile is not None and self.profile.n_motors != n:
-                raise InputError(f"vehicle profile {self.profile.name!r} has {self.profile.n_motors} motors,"
-                                 f" the vehicle reports a {self.vehicle_type} ({n})")
+                raise self._mismatch()
         self.armed = hb.armed
 
     def param(self, p: ParamValue, airborne: bool, t_s: float | None) -> None:
@@ -289,9 +288,12 @@ class VehicleSetup:
                 raise InputError(f"no vehicle profile: the vehicle's parameters are needed to build one"
                                  f"{waited}; or pass --vehicle NAME|PATH (built-in: uaf02e, sitl-quad)")
         if self.profile.n_motors != self.n_motors:
-            raise InputError(f"vehicle profile {self.profile.name!r} has {self.profile.n_motors} motors, the "
-                             f"vehicle reports a {self.vehicle_type} ({self.n_motors})")
+            raise self._mismatch()
         return self.profile
+
+    def _mismatch(self) -> MismatchError:
+        return MismatchError(f"vehicle profile {self.profile.name!r} has {self.profile.n_motors} motors, the "
+                             f"vehicle reports a {self.vehicle_type} ({self.n_motors})")
 
     def why_not(self) -> str | None:
         """Why nothing can be estimated for this vehicle yet (None if nothing here is the reason)."""

@@ -8,7 +8,7 @@ import pytest
 from conftest import REAL_DATA as REAL
 from conftest import needs_real_data
 
-from mavhealth.errors import InputError
+from mavhealth.errors import InputError, MismatchError
 from mavhealth.identity import VehicleIdentity, check_baseline, vehicle_identity
 from mavhealth.ingest.records import Heartbeat, ParamValue
 from mavhealth.ingest.sources import open_log
@@ -54,26 +54,26 @@ def test_a_format_1_file_still_loads_but_is_said_to_be_unchecked(tmp_path, caplo
     assert "format-1" in caplog.text and "cannot be checked" in caplog.text
     notes = check_baseline(b, QUAD_X, 10.0)
     assert len(notes) == 1 and "format-1" in notes[0] and "could not be checked" in notes[0]
-    with pytest.raises(InputError, match="6 motors"):  # what format 1 did say is still checked
+    with pytest.raises(MismatchError, match="6 motors"):  # what format 1 did say is still checked
         check_baseline(Baseline.from_json({**old, "loe": [0.0] * 6, "sigma": [0.1] * 6}), QUAD_X)
 
 
 def test_a_baseline_of_another_frame_is_refused_naming_the_field():
     hexa = VehicleIdentity(**{**QUAD_X.__dict__, "motors": 6,
                               "frame": (("FRAME_CLASS", 2.0), ("FRAME_TYPE", 1.0))})
-    with pytest.raises(InputError) as err:
+    with pytest.raises(MismatchError) as err:
         check_baseline(_baseline(hexa, n=6), QUAD_X)
     msg = str(err.value)
     assert "\n" not in msg and "base.json" in msg and "same vehicle" in msg
     assert "motors 6 there, 4 here" in msg and "FRAME_CLASS 2 there, 1 here" in msg
     assert "hexa-x" in msg and "quad-x" in msg
     px4 = VehicleIdentity(autopilot=12, profile="from-log", motors=4, frame=(("SYS_AUTOSTART", 4001.0),))
-    with pytest.raises(InputError, match="autopilot PX4 there, ArduPilot here"):
+    with pytest.raises(MismatchError, match="autopilot PX4 there, ArduPilot here"):
         check_baseline(_baseline(px4), QUAD_X)
     other_board = VehicleIdentity(**{**QUAD_X.__dict__, "sensors": (("INS_ACC_ID", 2753028.0),)})
-    with pytest.raises(InputError, match="sensors INS_ACC_ID 2753028 there, 2621706 here"):
+    with pytest.raises(MismatchError, match="sensors INS_ACC_ID 2753028 there, 2621706 here"):
         check_baseline(_baseline(other_board), QUAD_X)
-    with pytest.raises(InputError, match="10 s steady window, this run uses 5 s"):
+    with pytest.raises(MismatchError, match="10 s steady window, this run uses 5 s"):
         check_baseline(_baseline(QUAD_X), QUAD_X, window_s=5.0)
 
 
@@ -163,14 +163,14 @@ def test_a_simulator_baseline_is_refused_on_a_real_airframe_and_one_real_airfram
     sim = _sim(tmp_path, "sim", "--mission", "hover", "--duration", "30")
     base = baseline_from_log(open_log(sim), _steady(), sim.name)
     proto = _known(PROTO / "Hover_25_mm_cut_hover_25_mm_cut_hover_1.BIN")
-    with pytest.raises(InputError, match="profile 'sitl-quad' there, 'from-log' here") as err:
+    with pytest.raises(MismatchError, match="profile 'sitl-quad' there, 'from-log' here") as err:
         check_baseline(base, vehicle_identity(proto), proto.cfg.steady_window_s)
     assert "same vehicle" in str(err.value) and "board simulator" in str(err.value)
     # the prototype quad's identity against ArduPilot SITL's quad (both from-log, quad-x, sysid 1)
     proto_base = Baseline((0.0,) * 4, (0.05,) * 4, 100, "good_prop.BIN", "from-log", 10.0,
                           vehicle_identity(proto))
     sitl = _known(REAL / "rrc_ftc" / "sim" / "quad-x_m1.bin")
-    with pytest.raises(InputError, match="sensors INS_ACC_ID 2621706 there, 2753028 here"):
+    with pytest.raises(MismatchError, match="sensors INS_ACC_ID 2621706 there, 2753028 here"):
         check_baseline(proto_base, vehicle_identity(sitl))
     # the same airframe on another flight: accepted, with what could not be checked said
     good = _known(PROTO / "Straight_line_good_prop_straight_line_good_prop_straight_line_1.BIN")

@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
             return 143
         print("mavhealth: interrupted; outputs finished", file=sys.stderr)
         return 130
-    except (MavhealthError, ValueError, OSError) as exc:
+    except (MavhealthError, OSError) as exc:  # a bug (any other exception) shows its traceback
         print(f"mavhealth: {exc}", file=sys.stderr)
         return 2
     finally:

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from ..config import LIVE_PARAM_WAIT_S, MonitorConfig
+from ..errors import UsageError
 from ..health import HealthConfig
 from ..ids import OWN_COMPID
 from ..monitor import HealthMonitor
@@ -188,7 +189,10 @@ def _free_udp_port() -> int:
 def cmd_demo(args) -> int:
     from sitl_stub import parse_faults  # the demo's vehicle; checked here for a clear error
 
-    schedule = parse_faults(args.fault, 4)
+    try:
+        schedule = parse_faults(args.fault, 4)
+    except ValueError as exc:  # the simulator's own error, naming what was wrong
+        raise UsageError(f"--fault: {exc}") from None
     port = args.port or _free_udp_port()
     cmd = [sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{port}", "--mission", args.mission,
            "--duration", str(args.duration), "--seed", str(args.seed), "--speed", str(args.speed), "-q"]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from ..errors import MavhealthError
+from ..errors import BadMessage
 from .records import (
     Attitude,
     Battery,
@@ -26,10 +26,6 @@ from .records import (
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 USED = frozenset({"ATTITUDE", "LOCAL_POSITION_NED", "SERVO_OUTPUT_RAW", "HEARTBEAT", "PARAM_VALUE",
                   "EXTENDED_SYS_STATE", "SYS_STATUS"})
-
-
-class BadMessage(MavhealthError, ValueError):
-    """A message of a type we use with fields we cannot use."""
 
 
 def _finite(msg_type: str, **fields: float) -> None:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import MismatchError
 from ..identity import check_baseline
 from ..steady import AIRFRAME_SIGMA, SteadyWindow, relative_loe, steady_judgement
 from ..vehicle import VehicleProfile
@@ -34,13 +34,13 @@ class HealthBasis:
         if b is not None:
             notes.extend(check_baseline(b, identity(), cfg.steady_window_s))
         if b is not None and len(b.loe) != n:
-            raise InputError(f"the baseline {b.source} has {len(b.loe)} motors, this vehicle "
+            raise MismatchError(f"the baseline {b.source} has {len(b.loe)} motors, this vehicle "
                              f"{n}: a baseline must be a flight of the same vehicle")
         if b is not None and abs(b.window_s - cfg.steady_window_s) > 1e-9:
-            raise InputError(f"the baseline {b.source} was measured with a {b.window_s:g} s steady "
+            raise MismatchError(f"the baseline {b.source} was measured with a {b.window_s:g} s steady "
                              f"window, this run uses {cfg.steady_window_s:g} s")
         if b is not None and b.vehicle and b.vehicle != self.profile.name:
-            raise InputError(f"the baseline {b.source} was modelled as {b.vehicle!r}, this flight as "
+            raise MismatchError(f"the baseline {b.source} was modelled as {b.vehicle!r}, this flight as "
                              f"{self.profile.name!r}: a baseline must be a flight of the same vehicle")
         self.hold_until = np.full(n, -np.inf)
         self.sigma = np.full(n, AIRFRAME_SIGMA) if b is None else np.asarray(b.sigma, dtype=float)
