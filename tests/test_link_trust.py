@@ -225,16 +225,21 @@ def test_two_vehicles_on_the_link_are_named_and_sysid_picks(flight):
     _named_only_motor_1(alerts)
 
 
-def test_packets_lost_on_the_link_are_counted_from_sequence_numbers(tmp_path_factory):
-    """At 2,500 msg/s 14.8 % of packets were lost with 'gaps 0, bad 0'."""
-    path = tmp_path_factory.mktemp("loss") / "sim.tlog"
-    assert sim_main(["--fast", "--tlog", str(path), "-q", "--mission", "hover", "--duration", "10"]) == 0
+def _frames(path):
     data, records, i = path.read_bytes(), [], 0
     while i + 8 + 12 <= len(data):  # 8-byte time, then a MAVLink 2 frame: 10 header + payload + 2 crc
         assert data[i + 8] == 0xFD
         n = 8 + 10 + data[i + 9] + 2 + (13 if data[i + 10] & 1 else 0)
         records.append(data[i:i + n])
         i += n
+    return records
+
+
+def test_packets_lost_on_the_link_are_counted_from_sequence_numbers(tmp_path_factory):
+    """At 2,500 msg/s 14.8 % of packets were lost with 'gaps 0, bad 0'."""
+    path = tmp_path_factory.mktemp("loss") / "sim.tlog"
+    assert sim_main(["--fast", "--tlog", str(path), "-q", "--mission", "hover", "--duration", "10"]) == 0
+    records = _frames(path)
     kept = [r for k, r in enumerate(records) if k % 7 != 3]
     lossy = path.with_name("lossy.tlog")
     lossy.write_bytes(b"".join(kept))
@@ -251,16 +256,6 @@ def test_packets_lost_on_the_link_are_counted_from_sequence_numbers(tmp_path_fac
     summary = json.loads(lossy.with_suffix(".summary.json").read_text())
     assert summary["input"]["lost"] == lost and summary["input"]["received"] == received
     assert any("14.3 % of the vehicle's MAVLink packets were lost" in n for n in summary["notes"])
-
-
-def _frames(path):
-    data, records, i = path.read_bytes(), [], 0
-    while i + 8 + 12 <= len(data):  # 8-byte time, then a MAVLink 2 frame: 10 header + payload + 2 crc
-        assert data[i + 8] == 0xFD
-        n = 8 + 10 + data[i + 9] + 2 + (13 if data[i + 10] & 1 else 0)
-        records.append(data[i:i + n])
-        i += n
-    return records
 
 
 @pytest.mark.parametrize("burst", [200, 300, 700])
