@@ -5,7 +5,7 @@ indexed reader (``make_reader(...).iter_messages()``) then reads nothing. The re
 disk are read linearly (mcap's :class:`~mcap.stream_reader.StreamReader`, chunk CRCs checked) up to
 the first damage — usually the chunk the kill cut short — and written again, indexed and finished,
 to a new file (default ``FILE.recovered.mcap``, written beside it under a temporary name and renamed
-when finished). The input is only read, never changed.
+when finished: :func:`~mavhealth.sinks.atomic.atomic_output`). The input is only read, never changed.
 
 Every schema, channel, message, metadata record and attachment read is kept (ids renumbered in order
 of first sight). The new file gets metadata ``mavhealth.recovered`` (``from``, ``messages``,
@@ -38,13 +38,14 @@ from mcap.writer import CompressionType, Writer
 from .errors import InputError, OutputError
 from .events import GATE_STATES, Alert, Estimate, InputStats
 from .ids import MAX_MOTORS
-from .sinks.mcap_log import ALERT_TOPIC, LOE_TOPIC, MAVLINK_TOPIC_PREFIX
-from .sinks.summary import SummaryBuilder, write_summary
+from .sinks.atomic import atomic_output
+from .sinks.mcap.schemas import ALERT_TOPIC, LOE_TOPIC, MAVLINK_TOPIC_PREFIX
+from .sinks.summary import SummaryBuilder, empty_result, write_summary
 
 log = logging.getLogger(__name__)
 
 RECORD_SIZE_LIMIT = 256 * 2**20  # a damaged length field must not make us allocate more than this
-_LEVELS = {2: "ok", 3: "warning", 4: "critical"}  # foxglove.Log level -> ours (mcap_log's map, reversed)
+_LEVELS = {2: "ok", 3: "warning", 4: "critical"}  # foxglove.Log level -> ours (the sink's map, reversed)
 _MOTOR_RE = re.compile(r"mavhealth/motor(\d+)")
 # what a damaged or cut file raises while being read linearly
 _DAMAGE = (McapError, EOFError, ValueError, KeyError, struct.error, zstandard.ZstdError, UnicodeDecodeError)
@@ -86,33 +87,18 @@ def recover(path: str | os.PathLike, output: str | os.PathLike | None = None,
     except OSError as exc:
         raise InputError(f"{src}: cannot read: {exc.strerror or exc}") from None
     result = Recovered(out, summary_path=summary_at)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    with fh:
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            stream = open(tmp, "wb")
-        except OSError as exc:
-            raise OutputError(out, str(exc)) from exc
-        try:
-            with stream:
-                copier = _Copier(Writer(stream, compression=CompressionType.ZSTD), result)
-                copier.copy(StreamReader(fh, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT), src)
-                summary = _read_summary(summary_at)
-                if summary is None:
-                    summary = copier.rebuilt_summary(src)
-                    write_summary(summary_at, summary)
-                    result.summary_rebuilt = True
-                    copier.add_summary(summary)
-                copier.finish(src)
-            os.replace(tmp, out)
-        except BaseException as exc:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            if isinstance(exc, OSError) and not isinstance(exc, (InputError, OutputError)):
-                raise OutputError(out, str(exc)) from exc
-            raise
+    # as before the helper: not fsync'd (a recovery can be run again), errors as the OSError says them,
+    # the temporary file named by the pid alone
+    with fh, atomic_output(out, durable=False, step_errors=False, unique_tmp=False) as stream:
+        copier = _Copier(Writer(stream, compression=CompressionType.ZSTD), result)
+        copier.copy(StreamReader(fh, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT), src)
+        summary = _read_summary(summary_at)
+        if summary is None:
+            summary = copier.rebuilt_summary(src)
+            write_summary(summary_at, summary)
+            result.summary_rebuilt = True
+            copier.add_summary(summary)
+        copier.finish(src)
     return result
 
 
@@ -199,8 +185,6 @@ class _Copier:
         stopped = "the run ended without finishing its outputs (killed); recovered from its MCAP"
         stats = InputStats(messages=self.mavlink_messages, stopped=stopped)
         if n is None:
-            from .sinks.summary import empty_result
-
             summary = empty_result(str(info.get("source", "")), str(info.get("filter", "")), stats)
         else:
             builder = SummaryBuilder(str(info.get("source", "")), str(info.get("vehicle", "")),

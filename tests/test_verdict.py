@@ -26,9 +26,10 @@ from mavhealth.events import (
     InputStats,
 )
 from mavhealth.sinks import McapSink, SummaryBuilder
-from mavhealth.sinks import summary as summary_mod
 from mavhealth.sinks.gcs import GcsSink
-from mavhealth.sinks.mcap_log import FOXGLOVE_LOG_SCHEMA, STATE_FIELDS, _Counts
+from mavhealth.sinks.mcap import FOXGLOVE_LOG_SCHEMA, STATE_FIELDS
+from mavhealth.sinks.mcap.sanitise import Counts as _Counts
+from mavhealth.sinks.summary import builder as summary_mod
 from sitl_stub.__main__ import main as sim_main
 
 NAN = math.nan

@@ -1,10 +1,7 @@
-"""The run's summary: per motor what the flight says about it (the verdict), its last and worst LOE, when
-it first warned, and the alerts.
+"""The summary dict of a run, built estimate by estimate and alert by alert (:class:`SummaryBuilder`), and
+why a motor is not judged at an estimate (:class:`JudgedTracker`).
 
-Flow: the pipeline owns one :class:`SummaryBuilder`, feeds it every estimate and alert (as it feeds
-the sinks), and at the end, also after an exception or a signal, calls
-``sink.close(builder.result(stats))`` on every sink. :class:`McapSink` stores that dict in the MCAP;
-:class:`SummarySink` writes it as JSON with :func:`write_summary`. The summary is::
+The summary::
 
     {"source": str, "vehicle": str, "filter": str, "t_start_s": float|null, "t_end_s": float|null,
      "estimates": int,
@@ -42,13 +39,7 @@ gate is ``airborne``; a step longer than :data:`MAX_STEP_S` (a gap, a reboot) is
   widened to cover their 5–95 % spread where that is wider, clipped to [0, 1]. Not a bootstrap over
   steps: successive estimates are strongly autocorrelated (on the steady basis each is a 10 s median),
   so the steps are far fewer independent samples than they look.
-- ``verdict`` per motor: ``critical`` / ``warning`` if an alert of that level was raised for it (an output
-  failure such as ``Motor 1 OUTPUT AT MIN`` is critical, with ``loe`` null); else ``healthy`` if it was
-  judged for at least :data:`MIN_JUDGED_S` airborne seconds; else ``not judged``.
-- ``verdict`` (top level): ``critical`` if any motor is, else ``warning`` if any motor is, else
-  ``healthy`` only if every motor is healthy and reading the input did not stop early
-  (``input.stopped``: the unread rest of the flight was not judged); else ``not judged``.
-  ``verdict_reason`` says which motors made it so, in one line.
+- ``verdict``, ``verdict_reason``: see :mod:`mavhealth.sinks.summary.verdict`.
 - ``t_start_s`` / ``t_end_s``: time of the first / last estimate; null when there was none
   (``estimates`` is then 0 and every LOE is null).
 - ``loe_final``: the motor's LOE in the last estimate, null if it was not judged there;
@@ -67,30 +58,26 @@ more than :data:`MAX_SAMPLES` are kept per motor (a uniform subsample in time), 
 
 from __future__ import annotations
 
-import json
 import logging
 import math
-import os
 from array import array
-from pathlib import Path
 
 import numpy as np
 
-from mavhealth.errors import ConfigError, OutputError
-from mavhealth.events import LEVELS, Alert, Estimate, InputMessage, InputStats
+from mavhealth.errors import ConfigError
+from mavhealth.events import LEVELS, Alert, Estimate, InputStats
 from mavhealth.ids import MAX_MOTORS
+from mavhealth.sinks.summary.verdict import MIN_JUDGED_S, vehicle_verdict
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("mavhealth.sinks.summary")  # its name before the split: the CLI prints it
 
 MAX_ALERTS = 1000
 MAX_STEP_S = 1.0  # a longer step between estimates is a gap: its time is not counted
-MIN_JUDGED_S = 5.0  # judged airborne seconds a motor needs for a "healthy" verdict
 MAX_SAMPLES = 100_000  # LOE samples kept per motor before thinning
 MAX_REASONS = 16
 MAX_REASON_CHARS = 200
 NOT_JUDGED_NO_VALUE = "no finite estimate"
 NOT_JUDGED_NOT_YET = "not judged in flight yet"
-VERDICTS = ("healthy", "warning", "critical", "not judged")
 
 
 def _r4(x: object) -> float | None:
@@ -280,6 +267,7 @@ class SummaryBuilder:
             self._alerts_dropped += 1
 
     def _motor_verdict(self, i: int) -> str:
+        """The per-motor rule of :mod:`mavhealth.sinks.summary.verdict`."""
         if self._first_critical_s[i] is not None:
             return "critical"
         if self._first_warning_s[i] is not None:
@@ -335,165 +323,9 @@ def input_dict(stats: InputStats) -> dict:
             "stopped": None if stopped is None else str(stopped)}
 
 
-def _motor_list(ms: list[int]) -> str:
-    return ("motor " if len(ms) == 1 else "motors ") + ", ".join(map(str, ms))
-
-
-def vehicle_verdict(motors: list[dict], stopped: str | None = None) -> tuple[str, str]:
-    """The vehicle's verdict and its one-line reason from the per-motor entries (see the module doc)."""
-    by = {v: [m["motor"] for m in motors if m["verdict"] == v] for v in VERDICTS}
-    if by["critical"]:
-        return "critical", _motor_list(by["critical"]) + " critical"
-    if by["warning"]:
-        return "warning", _motor_list(by["warning"]) + " warning"
-    if not motors:
-        return "not judged", "no motor was judged: no estimate"
-    if by["not judged"]:
-        why = _motor_list(by["not judged"]) + f" judged for less than {MIN_JUDGED_S:g} s of flight"
-        return "not judged", why + (f"; reading stopped early ({stopped})" if stopped else "")
-    if stopped:
-        return "not judged", f"reading stopped early ({stopped}): the rest of the flight was not judged"
-    return "healthy", f"every motor judged healthy for at least {MIN_JUDGED_S:g} s of flight"
-
-
 def empty_result(source: str, filter_name: str, stats: InputStats) -> dict:
     """The summary of a run in which no vehicle was identified (no motors, nothing judged)."""
     verdict, why = vehicle_verdict([], getattr(stats, "stopped", None))
     return {"source": source, "vehicle": "", "filter": filter_name, "t_start_s": None, "t_end_s": None,
             "estimates": 0, "verdict": verdict, "verdict_reason": why, "airborne_s": 0.0, "judged_s": 0.0,
             "motors": [], "alerts": [], "input": input_dict(stats)}
-
-
-def write_summary(path: str | os.PathLike, summary: dict) -> None:
-    """Writes ``summary`` as JSON at ``path`` atomically: serialise, write a temporary file in the same
-    directory, fsync, ``os.replace``. The directory is created. A summary that does not serialise
-    (NaN, an unknown object) raises ``ValueError`` / ``TypeError`` and leaves ``path`` untouched;
-    a path that cannot be written raises :class:`~mavhealth.errors.OutputError` naming it."""
-    path = Path(os.fspath(path))
-    try:
-        text = json.dumps(summary, indent=2, allow_nan=False) + "\n"  # ASCII: lone surrogates survive
-    except (TypeError, ValueError) as exc:
-        exc.add_note(f"while writing the summary {path}")
-        raise
-    data = text.encode()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(path, f"cannot create directory {path.parent}: {exc}") from exc
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
-    try:
-        # 0o666 under the umask, as a plain open() would give (mkstemp would make it 0o600).
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    except OSError as exc:
-        raise OutputError(path, f"cannot create a file in {path.parent}: {exc}") from exc
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        if isinstance(exc, OSError):
-            raise OutputError(path, str(exc)) from exc
-        raise
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Makes the rename durable where the OS allows it (POSIX); elsewhere nothing to do."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-class SummarySink:
-    """Writes the run's summary JSON at ``path`` when closed (see the module doc for the flow), and
-    the summary so far whenever :meth:`checkpoint` is called.
-
-    ``checkpoint(summary)`` rewrites ``path`` (atomically) with ``summary`` marked ``"complete":
-    false``; :class:`mavhealth.runner.Session` calls it when the MCAP is created (so a previous run's
-    summary never stays beside a new MCAP) and then every few seconds, so that a hard kill still leaves
-    a summary of the run up to then. A checkpoint that cannot be written is logged (once) and the run
-    goes on; ``close`` tries again and raises. ``close(summary)`` writes the dict the pipeline hands
-    over (the pipeline marks it ``"complete": true``). The sink also feeds a builder of its
-    own, so that used alone (or when ``__exit__`` runs on an exception before ``close``) it still
-    writes a summary; that one's ``input.messages`` counts the messages the sink saw, and ``bad`` /
-    ``gaps`` are 0 since the sink does not see them. ``close`` is idempotent; writing after it
-    raises ``ValueError``. Nothing is opened before close, so constructing the sink does no I/O.
-    """
-
-    def __init__(self, path: str | os.PathLike, source: str, vehicle: str, filter_name: str, n_motors: int):
-        self.path = Path(os.fspath(path))
-        self.builder = SummaryBuilder(source, vehicle, filter_name, n_motors)
-        self._messages = 0
-        self._closed = False
-        self._checkpoint_failed = False
-
-    def __repr__(self) -> str:
-        return f"SummarySink({str(self.path)!r})"
-
-    def __enter__(self) -> SummarySink:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> bool:
-        if exc_type is None:
-            self.close()
-            return False
-        try:
-            self.close()
-        except Exception:  # the run's own exception is the one to see; this one is logged
-            log.exception("%r: could not write the summary after %s", self, exc_type.__name__)
-        return False
-
-    @property
-    def closed(self) -> bool:
-        return self._closed
-
-    def estimate(self, e: Estimate) -> None:
-        self._check_open("estimate")
-        self.builder.estimate(e)
-
-    def alert(self, a: Alert) -> None:
-        self._check_open("alert")
-        self.builder.alert(a)
-
-    def message(self, m: InputMessage) -> None:
-        self._check_open("message")
-        self._messages += 1
-
-    def close(self, summary: dict | None = None) -> None:
-        """Writes ``summary`` (or, if None, this sink's own builder's result); a second call does nothing."""
-        if self._closed:
-            return
-        if summary is None:
-            summary = {**self.builder.result(InputStats(messages=self._messages)), "complete": True}
-        self._closed = True
-        write_summary(self.path, summary)
-
-    def checkpoint(self, summary: dict) -> bool:
-        """Writes ``summary`` marked ``"complete": false`` (the run goes on); False if it could not be
-        written (logged the first time: an unwritable path is said again, and raised, at close)."""
-        self._check_open("checkpoint")
-        try:
-            write_summary(self.path, {**summary, "complete": False})
-        except OutputError as exc:
-            if not self._checkpoint_failed:
-                log.warning("%s; the summary is tried again at the end of the run", exc)
-            self._checkpoint_failed = True
-            return False
-        return True
-
-    def _check_open(self, what: str) -> None:
-        if self._closed:
-            raise ValueError(f"{self!r}: {what}() after close()")

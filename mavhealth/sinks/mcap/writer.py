@@ -1,0 +1,397 @@
+"""The MCAP sink's life cycle: open the file and write its header and channels, write estimates, alerts,
+notices and input messages as they come, and finish it with the run's summary and counts.
+
+What goes on which topic is in :mod:`~mavhealth.sinks.mcap.schemas`, how input is made safe in
+:mod:`~mavhealth.sinks.mcap.sanitise`, the ``/mavlink`` channels in :mod:`~mavhealth.sinks.mcap.channels`
+and when chunks reach the disk in :mod:`~mavhealth.sinks.mcap._chunks`. Chunks are zstd, 256 KiB, indexed,
+with a summary section.
+
+The counts of what was sanitised (:attr:`McapSink.counts`) are logged at close and written as metadata
+``mavhealth.counts``. On close the run's summary goes in as metadata ``mavhealth.summary`` (values
+JSON-encoded) and as attachment ``summary.json``; a run ended by a signal says which in the
+``mavhealth.counts`` metadata (``interrupted``: ``SIGTERM`` / ``SIGINT``, empty otherwise; taken from
+the summary's ``interrupted``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from pathlib import Path
+from typing import BinaryIO
+
+from mcap.writer import CompressionType, Writer
+
+from mavhealth import __version__
+from mavhealth.errors import ConfigError, OutputError
+from mavhealth.events import GATE_STATES, Alert, Estimate, InputMessage
+from mavhealth.ids import MAX_MOTORS
+from mavhealth.sinks.mcap._chunks import (
+    FLUSH_EVERY_LOG_S,
+    FLUSH_EVERY_S,
+    FSYNC_EVERY_S,
+    FlushClock,
+    check_periods,
+)
+from mavhealth.sinks.mcap.channels import MavlinkChannels
+from mavhealth.sinks.mcap.sanitise import (
+    Counts,
+    McapLimits,
+    clean,
+    encode,
+    encode_strict,
+    printf_template,
+    stamp,
+    time_ns,
+    utf8_safe,
+)
+from mavhealth.sinks.mcap.schemas import (
+    ALERT_TOPIC,
+    BASES,
+    FOXGLOVE_LOG_LEVELS,
+    FOXGLOVE_LOG_SCHEMA,
+    GATE_CODES,
+    LOE_TOPIC,
+    STATE_FIELDS,
+    STATE_TOPIC,
+    LoeKeys,
+    loe_schema,
+    state_schema,
+)
+from mavhealth.sinks.summary import JudgedTracker
+
+log = logging.getLogger("mavhealth.sinks.mcap_log")  # its name before the split: the CLI prints it
+
+
+class McapSink:
+    """Writes estimates, alerts, state and input messages to an MCAP file (see the module doc).
+
+    ``output`` is a path (its directory is created; an existing file is replaced) or a binary file
+    opened for writing (the sink finishes the MCAP in it and flushes, but does not close it). The
+    file is opened and the header written here, so that a bad path fails before the run starts; enter
+    the sink in a ``with`` block (or an ``ExitStack``) right away so it is finished whatever happens.
+
+    ``close(summary)`` is idempotent. ``__exit__`` on an exception (KeyboardInterrupt included)
+    finishes the file and lets the exception propagate. Writing after close raises ``ValueError``, as
+    a closed file does. ``OSError`` while writing is raised as :class:`~mavhealth.errors.OutputError`
+    naming the path.
+    """
+
+    def __init__(
+        self,
+        output: str | os.PathLike | BinaryIO,
+        n_motors: int,
+        *,
+        source: str = "",
+        vehicle: str = "",
+        filter_name: str = "",
+        limits: McapLimits | None = None,
+        flush_every_s: float | None = FLUSH_EVERY_S,
+        flush_every_log_s: float | None = FLUSH_EVERY_LOG_S,
+        fsync_every_s: float | None = FSYNC_EVERY_S,
+    ):
+        limits = McapLimits() if limits is None else limits
+        check_periods(flush_every_s=flush_every_s, flush_every_log_s=flush_every_log_s,
+                      fsync_every_s=fsync_every_s)
+        if type(n_motors) is not int or not 1 <= n_motors <= MAX_MOTORS:
+            raise ConfigError("n_motors", f"an integer in 1..{MAX_MOTORS}", n_motors)
+        for field_name, value in (("source", source), ("vehicle", vehicle), ("filter_name", filter_name)):
+            if not isinstance(value, str):
+                raise ConfigError(field_name, "a string", value)
+        if not isinstance(limits, McapLimits):
+            raise ConfigError("limits", "McapLimits", limits)
+        self.n_motors = n_motors
+        self._limits = limits
+        self._counts = Counts()
+        self._mavlink = MavlinkChannels(self, limits, self._counts, self._register)
+        self._last_ns = 0
+        self._closed = False
+        self._clock = FlushClock(flush_every_s, flush_every_log_s, fsync_every_s)  # see _chunks
+        self._keys = keys = LoeKeys(n_motors)
+        # Fixed-layout messages are printf'd: '%r' of a finite float is exactly what json writes.
+        # Non-finite values take the json path (left out).
+        self._loe_value_keys = (*keys.loe, *keys.std, *keys.step, "adapt", "nis")
+        self._judged = JudgedTracker(n_motors)
+        self._loe_template = printf_template(self._loe_value_keys,
+                                             '"gate":"%s","gate_code":%d,"degraded":%s,"basis":"%s",'
+                                             + ",".join(f'"{k}":true' for k in keys.judged))
+        self._state_template = printf_template(STATE_FIELDS)
+
+        if hasattr(output, "write"):
+            self._stream = output
+            self._owns_stream = False
+            self.name = str(getattr(output, "name", "<stream>"))
+        else:
+            path = Path(os.fspath(output))
+            self.name = str(path)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise OutputError(path, f"cannot create directory {path.parent}: {exc}") from exc
+            try:
+                self._stream = open(path, "wb")  # closed in close()
+            except OSError as exc:
+                raise OutputError(path, f"cannot create file: {exc}") from exc
+            self._owns_stream = True
+        try:
+            self._writer = Writer(
+                self._stream, chunk_size=limits.chunk_size_bytes, compression=CompressionType.ZSTD
+            )
+            self._writer.start(profile="", library=f"mavhealth {__version__}")
+            self._writer.add_metadata("mavhealth", {
+                "source": utf8_safe(source), "vehicle": utf8_safe(vehicle),
+                "filter": utf8_safe(filter_name), "n_motors": str(n_motors), "version": __version__,
+            })
+            self._loe_channel = self._register(LOE_TOPIC, self._loe_schema())
+            self._state_channel = self._register(STATE_TOPIC, self._state_schema())
+            self._alert_channel = self._register(ALERT_TOPIC, FOXGLOVE_LOG_SCHEMA)
+        except OSError as exc:
+            self._abandon()
+            raise OutputError(self.name, str(exc)) from exc
+        except BaseException:
+            self._abandon()
+            raise
+
+    def __repr__(self) -> str:
+        return f"McapSink({self.name!r}, n_motors={self.n_motors})"
+
+    def __enter__(self) -> McapSink:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            self.close()
+            return False
+        try:
+            self.close(aborted_by=exc_type.__name__)
+        except Exception:  # the run's own exception is the one to see; this one is logged
+            log.exception("%r: could not finish the file after %s", self, exc_type.__name__)
+        return False
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """What was dropped, truncated or coerced so far (see :mod:`~mavhealth.sinks.mcap.sanitise`)."""
+        return dict(self._counts.values)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    # -- the Sink protocol ------------------------------------------------------------------------
+
+    def estimate(self, e: Estimate) -> None:
+        """Writes one message on /mavhealth/loe and one on /mavhealth/state."""
+        if self._closed:
+            self._raise_closed("estimate")
+        n = self.n_motors
+        step = e.loe if e.loe_step is None else e.loe_step
+        if len(e.loe) != n or len(e.loe_std) != n or len(step) != n:
+            raise ValueError(f"Estimate.loe/loe_std/loe_step: expected {n} values each, got "
+                             f"{len(e.loe)}/{len(e.loe_std)}/{len(step)}")
+        if e.basis not in BASES:
+            raise ValueError(f"Estimate.basis: expected one of {BASES}, got {e.basis!r}")
+        if len(e.state) != len(STATE_FIELDS):
+            raise ValueError(f"Estimate.state: expected {len(STATE_FIELDS)} values, got {len(e.state)}")
+        gate_code = GATE_CODES.get(e.gate)
+        if gate_code is None:
+            raise ValueError(f"Estimate.gate: expected one of {GATE_STATES}, got {e.gate!r}")
+        try:  # float() also turns numpy scalars into what '%r' prints as JSON
+            loe_values = (*map(float, e.loe), *map(float, e.loe_std), *map(float, step), float(e.adapt),
+                          float(e.nis))
+            state_values = tuple(map(float, e.state))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"Estimate: loe, loe_std, adapt, nis, state: expected numbers ({exc})") from None
+        reasons = self._judged.reasons(e)
+        ns = self._ns(e.t_s)
+        if ns is None:
+            return
+        sec, nsec = divmod(ns, 1_000_000_000)
+        degraded = "true" if e.degraded else "false"
+        total = sum(loe_values)
+        if total - total == 0.0 and not any(reasons):  # all finite and judged (an overflow to inf only
+            # costs the slow path)
+            loe = self._loe_template % (sec, nsec, *loe_values, e.gate, gate_code, degraded, e.basis)
+        else:
+            # a motor not judged: its loeN and loeN_std are left out (null), loeN_judged is false and
+            # loeN_not_judged says why; its loeN_step (the filter's own estimate) stays
+            keep = [not reasons[i % n] if i < 2 * n else True for i in range(len(loe_values))]
+            values = {k: v for k, v, kept in zip(self._loe_value_keys, loe_values, keep, strict=True) if kept}
+            finite = {k: v for k, v in values.items() if math.isfinite(v)}
+            self._counts.add("non_finite_omitted", len(values) - len(finite))
+            loe = encode_strict({
+                "timestamp": {"sec": sec, "nsec": nsec}, **finite,
+                "gate": e.gate, "gate_code": gate_code, "degraded": bool(e.degraded), "basis": e.basis,
+                **{k: not r for k, r in zip(self._keys.judged, reasons, strict=True)},
+                **{k: utf8_safe(r[: self._limits.max_string_chars])
+                   for k, r in zip(self._keys.reason, reasons, strict=True) if r},
+            })
+        total = sum(state_values)
+        if total - total == 0.0:
+            state = self._state_template % (sec, nsec, *state_values)
+        else:
+            state = encode_strict({
+                "timestamp": {"sec": sec, "nsec": nsec}, **self._finite_only(STATE_FIELDS, state_values),
+            })
+        self._add(self._loe_channel, ns, loe.encode())
+        self._add(self._state_channel, ns, state.encode())
+
+    def alert(self, a: Alert) -> None:
+        """Writes one foxglove.Log message on /mavhealth/alert."""
+        if self._closed:
+            self._raise_closed("alert")
+        level = FOXGLOVE_LOG_LEVELS.get(a.level)
+        if level is None:
+            raise ValueError(f"Alert.level: expected one of {tuple(FOXGLOVE_LOG_LEVELS)}, got {a.level!r}")
+        if type(a.motor) is not int or not 1 <= a.motor <= self.n_motors:
+            raise ValueError(f"Alert.motor: expected an integer in 1..{self.n_motors}, got {a.motor!r}")
+        ns = self._ns(a.t_s)
+        if ns is None:
+            return
+        msg = {
+            "timestamp": stamp(ns), "level": level, "message": str(a.text)[: self._limits.max_string_chars],
+            "name": f"mavhealth/motor{a.motor}", "file": "", "line": 0,
+        }
+        self._add(self._alert_channel, ns, encode(msg, self._limits))
+
+    def notice(self, n) -> None:
+        """A state of the link (events.Notice) as a foxglove.Log WARNING on /mavhealth/alert, named
+        ``mavhealth/link``."""
+        if self._closed:
+            self._raise_closed("notice")
+        ns = self._ns(n.t_s)
+        if ns is None:
+            return
+        msg = {"timestamp": stamp(ns), "level": FOXGLOVE_LOG_LEVELS["warning"],
+               "message": str(n.text)[: self._limits.max_string_chars], "name": "mavhealth/link", "file": "",
+               "line": 0}
+        self._add(self._alert_channel, ns, encode(msg, self._limits))
+
+    def message(self, m: InputMessage) -> None:
+        """Writes an input message on /mavlink/<name>, creating the channel on first sight."""
+        if self._closed:
+            self._raise_closed("message")
+        ns = self._ns(m.t_s)  # first: a message we drop must not define its channel's schema
+        if ns is None:
+            return
+        encoded = self._mavlink.encode(m.name, m.fields, ns)
+        if encoded is not None:
+            self._add(encoded[0], ns, encoded[1])
+
+    def close(self, summary: dict | None = None, *, aborted_by: str = "") -> None:
+        """Writes the summary (if given) and the counts, finishes the MCAP; a second call does nothing.
+
+        ``aborted_by`` names the exception that ended the run (``__exit__`` passes it); it is written
+        in the ``mavhealth.counts`` metadata as ``aborted_by``, and the summary's ``interrupted``
+        (the signal that ended the run) as ``interrupted``.
+        """
+        if self._closed:
+            return
+        if summary is not None and not isinstance(summary, dict):
+            raise ValueError(f"summary: expected a dict, got {type(summary).__name__}")
+        self._closed = True
+        try:
+            if summary is not None:
+                self._write_summary(summary)
+            counts = self.counts
+            if any(counts.values()):  # NaN is a MAVLink idiom ("unknown") and long text is normal
+                routine = {"non_finite_omitted", "values_truncated"}
+                level = logging.INFO if all(k in routine for k, v in counts.items() if v) else logging.WARNING
+                log.log(level, "%r: input sanitised or dropped: %s", self,
+                        ", ".join(f"{k}={v}" for k, v in counts.items() if v))
+            meta = {k: str(v) for k, v in counts.items()}
+            meta["mavlink_channels"] = str(len(self._mavlink))
+            meta["aborted_by"] = aborted_by
+            interrupted = summary.get("interrupted") if summary is not None else None
+            meta["interrupted"] = utf8_safe(str(interrupted)) if interrupted else ""
+            self._writer.add_metadata("mavhealth.counts", meta)
+            self._writer.finish()
+        except OSError as exc:
+            raise OutputError(self.name, f"cannot finish the MCAP file: {exc}") from exc
+        finally:
+            self._release()
+
+    def flush(self) -> None:
+        """Writes the chunk in progress and flushes the file now (fsync'd at most every
+        ``fsync_every_s``); ``OSError`` is raised as :class:`~mavhealth.errors.OutputError`."""
+        if self._closed:
+            self._raise_closed("flush")
+        try:
+            self._flush()
+        except OSError as exc:
+            raise OutputError(self.name, str(exc)) from exc
+
+    # -- internals --------------------------------------------------------------------------------
+
+    def _raise_closed(self, what: str) -> None:
+        raise ValueError(f"{self!r}: {what}() after close()")
+
+    def _finite_only(self, keys: tuple[str, ...], values: tuple[float, ...]) -> dict:
+        out = {k: v for k, v in zip(keys, values, strict=True) if math.isfinite(v)}
+        self._counts.add("non_finite_omitted", len(values) - len(out))
+        return out
+
+    def _ns(self, t_s: float) -> int | None:
+        if type(t_s) is float and 0.0 <= t_s < 1.8e10:  # the common case, without a call
+            return round(t_s * 1e9)
+        ns = time_ns(t_s)
+        if ns is None:
+            if self._counts.values["bad_times"] == 0:
+                log.warning("%r: dropping an event with time %r (not a finite number); counting", self, t_s)
+            self._counts.add("bad_times")
+        return ns
+
+    def _add(self, channel_id: int, ns: int, data: bytes) -> None:
+        try:
+            self._writer.add_message(channel_id, ns, data, ns)
+            if self._clock.added(ns):  # the chunk spans enough log or wall time (see _chunks)
+                self._flush()
+        except OSError as exc:
+            raise OutputError(self.name, str(exc)) from exc
+        if ns > self._last_ns:
+            self._last_ns = ns
+
+    def _flush(self) -> None:
+        self._writer.flush()  # finishes the chunk (if it holds a message) and flushes the stream
+        self._clock.flushed(self._stream)  # fsyncs when that is due
+
+    def _register(self, topic: str, schema: dict) -> int:
+        schema_id = self._writer.register_schema(
+            name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
+        )
+        return self._writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_id)
+
+    def _loe_schema(self) -> dict:
+        return loe_schema(self._keys, self._limits.max_string_chars)
+
+    def _state_schema(self) -> dict:
+        return state_schema()
+
+    def _write_summary(self, summary: dict) -> None:
+        summary_clean = clean(summary, McapLimits(max_fields=10_000, max_array_items=1_000_000,
+                                                  max_string_chars=1_000_000))
+        self._writer.add_metadata("mavhealth.summary",
+                                  {utf8_safe(k): encode_strict(v) for k, v in summary_clean.items()})
+        self._writer.add_attachment(
+            create_time=0, log_time=self._last_ns, name="summary.json", media_type="application/json",
+            data=json.dumps(summary_clean, indent=2, allow_nan=False).encode(),
+        )
+
+    def _release(self) -> None:
+        try:
+            if self._owns_stream:
+                self._stream.close()
+            else:
+                self._stream.flush()
+        except OSError as exc:
+            raise OutputError(self.name, f"cannot close: {exc}") from exc
+
+    def _abandon(self) -> None:
+        """The constructor failed after opening: close what we opened (nothing useful was written)."""
+        self._closed = True
+        if self._owns_stream:
+            try:
+                self._stream.close()
+            except OSError:
+                log.debug("%r: close after a failed start also failed", self, exc_info=True)

@@ -1,0 +1,113 @@
+"""The summary as a JSON file: :func:`write_summary` (atomic) and :class:`SummarySink`, the sink that
+writes it at the end of a run and checkpoints it during the run."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from pathlib import Path
+
+from mavhealth.errors import OutputError
+from mavhealth.events import Alert, Estimate, InputMessage, InputStats
+from mavhealth.sinks.atomic import write_atomic
+from mavhealth.sinks.summary.builder import SummaryBuilder
+
+log = logging.getLogger("mavhealth.sinks.summary")  # its name before the split: the CLI prints it
+
+
+def write_summary(path: str | os.PathLike, summary: dict) -> None:
+    """Writes ``summary`` as JSON at ``path`` atomically: serialise, write a temporary file in the same
+    directory, fsync, ``os.replace`` (:func:`~mavhealth.sinks.atomic.write_atomic`). The directory is
+    created. A summary that does not serialise (NaN, an unknown object) raises ``ValueError`` /
+    ``TypeError`` and leaves ``path`` untouched; a path that cannot be written raises
+    :class:`~mavhealth.errors.OutputError` naming it."""
+    path = Path(os.fspath(path))
+    try:
+        text = json.dumps(summary, indent=2, allow_nan=False) + "\n"  # ASCII: lone surrogates survive
+    except (TypeError, ValueError) as exc:
+        exc.add_note(f"while writing the summary {path}")
+        raise
+    write_atomic(path, text.encode())
+
+
+class SummarySink:
+    """Writes the run's summary JSON at ``path`` when closed (see :mod:`mavhealth.sinks.summary` for the
+    flow), and the summary so far whenever :meth:`checkpoint` is called.
+
+    ``checkpoint(summary)`` rewrites ``path`` (atomically) with ``summary`` marked ``"complete":
+    false``; :class:`mavhealth.runner.Session` calls it when the MCAP is created (so a previous run's
+    summary never stays beside a new MCAP) and then every few seconds, so that a hard kill still leaves
+    a summary of the run up to then. A checkpoint that cannot be written is logged (once) and the run
+    goes on; ``close`` tries again and raises. ``close(summary)`` writes the dict the pipeline hands
+    over (the pipeline marks it ``"complete": true``). The sink also feeds a builder of its
+    own, so that used alone (or when ``__exit__`` runs on an exception before ``close``) it still
+    writes a summary; that one's ``input.messages`` counts the messages the sink saw, and ``bad`` /
+    ``gaps`` are 0 since the sink does not see them. ``close`` is idempotent; writing after it
+    raises ``ValueError``. Nothing is opened before close, so constructing the sink does no I/O.
+    """
+
+    def __init__(self, path: str | os.PathLike, source: str, vehicle: str, filter_name: str, n_motors: int):
+        self.path = Path(os.fspath(path))
+        self.builder = SummaryBuilder(source, vehicle, filter_name, n_motors)
+        self._messages = 0
+        self._closed = False
+        self._checkpoint_failed = False
+
+    def __repr__(self) -> str:
+        return f"SummarySink({str(self.path)!r})"
+
+    def __enter__(self) -> SummarySink:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            self.close()
+            return False
+        try:
+            self.close()
+        except Exception:  # the run's own exception is the one to see; this one is logged
+            log.exception("%r: could not write the summary after %s", self, exc_type.__name__)
+        return False
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def estimate(self, e: Estimate) -> None:
+        self._check_open("estimate")
+        self.builder.estimate(e)
+
+    def alert(self, a: Alert) -> None:
+        self._check_open("alert")
+        self.builder.alert(a)
+
+    def message(self, m: InputMessage) -> None:
+        self._check_open("message")
+        self._messages += 1
+
+    def close(self, summary: dict | None = None) -> None:
+        """Writes ``summary`` (or, if None, this sink's own builder's result); a second call does nothing."""
+        if self._closed:
+            return
+        if summary is None:
+            summary = {**self.builder.result(InputStats(messages=self._messages)), "complete": True}
+        self._closed = True
+        write_summary(self.path, summary)
+
+    def checkpoint(self, summary: dict) -> bool:
+        """Writes ``summary`` marked ``"complete": false`` (the run goes on); False if it could not be
+        written (logged the first time: an unwritable path is said again, and raised, at close)."""
+        self._check_open("checkpoint")
+        try:
+            write_summary(self.path, {**summary, "complete": False})
+        except OutputError as exc:
+            if not self._checkpoint_failed:
+                log.warning("%s; the summary is tried again at the end of the run", exc)
+            self._checkpoint_failed = True
+            return False
+        return True
+
+    def _check_open(self, what: str) -> None:
+        if self._closed:
+            raise ValueError(f"{self!r}: {what}() after close()")
