@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, UsageError
 from .events import LEVELS, Alert
 
 STATUSTEXT_MAX = 50
@@ -49,7 +49,7 @@ class HealthConfig:
 def alert_text(motor: int, loe: float, level: str) -> str:
     text = f"Motor {motor} LOE {loe:.2f} {level.upper()}"
     if len(text) > STATUSTEXT_MAX:
-        raise ValueError(f"STATUSTEXT longer than {STATUSTEXT_MAX} characters: {text!r}")
+        raise UsageError(f"STATUSTEXT longer than {STATUSTEXT_MAX} characters: {text!r}")
     return text
 
 

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, UsageError
 from .identity import VehicleIdentity
 
 log = logging.getLogger(__name__)
@@ -228,7 +228,7 @@ class Baseline:
         bench/real_logs.py). A flight in which one motor stands out is refused (:func:`baseline_outlier`)
         unless ``allow_outlier``, which keeps it with a warning and says so in ``outlier``."""
         if spread not in ("rms", "std"):
-            raise ValueError(f"spread: rms or std, not {spread!r}")
+            raise UsageError(f"spread: rms or std, not {spread!r}")
         w = np.asarray(windows, dtype=float)
         if w.ndim != 2 or len(w) < 10 or (span_s is not None and span_s < MIN_BASELINE_S):
             raise InputError(f"baseline {source}: only {0 if w.ndim != 2 else len(w)} steady estimates"

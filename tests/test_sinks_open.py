@@ -51,7 +51,7 @@ def test_a_gcs_sink_that_cannot_open_finishes_the_mcap_and_raises_as_before(tmp_
     with pytest.raises(ValueError, match=r"^rate_hz: expected > 0, got 0\.0$"):
         make(MONITOR)
     meta = _finished(mcap)
-    assert meta["mavhealth.counts"]["aborted_by"] == "ValueError"
+    assert meta["mavhealth.counts"]["aborted_by"] == "ConfigError"
     assert meta["mavhealth"]["source"] == "flight.tlog" and meta["mavhealth"]["n_motors"] == "4"
     assert "mavhealth.summary" not in meta
     assert not summary.exists()  # the summary sink held nothing open and writes nothing of its own

@@ -16,6 +16,7 @@ import math
 import re
 
 from ..dialect import mavlink
+from ..errors import ConfigError
 from ..events import Alert, Estimate, InputMessage
 from ..ids import OWN_COMPID
 from .summary import JudgedTracker
@@ -36,9 +37,9 @@ class GcsSink:
         self.names = [f"{prefix}{i + 1}" for i in range(n_motors)]
         for name in self.names:
             if not NAME_RE.match(name):
-                raise ValueError(f"NAMED_VALUE_FLOAT name {name!r}: expected 1-10 of [A-Z0-9_]")
+                raise ConfigError("NAMED_VALUE_FLOAT name", "1-10 of [A-Z0-9_]", name)
         if not rate_hz > 0:
-            raise ValueError(f"rate_hz: expected > 0, got {rate_hz!r}")
+            raise ConfigError("rate_hz", "> 0", rate_hz)
         self.period_s = 1.0 / rate_hz
         self.source_component = source_component
         self.source_system = source_system

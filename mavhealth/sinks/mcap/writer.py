@@ -25,7 +25,7 @@ from typing import BinaryIO
 from mcap.writer import CompressionType, Writer
 
 from mavhealth import __version__
-from mavhealth.errors import ConfigError, OutputError
+from mavhealth.errors import ConfigError, OutputError, UsageError
 from mavhealth.events import GATE_STATES, Alert, Estimate, InputMessage
 from mavhealth.ids import MAX_MOTORS
 from mavhealth.sinks.mcap._chunks import (
@@ -188,21 +188,21 @@ class McapSink:
         n = self.n_motors
         step = e.loe if e.loe_step is None else e.loe_step
         if len(e.loe) != n or len(e.loe_std) != n or len(step) != n:
-            raise ValueError(f"Estimate.loe/loe_std/loe_step: expected {n} values each, got "
+            raise UsageError(f"Estimate.loe/loe_std/loe_step: expected {n} values each, got "
                              f"{len(e.loe)}/{len(e.loe_std)}/{len(step)}")
         if e.basis not in BASES:
-            raise ValueError(f"Estimate.basis: expected one of {BASES}, got {e.basis!r}")
+            raise UsageError(f"Estimate.basis: expected one of {BASES}, got {e.basis!r}")
         if len(e.state) != len(STATE_FIELDS):
-            raise ValueError(f"Estimate.state: expected {len(STATE_FIELDS)} values, got {len(e.state)}")
+            raise UsageError(f"Estimate.state: expected {len(STATE_FIELDS)} values, got {len(e.state)}")
         gate_code = GATE_CODES.get(e.gate)
         if gate_code is None:
-            raise ValueError(f"Estimate.gate: expected one of {GATE_STATES}, got {e.gate!r}")
+            raise UsageError(f"Estimate.gate: expected one of {GATE_STATES}, got {e.gate!r}")
         try:  # float() also turns numpy scalars into what '%r' prints as JSON
             loe_values = (*map(float, e.loe), *map(float, e.loe_std), *map(float, step), float(e.adapt),
                           float(e.nis))
             state_values = tuple(map(float, e.state))
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"Estimate: loe, loe_std, adapt, nis, state: expected numbers ({exc})") from None
+            raise UsageError(f"Estimate: loe, loe_std, adapt, nis, state: expected numbers ({exc})") from None
         reasons = self._judged.reasons(e)
         ns = self._ns(e.t_s)
         if ns is None:
@@ -243,9 +243,9 @@ class McapSink:
             self._raise_closed("alert")
         level = FOXGLOVE_LOG_LEVELS.get(a.level)
         if level is None:
-            raise ValueError(f"Alert.level: expected one of {tuple(FOXGLOVE_LOG_LEVELS)}, got {a.level!r}")
+            raise UsageError(f"Alert.level: expected one of {tuple(FOXGLOVE_LOG_LEVELS)}, got {a.level!r}")
         if type(a.motor) is not int or not 1 <= a.motor <= self.n_motors:
-            raise ValueError(f"Alert.motor: expected an integer in 1..{self.n_motors}, got {a.motor!r}")
+            raise UsageError(f"Alert.motor: expected an integer in 1..{self.n_motors}, got {a.motor!r}")
         ns = self._ns(a.t_s)
         if ns is None:
             return
@@ -289,7 +289,7 @@ class McapSink:
         if self._closed:
             return
         if summary is not None and not isinstance(summary, dict):
-            raise ValueError(f"summary: expected a dict, got {type(summary).__name__}")
+            raise UsageError(f"summary: expected a dict, got {type(summary).__name__}")
         self._closed = True
         try:
             if summary is not None:
@@ -325,7 +325,7 @@ class McapSink:
     # -- internals --------------------------------------------------------------------------------
 
     def _raise_closed(self, what: str) -> None:
-        raise ValueError(f"{self!r}: {what}() after close()")
+        raise UsageError(f"{self!r}: {what}() after close()")
 
     def _finite_only(self, keys: tuple[str, ...], values: tuple[float, ...]) -> dict:
         out = {k: v for k, v in zip(keys, values, strict=True) if math.isfinite(v)}

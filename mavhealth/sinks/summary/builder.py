@@ -64,7 +64,7 @@ from array import array
 
 import numpy as np
 
-from mavhealth.errors import ConfigError
+from mavhealth.errors import ConfigError, UsageError
 from mavhealth.events import LEVELS, Alert, Estimate, InputStats
 from mavhealth.ids import MAX_MOTORS
 from mavhealth.sinks.summary.verdict import MIN_JUDGED_S, vehicle_verdict
@@ -94,12 +94,12 @@ def not_judged_reasons(e: Estimate, n_motors: int) -> tuple[str, ...]:
     ``Estimate.not_judged`` if that has the wrong length or holds something other than strings."""
     given = e.not_judged
     if given and len(given) != n_motors:
-        raise ValueError(f"Estimate.not_judged: expected {n_motors} reasons (or none), got {len(given)}")
+        raise UsageError(f"Estimate.not_judged: expected {n_motors} reasons (or none), got {len(given)}")
     out = []
     for i in range(n_motors):
         reason = given[i] if given else ""
         if type(reason) is not str:
-            raise ValueError(f"Estimate.not_judged[{i}]: expected a string, got {reason!r}")
+            raise UsageError(f"Estimate.not_judged[{i}]: expected a string, got {reason!r}")
         if not reason:
             try:
                 finite = math.isfinite(e.loe[i])
@@ -203,9 +203,9 @@ class SummaryBuilder:
     def estimate(self, e: Estimate) -> None:
         n = self.n_motors
         if len(e.loe) != n:
-            raise ValueError(f"Estimate.loe: expected {n} values, got {len(e.loe)}")
+            raise UsageError(f"Estimate.loe: expected {n} values, got {len(e.loe)}")
         if len(e.loe_std) != n:
-            raise ValueError(f"Estimate.loe_std: expected {n} values, got {len(e.loe_std)}")
+            raise UsageError(f"Estimate.loe_std: expected {n} values, got {len(e.loe_std)}")
         reasons = self._judged.reasons(e)
         t_s = float(e.t_s)
         if self._estimates == 0:
@@ -248,9 +248,9 @@ class SummaryBuilder:
 
     def alert(self, a: Alert) -> None:
         if a.level not in LEVELS:
-            raise ValueError(f"Alert.level: expected one of {LEVELS}, got {a.level!r}")
+            raise UsageError(f"Alert.level: expected one of {LEVELS}, got {a.level!r}")
         if type(a.motor) is not int or not 1 <= a.motor <= self.n_motors:
-            raise ValueError(f"Alert.motor: expected an integer in 1..{self.n_motors}, got {a.motor!r}")
+            raise UsageError(f"Alert.motor: expected an integer in 1..{self.n_motors}, got {a.motor!r}")
         i = a.motor - 1
         if a.level in ("warning", "critical") and self._first_warning_s[i] is None:
             self._first_warning_s[i] = a.t_s

@@ -8,7 +8,7 @@ import logging
 import os
 from pathlib import Path
 
-from mavhealth.errors import OutputError
+from mavhealth.errors import OutputError, UsageError
 from mavhealth.events import Alert, Estimate, InputMessage, InputStats
 from mavhealth.sinks.atomic import write_atomic
 from mavhealth.sinks.summary.builder import SummaryBuilder
@@ -110,4 +110,4 @@ class SummarySink:
 
     def _check_open(self, what: str) -> None:
         if self._closed:
-            raise ValueError(f"{self!r}: {what}() after close()")
+            raise UsageError(f"{self!r}: {what}() after close()")
