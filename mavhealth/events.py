@@ -74,6 +74,23 @@ class InputMessage:
     fields: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class RunInfo:
+    """What a run's summary says about the monitor's side of it, handed over by the monitor
+    (:meth:`mavhealth.monitor.HealthMonitor.run_info`) instead of read out of it."""
+
+    vehicle: str | None  # the profile's name (None: the vehicle was never modelled)
+    filter_name: str
+    n_motors: int | None
+    notes: tuple[str, ...]  # what the user must know, then what was on the link
+    basis: str | None
+    gaps: int
+    sysid: int | None
+    compid: int | None
+    baseline: dict | None = None  # {"source", "loe", "sigma"} of the baseline used
+    vehicle_from_log: dict | None = None  # {"taken", "assumed"}: what the profile was built from
+
+
 @dataclass
 class InputStats:
     """Counts of what arrived: messages used, bad (corrupt, NaN, unusable), gaps (> 0.5 s or reboot)."""

@@ -17,7 +17,7 @@ import numpy as np
 from .config import MonitorConfig
 from .estimate.estimator import Estimator
 from .estimate.gate import FlightGate
-from .events import Alert, Estimate, Notice
+from .events import Alert, Estimate, Notice, RunInfo
 from .identity import vehicle_identity
 from .ingest.align import Aligner, Step
 from .ingest.conditioning import OutputConditioner
@@ -63,19 +63,19 @@ class HealthMonitor:
         self._reboots_said = 0
         self._d_m: float | None = None
 
-    reboots = property(lambda self: len(self.aligner.reboots), doc="Reboots seen (ATTITUDE time going back)")
-    input_gaps = property(lambda self: self.aligner.gaps)
-    gate_state = property(lambda self: self.gate.current)
-    basis = property(lambda self: self.judge.basis.basis if self.judge else None)  # "fast" or "steady"
-    steady_raw = property(lambda self: self.judge.basis.steady_raw if self.judge else None)
-    reported_loe = property(lambda self: self.judge.loe if self.judge else None)
-
     def levels(self) -> list[str]:
-        """Each motor's health level now (empty until the vehicle is known and flying)."""
-        return self.judge.levels() if self.judge is not None else []
+        return self.judge.levels() if self.judge is not None else []  # empty until flying
 
-    def why_no_estimate(self) -> str | None:
-        """Why no estimate came out, naming what was missing (None if that is not the reason)."""
+    def run_info(self) -> RunInfo:
+        """What the run's summary says of the monitor's side, now."""
+        p, b, pn = self.vehicle.profile, self.cfg.baseline, self.vehicle.profile_notes
+        return RunInfo(p.name if p else None, self.filter_name, p.n_motors if p else None,
+                       (*self.notes, *self.link_notes()), self.basis, self.input_gaps, self.sysid,
+                       self.compid,
+                       b and {"source": b.source, "loe": list(b.loe), "sigma": list(b.sigma)},
+                       pn and {"taken": list(pn[0]), "assumed": list(pn[1])})
+
+    def why_no_estimate(self) -> str | None:  # naming what was missing (None: that is not the reason)
         return self.rate.refusal() or self.vehicle.why_not()
 
     def link_notes(self) -> list[str]:
@@ -84,8 +84,7 @@ class HealthMonitor:
                 *self.aligner.notes(), *self.conditioner.bad_note()]
 
     def feed(self, rec) -> list[Estimate | Alert | Notice]:
-        """One record → the events it causes (an Estimate per filter step, Alerts on level changes,
-        Notices about the stream). ``last_accepted`` says whether it was the vehicle's."""
+        """One record → its events (Estimates, Alerts, Notices); ``last_accepted``: was it the vehicle's."""
         v = self.vehicle
         self.last_accepted = v.accepts(rec)
         if not self.last_accepted:
@@ -119,9 +118,7 @@ class HealthMonitor:
         return alerts
 
     def _output_checks(self, s: ServoOutput) -> list[Alert]:
-        """Output anomalies (a motor at the bottom, at the top or frozen) while airborne and while the
-        ATTITUDE stream is fit (the gate and the estimates are stale otherwise: the landing raised four
-        false OUTPUT AT MIN while the gate still said airborne)."""
+        """Output anomalies while airborne and the ATTITUDE stream is fit (else the gate is stale)."""
         t_s = s.t_boot_us / 1e6
         if self.gate.current != "airborne" or self.vehicle.profile is None or s.port != 0 \
                 or self._notices.extend(self.watch.output(t_s)) or self.watch.paused:
@@ -199,3 +196,9 @@ for _part, _names in _READ_THROUGH.items():
     for _name in _names:
         setattr(HealthMonitor, _name, _of(_part, _name))
 HealthMonitor.restamped_servo = _of("conditioner", "restamped")
+HealthMonitor.reboots = property(lambda self: len(self.aligner.reboots), doc="reboots seen (time going back)")
+HealthMonitor.input_gaps = property(lambda self: self.aligner.gaps)
+HealthMonitor.gate_state = property(lambda self: self.gate.current)
+HealthMonitor.basis = property(lambda self: self.judge.basis.basis if self.judge else None)  # fast / steady
+HealthMonitor.steady_raw = property(lambda self: self.judge.basis.steady_raw if self.judge else None)
+HealthMonitor.reported_loe = property(lambda self: self.judge.loe if self.judge else None)

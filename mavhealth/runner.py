@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, UsageError
-from .events import Alert, Estimate, InputMessage, InputStats, Notice
+from .events import Alert, Estimate, InputMessage, InputStats, Notice, RunInfo
 from .identity import source_uid, vehicle_identity
 from .ingest.sources import open_log
 from .pipeline import HealthMonitor
@@ -245,7 +245,7 @@ class Session:
                 s.checkpoint(summary)
 
     def _summary(self, stats: InputStats, interrupted: str | None) -> dict:
-        summary = _summary(self.builder, stats, self.monitor, self.source_name)
+        summary = _summary(self.builder, stats, self.monitor.run_info(), self.source_name)
         summary["notes"] = summary.get("notes", []) + self._output_notes
         summary["output_errors"] = [dict(e) for e in self.output_errors]
         summary["interrupted"] = interrupted
@@ -296,21 +296,19 @@ def run(source, monitor: HealthMonitor, make_sinks: Callable[[HealthMonitor], li
     return summary
 
 
-def _summary(builder, stats: InputStats, monitor: HealthMonitor, source_name: str) -> dict:
-    total = InputStats(messages=stats.messages, bad=stats.bad, gaps=monitor.input_gaps)
+def _summary(builder, stats: InputStats, info: RunInfo, source_name: str) -> dict:
+    total = InputStats(messages=stats.messages, bad=stats.bad, gaps=info.gaps)
     stopped = getattr(stats, "stopped", None)  # why reading ended early (an InputStats field being added)
     if stopped is not None:
         total.stopped = stopped
-    summary = _result(builder, total, monitor, source_name)
-    summary["notes"] = list(monitor.notes) + monitor.link_notes()
-    _link_loss(summary, stats, monitor)
-    summary["health_basis"] = monitor.basis
-    if monitor.cfg.baseline is not None:
-        b = monitor.cfg.baseline
-        summary["baseline"] = {"source": b.source, "loe": list(b.loe), "sigma": list(b.sigma)}
-    if monitor.profile_notes:
-        summary["vehicle_from_log"] = {"taken": list(monitor.profile_notes[0]),
-                                       "assumed": list(monitor.profile_notes[1])}
+    summary = _result(builder, total, info, source_name)
+    summary["notes"] = list(info.notes)
+    _link_loss(summary, stats, info)
+    summary["health_basis"] = info.basis
+    if info.baseline is not None:
+        summary["baseline"] = info.baseline
+    if info.vehicle_from_log:
+        summary["vehicle_from_log"] = info.vehicle_from_log
     return summary
 
 
@@ -318,11 +316,11 @@ def _summary(builder, stats: InputStats, monitor: HealthMonitor, source_name: st
 UNRELIABLE_LOSS = 0.2
 
 
-def _link_loss(summary: dict, stats: InputStats, monitor: HealthMonitor) -> None:
+def _link_loss(summary: dict, stats: InputStats, info: RunInfo) -> None:
     """The vehicle's autopilot's packets received and lost on the link (from MAVLink sequence numbers)
     into ``input``; a note when more than 2 % were lost, and above ``UNRELIABLE_LOSS`` a healthy verdict
     becomes 'not judged': what was judged rests on a stream with holes in it."""
-    key = (monitor.sysid, monitor.compid)
+    key = (info.sysid, info.compid)
     received = int(getattr(stats, "seq_received", {}).get(key, 0))
     lost = int(getattr(stats, "seq_lost", {}).get(key, 0))
     summary["input"]["received"], summary["input"]["lost"] = received, lost
@@ -340,14 +338,13 @@ def _link_loss(summary: dict, stats: InputStats, monitor: HealthMonitor) -> None
         summary["verdict_reason"] = f"{100 * share:.0f} % of the vehicle's packets lost on the link"
 
 
-def _result(builder, total: InputStats, monitor: HealthMonitor, source_name: str) -> dict:
+def _result(builder, total: InputStats, info: RunInfo, source_name: str) -> dict:
     if builder is None:
-        if monitor.profile is None:  # nothing was identified: no sink exists either
+        if info.vehicle is None:  # nothing was identified: no sink exists either
             from .sinks.summary import empty_result
 
-            return empty_result(source_name, monitor.filter_name, total)
-        builder = SummaryBuilder(source_name, monitor.profile.name, monitor.filter_name,
-                                 monitor.profile.n_motors)
+            return empty_result(source_name, info.filter_name, total)
+        builder = SummaryBuilder(source_name, info.vehicle, info.filter_name, info.n_motors)
     return builder.result(total)
 
 

@@ -189,11 +189,11 @@ def test_the_run_summary_carries_input_stopped_and_the_verdict():
     for e in flight(20.0):
         b.estimate(e)
     stats = InputStats(messages=5, bad=1)
-    assert _summary(b, stats, monitor, "f")["verdict"] == "healthy"
+    assert _summary(b, stats, monitor.run_info(), "f")["verdict"] == "healthy"
     stats.stopped = "truncated record"
-    s = _summary(b, stats, monitor, "f")
+    s = _summary(b, stats, monitor.run_info(), "f")
     assert s["input"]["stopped"] == "truncated record" and s["verdict"] == "not judged"
-    empty = _summary(None, stats, HealthMonitor(), "f")  # nothing identified
+    empty = _summary(None, stats, HealthMonitor().run_info(), "f")  # nothing identified
     assert empty["verdict"] == "not judged" and empty["motors"] == [] and empty["input"]["bad"] == 1
 
 

@@ -39,8 +39,9 @@ class FailedOutput:
 
 def run_sinks(mcap_path, summary_path, source_name: str, gcs_links=(), rate_hz: float = 5.0):
     """The ``make_sinks(monitor)`` of a run (:class:`mavhealth.runner.Session`): the MCAP log, the
-    summary JSON and, if there are links to a ground station, the GCS sink, sent as the vehicle. An
-    MCAP that cannot be created is a :class:`FailedOutput`: the summary is still written.
+    summary JSON (written from the summary the session builds and hands to its close) and, if there
+    are links to a ground station, the GCS sink, sent as the vehicle. An MCAP that cannot be created is
+    a :class:`FailedOutput`: the summary is still written.
 
     Opening is all or nothing: if a later sink fails to open (``make`` raises), the sinks opened before
     it are closed on the way out — the MCAP is finished, indexed and readable, with the exception's name
@@ -57,7 +58,8 @@ def run_sinks(mcap_path, summary_path, source_name: str, gcs_links=(), rate_hz: 
                                                      filter_name=monitor.filter_name))
             except OSError as exc:
                 mcap = FailedOutput("mcap", mcap_path, exc)
-            summary = SummarySink(summary_path, source_name, monitor.profile.name, monitor.filter_name, n)
+            summary = SummarySink(summary_path, source_name, monitor.profile.name, monitor.filter_name, n,
+                                  own_builder=False)  # the session builds the summary it hands over
             sinks = [mcap, summary]
             if gcs_links:
                 from mavhealth.sinks.gcs import GcsSink  # imports pymavlink: only when there is a GCS

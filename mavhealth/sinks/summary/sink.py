@@ -40,16 +40,19 @@ class SummarySink:
     summary never stays beside a new MCAP) and then every few seconds, so that a hard kill still leaves
     a summary of the run up to then. A checkpoint that cannot be written is logged (once) and the run
     goes on; ``close`` tries again and raises. ``close(summary)`` writes the dict the pipeline hands
-    over (the pipeline marks it ``"complete": true``). The sink also feeds a builder of its
-    own, so that used alone (or when ``__exit__`` runs on an exception before ``close``) it still
-    writes a summary; that one's ``input.messages`` counts the messages the sink saw, and ``bad`` /
-    ``gaps`` are 0 since the sink does not see them. ``close`` is idempotent; writing after it
-    raises ``ValueError``. Nothing is opened before close, so constructing the sink does no I/O.
+    over (the pipeline marks it ``"complete": true``). Used alone (``own_builder``, the default) the
+    sink also feeds a builder of its own, so that it still writes a summary when closed without one
+    (or when ``__exit__`` runs on an exception before ``close``); that one's ``input.messages``
+    counts the messages the sink saw, and ``bad`` / ``gaps`` are 0 since the sink does not see them.
+    A session that builds the summary itself (``own_builder=False``) is not built twice. ``close`` is
+    idempotent; writing after it raises ``ValueError``. Nothing is opened before close, so
+    constructing the sink does no I/O.
     """
 
-    def __init__(self, path: str | os.PathLike, source: str, vehicle: str, filter_name: str, n_motors: int):
+    def __init__(self, path: str | os.PathLike, source: str, vehicle: str, filter_name: str, n_motors: int,
+                 own_builder: bool = True):
         self.path = Path(os.fspath(path))
-        self.builder = SummaryBuilder(source, vehicle, filter_name, n_motors)
+        self.builder = SummaryBuilder(source, vehicle, filter_name, n_motors) if own_builder else None
         self._messages = 0
         self._closed = False
         self._checkpoint_failed = False
@@ -76,11 +79,13 @@ class SummarySink:
 
     def estimate(self, e: Estimate) -> None:
         self._check_open("estimate")
-        self.builder.estimate(e)
+        if self.builder is not None:
+            self.builder.estimate(e)
 
     def alert(self, a: Alert) -> None:
         self._check_open("alert")
-        self.builder.alert(a)
+        if self.builder is not None:
+            self.builder.alert(a)
 
     def message(self, m: InputMessage) -> None:
         self._check_open("message")
@@ -91,6 +96,8 @@ class SummarySink:
         if self._closed:
             return
         if summary is None:
+            if self.builder is None:
+                raise UsageError(f"{self!r}: made without a builder of its own, closed without a summary")
             summary = {**self.builder.result(InputStats(messages=self._messages)), "complete": True}
         self._closed = True
         write_summary(self.path, summary)
