@@ -28,7 +28,7 @@ from mavhealth.events import Estimate  # noqa: E402
 from mavhealth.ingest.sources import TlogSource, mavutil  # noqa: E402
 from mavhealth.pipeline import HealthMonitor  # noqa: E402
 from mavhealth.runner import run  # noqa: E402
-from mavhealth.sinks.mcap_log import McapSink  # noqa: E402
+from mavhealth.sinks.mcap import McapSink  # noqa: E402
 from mavhealth.sinks.summary import SummarySink  # noqa: E402
 from sitl_stub.__main__ import main as sim_main  # noqa: E402
 

@@ -16,7 +16,7 @@ from mavhealth import __version__
 from mavhealth.errors import ConfigError, OutputError
 from mavhealth.events import Alert, Estimate, InputMessage, InputStats
 from mavhealth.sinks import McapLimits, McapSink, SummaryBuilder, SummarySink, write_summary
-from mavhealth.sinks.mcap_log import STATE_FIELDS, time_ns
+from mavhealth.sinks.mcap import STATE_FIELDS, time_ns
 
 N_MOTORS = 4
 
