@@ -351,3 +351,17 @@ def test_a_session_counts_each_record_of_the_vehicle_once(flight):
         session.push(rec, Raw("X", {}))
     expected = Counter(type(r).__name__ for r in flight[:500] if r.sysid == 1 and r.compid == 1)
     assert mon.seen == expected
+
+
+def test_a_reboot_restarting_the_sequence_counter_is_not_loss(flight, tmp_path_factory):
+    """After the reboot the sender's sequence starts at 0 again: a jump from 49 to 0 counted 206 lost."""
+    path = tmp_path_factory.mktemp("reboot") / "sim.tlog"
+    assert sim_main(["--fast", "--tlog", str(path), "-q", "--mission", "hover", "--duration", "10"]) == 0
+    frames = _frames(path)
+    half = frames[:len(frames) // 2]
+    twice = path.with_name("twice.tlog")
+    twice.write_bytes(b"".join(half + frames))  # the second boot: time and sequence from 0 again
+    src = TlogSource(twice)
+    for _ in src:
+        pass
+    assert src.stats.seq_lost.get((1, 1), 0) == 0, src.stats.seq_lost

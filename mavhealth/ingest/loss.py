@@ -27,7 +27,9 @@ class _SeqLoss:
     of its own time (learnt from stretches whose loss is unambiguous) says how many should have come,
     which picks the multiple of 256. Without a rate (the first second, a time going back) the loss is
     the residue, taken in −``REORDER``…255 − ``REORDER`` (a packet overtaken across the boundary of a
-    stretch gives −1 there and +1 in the next)."""
+    stretch gives −1 there and +1 in the next) when it is below 128; a larger residue is a restarted
+    counter (the sender rebooted: a jump from 49 to 0 is not 206 lost) or cannot be told from one, and
+    only the jumps below 128 count."""
 
     TAU_S = 10.0  # the rate is learnt over about this much of the sender's time
     REORDER = 8
@@ -35,6 +37,7 @@ class _SeqLoss:
     def __init__(self):
         self.seq: int | None = None
         self.modsum = 0  # Σ jumps since the last ATTITUDE (the loss modulo 256)
+        self.plain = 0  # Σ of those jumps below 128
         self.received = 0  # packets since the last ATTITUDE
         self.t_ms: int | None = None
         self.pkts = 0.0  # decayed packets and seconds of unambiguous stretches: the rate
@@ -43,13 +46,17 @@ class _SeqLoss:
 
     def packet(self, seq: int) -> None:
         if self.seq is not None:
-            self.modsum += (seq - self.seq - 1) & 0xFF
+            jump = (seq - self.seq - 1) & 0xFF
+            self.modsum += jump
+            if jump < 128:
+                self.plain += jump
         self.seq = seq
         self.received += 1
 
     def _residue(self) -> int:
         r = self.modsum % 256
-        return r - 256 if r >= 256 - self.REORDER else r
+        r = r - 256 if r >= 256 - self.REORDER else r
+        return r if r < 128 else self.plain
 
     def attitude(self, t_ms: int) -> int:
         """Close the stretch since the sender's last ATTITUDE; returns the packets it lost."""
@@ -65,12 +72,13 @@ class _SeqLoss:
             self.pkts = self.pkts * decay + self.received + lost
             self.secs = self.secs * decay + dt_s
         self.t_ms = t_ms
-        self.modsum = self.received = 0
+        self.modsum = self.plain = self.received = 0
         return lost
 
     def flush(self) -> int:
         """The loss of the stretch after the last ATTITUDE (no time to check it by)."""
-        lost, self.modsum, self.received = self._residue(), 0, 0
+        lost = self._residue()
+        self.modsum = self.plain = self.received = 0
         return lost
 
 
