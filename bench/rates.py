@@ -4,8 +4,9 @@
 
 ATTITUDE, LOCAL_POSITION_NED and SERVO_OUTPUT_RAW all at R Hz (R = 50, 10, 5, 4, 2, 1), seeds 101–102,
 fault-free and with a 0.4 step on motor 2 at 40 s, through the replay path. The threshold the plugin
-uses (``MIN_RATE_HZ`` in mavhealth.pipeline) is read off this table: the slowest rate at which every
-faulted run still warns within 1.0 s and no fault-free run warns.
+uses (``MIN_RATE_HZ`` in mavhealth.config) is read off this table: the slowest rate at which every
+faulted run still warns within 1.0 s and no fault-free run warns. The monitor runs without its own rate
+check (``min_rate_hz=0``), which refuses or pauses slower streams.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from threadpoolctl import threadpool_limits
 
 from bench._common import RESULTS, parser, start
 from mavhealth.ingest.sources import TlogSource
-from mavhealth.pipeline import HealthMonitor
+from mavhealth.pipeline import HealthMonitor, MonitorConfig
 from mavhealth.runner import run
 from sitl_stub.__main__ import main as sim_main
 
@@ -39,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
                     extra = ["--fault", f"{fault}:step:0.4@40"] if fault else []
                     sim_main(["--fast", "--tlog", p, "--mission", "box", "--seed", str(seed), "-q",
                               "--rates", f"att={hz},pos={hz},servo={hz}", *extra])
-                    s = run(TlogSource(p), HealthMonitor(), lambda m: [], p)
+                    # no rate check: what the estimator itself does at this rate
+                    s = run(TlogSource(p), HealthMonitor(None, MonitorConfig(min_rate_hz=0)), lambda m: [], p)
                     warn = [a for a in s["alerts"] if a["level"] != "ok"]
                     right = [a for a in warn if a["motor"] == fault]
                     rows.append({"rate_hz": hz, "faulted_motor": fault, "seed": seed,

@@ -11,6 +11,9 @@ from .health import HealthConfig
 from .ids import OWN_COMPID
 from .steady import STEADY_WINDOW_S, Baseline
 
+# Slowest ATTITUDE / SERVO_OUTPUT_RAW rate the estimator is used at: bench/rates.py (simulator box flight)
+# warns within 0.75 s at 4 Hz, 1.5 s at 2 Hz, and not at all at 1 Hz.
+MIN_RATE_HZ = 4.0
 # live links: how long (vehicle s) airborne steps wait for the vehicle's parameters (param_wait_s)
 LIVE_PARAM_WAIT_S = 30.0
 
@@ -38,9 +41,14 @@ class MonitorConfig:
     # live links: how long (vehicle s) airborne steps wait for the parameters a profile is built from
     # before the monitor gives up on them (0: not at all — a log has them all at the start)
     param_wait_s: float = 0.0
+    # the slowest ATTITUDE rate health is judged at (a stream slower at its start is refused, one that
+    # slows in flight pauses health); 0: no rate check (bench/rates.py measures the estimator below it)
+    min_rate_hz: float = MIN_RATE_HZ
 
     def __post_init__(self) -> None:
         if self.health_basis not in ("auto", "fast", "steady"):
             raise ConfigError("health_basis", "auto, fast or steady", self.health_basis)
+        if not (math.isfinite(self.min_rate_hz) and self.min_rate_hz >= 0):
+            raise ConfigError("min_rate_hz", "a rate in Hz >= 0", self.min_rate_hz)
         if not (math.isfinite(self.steady_window_s) and self.steady_window_s > 0):
             raise ConfigError("steady_window_s", "a number of seconds > 0", self.steady_window_s)

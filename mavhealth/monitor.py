@@ -29,9 +29,6 @@ from .vehicle import VehicleProfile
 from .vehicle_setup import VehicleSetup
 
 log = logging.getLogger(__name__)
-# Slowest ATTITUDE / SERVO_OUTPUT_RAW rate the estimator is used at: bench/rates.py (simulator box flight)
-# warns within 0.75 s at 4 Hz, 1.5 s at 2 Hz, and not at all at 1 Hz.
-MIN_RATE_HZ = 4.0
 
 
 def _of(part: str, name: str):
@@ -49,8 +46,8 @@ class HealthMonitor:
         self.aligner = Aligner(list(range(8)), gap_s=cfg.gap_s)
         self.vehicle = VehicleSetup(profile, cfg, self.notes, self.aligner.set_motor_channels)
         self.conditioner = OutputConditioner(self.aligner, self.vehicle, cfg.gap_s)
-        self.rate = RateCheck(MIN_RATE_HZ, self.notes)
-        self.watch = StreamWatch(MIN_RATE_HZ, cfg.gap_s, self.notes)  # ATTITUDE stopped or slow: paused
+        self.rate = RateCheck(cfg.min_rate_hz, self.notes)
+        self.watch = StreamWatch(cfg.min_rate_hz, cfg.gap_s, self.notes)  # ATTITUDE stopped or slow: paused
         self.gate = FlightGate(None, cfg.liftoff_s, cfg.ground_margin_m)
         self.estimator = Estimator(cfg.filter_name, cfg.q_loe)
         self.judge: HealthJudge | None = None  # once the vehicle's profile is known

@@ -11,8 +11,7 @@ from __future__ import annotations
 
 import logging
 from collections import deque
-
-import numpy as np
+from statistics import median
 
 from mavhealth.events import Notice
 
@@ -75,13 +74,18 @@ class StreamWatch:
             return self._maybe_resume(t_s)
         if t_ms - self._first_ms < WINDOW_S * 1000:
             return []  # less than a window of this stream yet
-        in_window = [t for t in times if t >= t_ms - WINDOW_S * 1000]
-        span_s = (in_window[-1] - in_window[0]) / 1000
-        rate_hz = (len(in_window) - 1) / span_s if span_s > 0 else 0.0
-        last = list(times)[-(SLOW_N + 1):]
-        if len(last) < SLOW_N + 1:
+        n = len(times)
+        if n < SLOW_N + 1:
             return []
-        median_s = float(np.median(np.diff(last))) / 1000
+        # the median of the last SLOW_N intervals first: a fast stream stops here (no window walk)
+        last = [times[i] for i in range(n - SLOW_N - 1, n)]
+        median_s = median(b - a for a, b in zip(last, last[1:], strict=False)) / 1000
+        if self.min_hz <= 0 or median_s <= 1.0 / self.min_hz:
+            return []
+        first = next(t for t in times if t >= t_ms - WINDOW_S * 1000)  # the oldest in the window
+        in_window = sum(1 for t in times if t >= first)
+        span_s = (t_ms - first) / 1000
+        rate_hz = (in_window - 1) / span_s if span_s > 0 else 0.0
         if rate_hz >= self.min_hz or median_s <= 1.0 / self.min_hz:
             return []
         return self._pause(t_s, "slow", f"ATTITUDE slowed to {rate_hz:.1f} Hz at t = {t_s:.2f} s (the "
@@ -125,7 +129,7 @@ class StreamWatch:
         if len(recent) < RESUME_N:
             return []
         span_s = (recent[-1] - recent[-RESUME_N]) / 1000
-        if span_s > (RESUME_N - 1) / (RESUME_FACTOR * self.min_hz):
+        if self.min_hz > 0 and span_s > (RESUME_N - 1) / (RESUME_FACTOR * self.min_hz):
             return []
         what = "without it" if self._why == "stopped" else "slow"
         if self.pauses <= SAID:

@@ -60,3 +60,21 @@ def test_a_stream_that_pauses_again_and_again_is_said_once_and_counted():
             texts += [n.text for n in w.output((tm + 700) / 1000) + w.output((tm + 1400) / 1000)]
     assert w.pauses == 12 and texts.count("mavhealth: no ATTITUDE, health paused") <= 2, texts
     assert len(w.notes) == 2 * SAID and "12 times" in w.summary_notes()[0]
+
+
+def test_the_rate_check_is_a_setting_and_0_turns_it_off():
+    """bench/rates.py measures the estimator below the rate the monitor refuses: min_rate_hz = 0."""
+    import pytest
+
+    from mavhealth.config import MonitorConfig
+    from mavhealth.errors import ConfigError
+    from mavhealth.stream import RateCheck
+
+    with pytest.raises(ConfigError, match="min_rate_hz"):
+        MonitorConfig(min_rate_hz=-1.0)
+    slow = [k * 500 for k in range(60)]  # 2 Hz
+    refuse, keep = RateCheck(4.0, []), RateCheck(0.0, [])
+    assert [refuse.take(t) for t in slow][-1] and refuse.too_slow_hz == 2.0
+    assert not [keep.take(t) for t in slow][-1] and keep.too_slow_hz is None
+    w = StreamWatch(0.0, 0.5)
+    assert _feed(w, [k * 20 for k in range(200)] + [4000 + k * 500 for k in range(20)], False) == []
