@@ -160,6 +160,8 @@ class RateCheck:
         self._times: list[int] | None = []  # None: judged
 
     def take(self, t_ms: int) -> bool:
+        if self.min_hz <= 0:
+            return False  # no rate check
         if self.too_slow_hz is not None:
             return True
         if self._times is None:
