@@ -28,6 +28,7 @@ from mavhealth import __version__
 from mavhealth.errors import ConfigError, OutputError, UsageError
 from mavhealth.events import GATE_STATES, Alert, Estimate, InputMessage
 from mavhealth.ids import MAX_MOTORS
+from mavhealth.sinks.closing import ClosedOnExit
 from mavhealth.sinks.mcap._chunks import (
     FLUSH_EVERY_LOG_S,
     FLUSH_EVERY_S,
@@ -65,7 +66,7 @@ from mavhealth.sinks.summary import JudgedTracker
 log = logging.getLogger("mavhealth.sinks.mcap_log")  # its name before the split: the CLI prints it
 
 
-class McapSink:
+class McapSink(ClosedOnExit):
     """Writes estimates, alerts, state and input messages to an MCAP file (see the module doc).
 
     ``output`` is a path (its directory is created; an existing file is replaced) or a binary file
@@ -157,18 +158,11 @@ class McapSink:
     def __repr__(self) -> str:
         return f"McapSink({self.name!r}, n_motors={self.n_motors})"
 
-    def __enter__(self) -> McapSink:
-        return self
+    close_failed = "could not finish the file"
+    exit_log = log
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
-        if exc_type is None:
-            self.close()
-            return False
-        try:
-            self.close(aborted_by=exc_type.__name__)
-        except Exception:  # the run's own exception is the one to see; this one is logged
-            log.exception("%r: could not finish the file after %s", self, exc_type.__name__)
-        return False
+    def close_after(self, exc_type) -> None:
+        self.close(aborted_by=exc_type.__name__)
 
     @property
     def counts(self) -> dict[str, int]:

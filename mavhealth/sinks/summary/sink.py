@@ -11,6 +11,7 @@ from pathlib import Path
 from mavhealth.errors import OutputError, UsageError
 from mavhealth.events import Alert, Estimate, InputMessage, InputStats
 from mavhealth.sinks.atomic import write_atomic
+from mavhealth.sinks.closing import ClosedOnExit
 from mavhealth.sinks.summary.builder import SummaryBuilder
 
 log = logging.getLogger("mavhealth.sinks.summary")  # its name before the split: the CLI prints it
@@ -31,7 +32,7 @@ def write_summary(path: str | os.PathLike, summary: dict) -> None:
     write_atomic(path, text.encode())
 
 
-class SummarySink:
+class SummarySink(ClosedOnExit):
     """Writes the run's summary JSON at ``path`` when closed (see :mod:`mavhealth.sinks.summary` for the
     flow), and the summary so far whenever :meth:`checkpoint` is called.
 
@@ -60,18 +61,8 @@ class SummarySink:
     def __repr__(self) -> str:
         return f"SummarySink({str(self.path)!r})"
 
-    def __enter__(self) -> SummarySink:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> bool:
-        if exc_type is None:
-            self.close()
-            return False
-        try:
-            self.close()
-        except Exception:  # the run's own exception is the one to see; this one is logged
-            log.exception("%r: could not write the summary after %s", self, exc_type.__name__)
-        return False
+    close_failed = "could not write the summary"
+    exit_log = log
 
     @property
     def closed(self) -> bool:
