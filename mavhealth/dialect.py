@@ -8,8 +8,8 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")  # must precede the pymavlink import
 os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import DFReader, mavutil  # noqa: E402
 
 mavlink = mavutil.mavlink
 
-__all__ = ["mavlink", "mavutil"]
+__all__ = ["DFReader", "mavlink", "mavutil"]

@@ -37,5 +37,4 @@ SIM_PARAM = "SIM_STUB"  # the bundled simulator announces itself with this param
 
 N_SERVO_OUTPUTS = 32  # ArduPilot's SERVO1..32
 PORT_OUTPUTS = 16  # outputs per SERVO_OUTPUT_RAW port (0: 1-16, 1: 17-32)
-MOTOR_FUNCTIONS = range(33, 41)  # SERVOn_FUNCTION 33..40: motor 1..8
 MAX_MOTORS = 32  # the most motors a record or a summary holds

@@ -73,7 +73,7 @@ class HealthMonitor:
                        pn and {"taken": list(pn[0]), "assumed": list(pn[1])})
 
     def why_no_estimate(self) -> str | None:  # naming what was missing (None: that is not the reason)
-        return self.rate.refusal() or self.vehicle.why_not()
+        return self.rate.refusal or self.vehicle.why_not()
 
     def link_notes(self) -> list[str]:
         """What else was on the link and what was done to the input (for the summary)."""
@@ -117,8 +117,10 @@ class HealthMonitor:
     def _output_checks(self, s: ServoOutput) -> list[Alert]:
         """Output anomalies while airborne and the ATTITUDE stream is fit (else the gate is stale)."""
         t_s = s.t_boot_us / 1e6
-        if self.gate.current != "airborne" or self.vehicle.profile is None or s.port != 0 \
-                or self._notices.extend(self.watch.output(t_s)) or self.watch.paused:
+        checked = self.gate.current == "airborne" and self.vehicle.profile is not None and s.port == 0
+        if checked:  # the stream watch sees only the frames checked: it says when ATTITUDE lags them
+            self._notices.extend(self.watch.output(t_s))
+        if not checked or self.watch.paused:
             if self.judge is not None:
                 self.judge.outputs.off()
             return []

@@ -157,6 +157,7 @@ class RateCheck:
         self.min_hz = min_hz
         self.notes = notes
         self.too_slow_hz: float | None = None
+        self.refusal: str | None = None  # the note that refused the stream, if it was
         self._times: list[int] | None = []  # None: judged
 
     def take(self, t_ms: int) -> bool:
@@ -177,13 +178,8 @@ class RateCheck:
         self._times = None  # judged once
         if rate < self.min_hz:
             self.too_slow_hz = rate
-            self.notes.append(f"ATTITUDE arrives at {rate:.1f} Hz; the estimator needs at least "
-                              f"{self.min_hz:g} Hz (bench/rates.py): no health estimate from this stream")
+            self.refusal = (f"ATTITUDE arrives at {rate:.1f} Hz; the estimator needs at least "
+                            f"{self.min_hz:g} Hz (bench/rates.py): no health estimate from this stream")
+            self.notes.append(self.refusal)
             return True
         return False  # the sample that completed the judgement is used
-
-    def refusal(self) -> str | None:
-        """The note that refused the stream, if it was."""
-        if self.too_slow_hz is None:
-            return None
-        return next(n for n in self.notes if n.startswith("ATTITUDE arrives at"))

@@ -92,13 +92,7 @@ def decode_stream(msgs, stats: InputStats, senders: dict | None = None) -> Itera
     calls and calls :func:`flush_loss` at the end."""
     own = senders is None
     senders = {} if own else senders
-    received, lost = stats.seq_received, stats.seq_lost
-
-    def add_lost(key, n):
-        if n:
-            sender = senders[key]
-            sender.total += n  # a reordering can give −1 here and +1 in the next stretch
-            lost[key] = max(0, sender.total)
+    received = stats.seq_received
 
     try:
         for msg in msgs:
@@ -115,7 +109,7 @@ def decode_stream(msgs, stats: InputStats, senders: dict | None = None) -> Itera
             if t == "ATTITUDE":
                 t_ms = getattr(msg, "time_boot_ms", None)
                 if isinstance(t_ms, int):
-                    add_lost(key, sender.attitude(t_ms))
+                    _book(stats, key, sender, sender.attitude(t_ms))
             if t not in USED:
                 continue
             try:
@@ -132,6 +126,14 @@ def decode_stream(msgs, stats: InputStats, senders: dict | None = None) -> Itera
             flush_loss(senders, stats)
 
 
+def _book(stats: InputStats, key: tuple[int, int], sender: _SeqLoss, n: int) -> None:
+    """A stretch's loss into the sender's running total (signed: a reordering can give −1 in one stretch
+    and +1 in the next) and into ``stats.seq_lost``, never below 0."""
+    if n:
+        sender.total += n
+        stats.seq_lost[key] = max(0, sender.total)
+
+
 def loss_counters() -> dict:
     """Per-sender loss state for :func:`decode_stream` fed one message at a time."""
     return {}
@@ -140,7 +142,4 @@ def loss_counters() -> dict:
 def flush_loss(senders: dict, stats: InputStats) -> None:
     """Count the loss after each sender's last ATTITUDE (no later time to check it by)."""
     for key, sender in senders.items():
-        n = sender.flush()
-        if n:
-            sender.total += n
-            stats.seq_lost[key] = max(0, sender.total)
+        _book(stats, key, sender, sender.flush())

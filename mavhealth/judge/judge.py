@@ -62,10 +62,8 @@ class HealthJudge:
         """One airborne step: ``(alerts, reasons not judged)``."""
         self.fast_loe = self.basis.relative(loe_raw)
         self.fast_std = fast_std
-        self.loe, self.loe_std, steady, judged, judged_std = self.basis.judge_on(
+        self.loe, self.loe_std, self.loe_is_steady, judged, judged_std = self.basis.judge_on(
             t_s, loe_raw, self.fast_loe, self.fast_std, lambda: self.top_recently(t_s))
-        if self.basis.basis == "steady":
-            self.loe_is_steady = steady
         held = self.basis.held(t_s, judged)
         judged = self.lost.judged(t_s, observable(judged, self.outputs.at_bottom()), self._critical())
         not_judged = self._report(t_s, judged, judged_std, held, settled)

@@ -15,11 +15,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from ...dialect import DFReader
 from ...errors import InputError
-
-os.environ.setdefault("MAVLINK20", "1")  # as mavhealth.dialect: must precede the pymavlink import
-os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
-from pymavlink import DFReader  # noqa: E402
 
 log = logging.getLogger("mavhealth.ingest.dataflash")  # one logger for the package, as before its split
 
