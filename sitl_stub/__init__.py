@@ -6,8 +6,16 @@ noise. It never imports ``mavhealth``. Typical use::
     from sitl_stub import Simulator, parse_faults, make_mission
     sim = Simulator(faults=parse_faults("1:step:0.4@30", 4), mission=make_mission("hover", 60), seed=1)
     trace = sim.run(60.0, out_hz=100)
+
+An airframe the estimator does not know (see ``sitl_stub.airframe``), with rotor vibration::
+
+    from sitl_stub import Simulator, Vibration, hexa_x, parse_airframe
+    sim = Simulator(params=hexa_x(), airframe=parse_airframe("mass=1.3,lag=0.05,cg=10,spread=0.04"),
+                    vibration=Vibration(0.3), mission=make_mission("box"), seed=4)
+    sim.airframe.thrust_factors, sim.airframe.cg_offset_m, sim.hover_thrust_fraction  # the truth
 """
 
+from .airframe import AIRFRAME_KEYS, Airframe, AirframeSpec, parse_airframe
 from .controller import Controller, ControllerGains, Mixer, MixerOutput
 from .faults import FaultSchedule, FaultSpec, parse_fault_spec, parse_faults
 from .missions import MISSIONS, Leg, Mission, Setpoint, box, hover, make_mission, takeoff_hover_land
@@ -24,14 +32,18 @@ from .params import (
     vehicle_from_geometry,
 )
 from .physics import Multirotor
-from .sim import Sample, SensorNoise, Simulator, Trace, WindModel
+from .sim import EstimatorModel, Sample, SensorNoise, Simulator, Trace, Vibration, WindModel
 
 __all__ = [
+    "AIRFRAME_KEYS",
     "CCW",
     "CW",
     "MISSIONS",
+    "Airframe",
+    "AirframeSpec",
     "Controller",
     "ControllerGains",
+    "EstimatorModel",
     "FaultSchedule",
     "FaultSpec",
     "Leg",
@@ -47,6 +59,7 @@ __all__ = [
     "ThrustCurve",
     "Trace",
     "VehicleParams",
+    "Vibration",
     "WindModel",
     "ardupilot_params",
     "box",
@@ -54,6 +67,7 @@ __all__ = [
     "hover",
     "make_mission",
     "octo_x",
+    "parse_airframe",
     "parse_fault_spec",
     "parse_faults",
     "quad_x",

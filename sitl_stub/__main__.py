@@ -6,6 +6,21 @@ Examples::
     python -m sitl_stub --tlog box.tlog --fast --fault 1:step:0.3@40      # generate a tlog, no network
     python -m sitl_stub --out udpout:127.0.0.1:14550 --mission hover --duration 120 --speed 2
 
+    # an airframe the estimator does not know, anonymous, with vibration, logged at 10 Hz
+    python -m sitl_stub --tlog held_out.tlog --fast --seed 4 --anonymous --vibration 0.3 \
+        --airframe mass=1.3,inertia=0.7,arm=1.2,thrust=0.8,yaw=1.3,lag=0.05,delay=0.02,cg=10,spread=0.04 \
+        --rates att=10,pos=10,servo=10
+
+``--airframe SPEC`` (comma-separated KEY=VALUE, see ``sitl_stub.airframe``): factors on the frame's
+nominal ``mass``, ``inertia`` (all axes), ``arm``, ``thrust`` (per motor), ``yaw`` (k_yaw) and
+``drag``; ``lag`` (motor time constant, s; nominal 0.03) and ``delay`` (PWM-to-motor transport delay,
+s; default 0); ``cg`` (horizontal CG offset, mm, random direction) or ``cgx``/``cgy`` (mm, body x
+forward, y right); ``spread`` (each motor's max thrust times a factor drawn from [1-spread, 1+spread]).
+The airframe is drawn from its own stream of ``--seed``; with it the controller flies on a noisy,
+low-passed state estimate. ``--anonymous`` leaves out the SIM_STUB parameter; ``--vibration RAD_S``
+adds rotor vibration of that amplitude to the reported body rates (and, integrated, the Euler angles).
+Without these options every output is exactly what it was before they existed.
+
 Exit status: 0 when the run completed, 2 (one line on stderr) for bad arguments or a link/tlog that
 cannot be opened, 130 / 143 when stopped by SIGINT (Ctrl-C) / SIGTERM -- the tlog written so far is
 flushed and closed in every case.
@@ -21,10 +36,11 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 
+from .airframe import Airframe, parse_airframe
 from .faults import parse_faults
 from .missions import MISSIONS, Mission, make_mission
 from .params import VehicleParams, hexa_x, octo_x, quad_x
-from .sim import Simulator
+from .sim import Simulator, Vibration
 
 PROG = "python -m sitl_stub"
 FRAMES: dict[str, Callable[[], VehicleParams]] = {"quad": quad_x, "hexa": hexa_x, "octo": octo_x}
@@ -49,7 +65,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="simulated seconds to run (default: the mission's default duration)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="motor fault, e.g. 1:step:0.4@30, 2:ramp:0.02@30:0.6, 3:off@40 (repeatable)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of noise and gusts (default: 0)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="random seed of noise, gusts, airframe and vibration (default: 0)")
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--speed", type=float, default=1.0, metavar="X",
                       help="real-time factor (default: 1.0)")
@@ -58,6 +75,19 @@ def _parser() -> argparse.ArgumentParser:
                    help="stream rates, each dividing 400 Hz; streams att, pos, servo, sys, ext "
                         "(default: att=50,pos=25,servo=25,sys=1,ext=1; 0 = off)")
     p.add_argument("--frame", choices=list(FRAMES), default="quad", help="vehicle frame (default: quad)")
+    p.add_argument("--airframe", metavar="SPEC",
+                   help="fly an airframe unlike the frame's nominal one: comma-separated KEY=VALUE, keys "
+                        "mass, inertia, arm, thrust, yaw, drag (factors, 1 = nominal), lag (motor time "
+                        "constant s, nominal 0.03), delay (PWM-to-motor delay s, default 0), cg (CG offset "
+                        "mm, random direction) or cgx, cgy (mm, x forward, y right), spread (motor thrust "
+                        "factors drawn from [1-spread, 1+spread]); drawn from --seed; the controller then "
+                        "flies on a noisy state estimate; e.g. mass=1.3,lag=0.05,cg=10,spread=0.04")
+    p.add_argument("--anonymous", action="store_true",
+                   help="publish only ordinary ArduCopter parameters (no SIM_STUB)")
+    p.add_argument("--vibration", type=float, default=0.0, metavar="RAD_S",
+                   help="rotor vibration amplitude on the reported body rates, rad/s, at the rotors' "
+                        "rotation frequencies (~110 Hz in a hover; aliased at low stream rates) "
+                        "(default: 0 = off)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     return p
@@ -120,6 +150,18 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise _UsageError(f"--fault: {e}") from None
     mission, duration_s, note = _mission(args.mission, args.duration)
+    airframe: Airframe | None = None
+    if args.airframe is not None:
+        try:
+            airframe = parse_airframe(args.airframe).realise(vehicle, args.seed)
+        except ValueError as e:
+            raise _UsageError(f"--airframe: {e}") from None
+    vibration: Vibration | None = None
+    if args.vibration != 0.0:
+        if not (math.isfinite(args.vibration) and 0 < args.vibration <= 100):
+            raise _UsageError(f"--vibration: expected an amplitude in [0, 100] rad/s (0 = off), "
+                              f"got {args.vibration!r}")
+        vibration = Vibration(args.vibration)
 
     # pymavlink (and its MAVLINK20 environment variable) only once the arguments are known to be good.
     from .mavlink_out import MavlinkEmitter, StreamRates, TlogWriter, open_link, parse_connection
@@ -134,7 +176,8 @@ def _run(args: argparse.Namespace) -> int:
             parse_connection(spec)
         except ValueError as e:
             raise _UsageError(f"--out: {e}") from None
-    sim = Simulator(params=vehicle, faults=faults, mission=mission, seed=args.seed)
+    sim = Simulator(params=vehicle, faults=faults, mission=mission, seed=args.seed, airframe=airframe,
+                    vibration=vibration)
 
     with contextlib.ExitStack() as stack:
         links = []
@@ -151,13 +194,22 @@ def _run(args: argparse.Namespace) -> int:
                 tlog = stack.enter_context(TlogWriter.create(args.tlog))
             except OSError as e:
                 raise _UsageError(f"--tlog: {e}") from None
-        emitter = MavlinkEmitter(sim, links, tlog, rates)
+        emitter = MavlinkEmitter(sim, links, tlog, rates, anonymous=args.anonymous)
         stack.callback(_install_stop_handlers(emitter.request_stop))
         if note:
             log.info("%s", note)
         log.info("%s mission, %s, %g s, seed %d, %s%s%s", mission.name, args.frame, duration_s, args.seed,
                  "fast" if args.fast else f"{args.speed:g}x real time",
                  "".join(f", out {s}" for s in args.out), f", tlog {args.tlog}" if args.tlog else "")
+        if airframe is not None:
+            cx, cy = airframe.cg_offset_m
+            log.info("airframe %s: CG (%.1f, %.1f) mm, thrust factors %s, MOT_THST_HOVER %.4f",
+                     airframe.spec.to_text() or "nominal", 1e3 * cx, 1e3 * cy,
+                     " ".join(f"{f:.3f}" for f in airframe.thrust_factors), airframe.hover_thrust_fraction)
+        extras = (["anonymous (no SIM_STUB)"] if args.anonymous else []) + (
+            [f"vibration {args.vibration:g} rad/s"] if vibration is not None else [])
+        if extras:
+            log.info("%s", ", ".join(extras))
         stats = emitter.run(duration_s, speed=args.speed, fast=args.fast)
     log.info("%s after %.2f s simulated in %.2f s: %d packets (%d bytes) sent, %d received%s",
              f"stopped by {stats.stopped_by}" if stats.stopped_by else "done", stats.sim_time_s,

@@ -16,7 +16,11 @@ Loops, outer to inner (all on the true state; the simulator's sensor noise is on
 7. thrust fraction -> PWM through the inverse ArduPilot thrust curve, rounded to integer microseconds.
 
 The controller knows the nominal vehicle (mass, inertia, geometry, max thrust, thrust curve), never the
-loss of effectiveness. Disarmed it outputs MOT_PWM_MIN; armed on the ground with the setpoint not clearly
+loss of effectiveness. Flying an airframe (``sitl_stub.airframe``) it is given the true body as its
+"nominal" one -- a tuned vehicle -- but neither the CG offset nor the motor-to-motor spread: the rate
+integrators (roll, pitch and yaw) absorb the torques they cause. Its rate and attitude gains are then
+those of :meth:`ControllerGains.for_actuator_lag` for the airframe's motor lag, command delay and
+estimate filter. Disarmed it outputs MOT_PWM_MIN; armed on the ground with the setpoint not clearly
 above the vehicle it idles at MOT_SPIN_ARM with its integrators reset (ArduCopter's ground idle).
 """
 
@@ -24,7 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -33,7 +37,7 @@ from .missions import Setpoint
 from .params import VehicleParams
 from .physics import PD, PE, PN, QW, QX, QY, QZ, VD, VE, VN, WP, WQ, WR, quat_from_euler
 
-__all__ = ["Controller", "ControllerGains", "Mixer", "MixerOutput"]
+__all__ = ["TUNED_LAG_S", "Controller", "ControllerGains", "Mixer", "MixerOutput"]
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,28 @@ class ControllerGains:
         if not 0 < self.lean_max_deg < 80:
             raise ValueError(f"ControllerGains.lean_max_deg: expected an angle in (0, 80) deg, "
                              f"got {self.lean_max_deg!r}")
+
+    def for_actuator_lag(self, lag_s: float) -> ControllerGains:
+        """These gains re-tuned for an effective actuator lag ``lag_s`` (motor time constant + delays), s.
+
+        The defaults are tuned for up to :data:`TUNED_LAG_S`; beyond it the attitude and rate gains
+        (P and D by ``s``, the rate I by ``s**2``) are scaled down by ``s = (TUNED_LAG_S / lag_s)**0.75``,
+        keeping the phase margin of the rate loops (the velocity and position loops are unchanged).
+        """
+        if not (isinstance(lag_s, int | float) and math.isfinite(lag_s) and lag_s >= 0):
+            raise ValueError(f"ControllerGains.for_actuator_lag.lag_s: expected a finite time >= 0 s, "
+                             f"got {lag_s!r}")
+        if lag_s <= TUNED_LAG_S:
+            return self
+        s = (TUNED_LAG_S / lag_s) ** 0.75
+        return replace(self, att_rp_p=self.att_rp_p * s, att_yaw_p=self.att_yaw_p * s,
+                       rate_rp_p=self.rate_rp_p * s, rate_rp_i=self.rate_rp_i * s * s,
+                       rate_rp_d=self.rate_rp_d * s, rate_yaw_p=self.rate_yaw_p * s,
+                       rate_yaw_i=self.rate_yaw_i * s * s)
+
+
+TUNED_LAG_S = 0.035
+"""Effective actuator lag (s) the default gains are tuned for (the nominal 0.03 s motors plus margin)."""
 
 
 class MixerOutput(NamedTuple):
@@ -178,6 +204,21 @@ class Controller:
         self._irp = self._irq = self._irr = 0.0
         self._wf: list[float] | None = None
         self._lim_hi = self._lim_lo = self._lim_rp = self._lim_yaw = False
+
+    def set_trim(self, rate_i_rad_s2: Sequence[float], vel_z_i_m_s2: float) -> None:
+        """Preload the integrators (roll/pitch/yaw rate, vertical velocity) with a trim, within their limits.
+
+        For a start already in flight: the state the integrators of a vehicle that has been flying for a
+        while hold. ``rate_i_rad_s2``: angular accelerations (p, q, r); ``vel_z_i_m_s2``: the vertical
+        integrator (subtracted from the upward specific force).
+        """
+        k = self.gains
+        p, q, r = (float(v) for v in rate_i_rad_s2)
+        lim, ylim, zlim = k.rate_rp_i_max_rad_s2, k.rate_yaw_i_max_rad_s2, k.vel_z_i_max_m_s2
+        self._irp = min(max(p, -lim), lim)
+        self._irq = min(max(q, -lim), lim)
+        self._irr = min(max(r, -ylim), ylim)
+        self._ivd = min(max(float(vel_z_i_m_s2), -zlim), zlim)
 
     def update(self, x: Sequence[float], sp: Setpoint, on_ground: bool) -> tuple[int, ...]:
         """One control period: true state ``x`` and setpoint -> PWM (µs) per motor."""

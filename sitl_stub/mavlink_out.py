@@ -18,9 +18,12 @@ never the flown trajectory (the simulator's noise and wind streams are separate)
 
 Parameters: :func:`vehicle_parameters` -- ``ardupilot_params(vehicle)`` plus ``SERVOn_FUNCTION`` = 32+n
 (ArduPilot's Motor1..MotorN) plus ``SIM_STUB`` = 1.0, by which a ground station or estimator recognises
-this simulator (a real ArduPilot has no such parameter). All of them are sent as PARAM_VALUE (REAL32) once
-at the start, on PARAM_REQUEST_LIST and on PARAM_REQUEST_READ (by index, or by name when the index is -1).
-They are read-only: PARAM_SET is answered with the unchanged value.
+this simulator (a real ArduPilot has no such parameter). With an airframe MOT_THST_HOVER is the true hover
+fraction of the airframe flown. Anonymous (``--anonymous``) there is no ``SIM_STUB``: nothing in the
+stream tells the simulator from an ArduCopter (HEARTBEAT says MAV_AUTOPILOT_ARDUPILOTMEGA, the messages
+are ArduCopter's). All of them are sent as PARAM_VALUE (REAL32) once at the start, on
+PARAM_REQUEST_LIST and on PARAM_REQUEST_READ (by index, or by name when the index is -1). They are
+read-only: PARAM_SET is answered with the unchanged value.
 
 Commands: COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL for the five streams (param2: interval µs, 0 = the
 rate configured at start, -1 = off). An interval that is not a multiple of the physics step (2500 µs at
@@ -289,16 +292,25 @@ def build_messages(names: Sequence[str], t_boot_us: int, status: VehicleStatus,
     return out
 
 
-def vehicle_parameters(vehicle: VehicleParams) -> dict[str, float]:
+def vehicle_parameters(vehicle: VehicleParams, *, hover_thrust: float | None = None,
+                       anonymous: bool = False) -> dict[str, float]:
     """Parameters the vehicle publishes, sorted by name: ardupilot_params, SERVOn_FUNCTION, SIM_STUB.
 
     ``SIM_STUB`` = 1.0 marks the simulator: a ground station or estimator recognises it by this parameter.
+    ``anonymous``: without it, ordinary ArduCopter parameters only. ``hover_thrust`` replaces
+    MOT_THST_HOVER (the true hover fraction of the airframe flown, motor spread included).
     Every name is checked against MAVLink's 16-character param_id limit.
     """
     params = dict(ardupilot_params(vehicle))
+    if hover_thrust is not None:
+        if not (isinstance(hover_thrust, int | float) and 0 < hover_thrust < 1):
+            raise ValueError(f"vehicle_parameters.hover_thrust: expected a fraction in (0, 1), "
+                             f"got {hover_thrust!r}")
+        params["MOT_THST_HOVER"] = float(hover_thrust)
     for i in range(1, vehicle.n_motors + 1):
         params[f"SERVO{i}_FUNCTION"] = float(32 + i)  # ArduPilot: 33 = Motor1 ... 32+N = MotorN
-    params["SIM_STUB"] = 1.0
+    if not anonymous:
+        params["SIM_STUB"] = 1.0
     for name in params:
         if not _PARAM_NAME_RE.fullmatch(name):
             raise ValueError(f"vehicle_parameters: expected names of 1..16 chars [A-Z0-9_], got {name!r}")
@@ -449,11 +461,13 @@ class MavlinkEmitter:
 
     The emitter owns neither the links nor the tlog (open them with :func:`open_link` and
     :meth:`TlogWriter.create`, close them with ``contextlib.ExitStack``); with neither it can still be
-    driven with :meth:`tick`, which returns the packets of the step, for tests.
+    driven with :meth:`tick`, which returns the packets of the step, for tests. ``anonymous``: the
+    parameters leave out ``SIM_STUB`` (see :func:`vehicle_parameters`). MOT_THST_HOVER is the simulator's
+    true hover fraction (``Simulator.hover_thrust_fraction``) either way.
     """
 
     def __init__(self, sim: Simulator, links: Sequence[Link] = (), tlog: TlogWriter | None = None,
-                 rates: StreamRates | None = None) -> None:
+                 rates: StreamRates | None = None, *, anonymous: bool = False) -> None:
         if not isinstance(sim, Simulator):
             raise ValueError(f"MavlinkEmitter.sim: expected a Simulator, got {sim!r}")
         self.sim = sim
@@ -466,7 +480,9 @@ class MavlinkEmitter:
         self._default_periods = self.rates.periods(self._hz)
         self.periods = dict(self._default_periods)
         self._mav_type = mav_type_for(sim.n_motors)
-        self.params = vehicle_parameters(sim.params)
+        self.anonymous = bool(anonymous)
+        hover = sim.hover_thrust_fraction if sim.airframe is not None else None
+        self.params = vehicle_parameters(sim.params, anonymous=self.anonymous, hover_thrust=hover)
         self._param_names = tuple(self.params)
         self._out = _Collector()
         self._mav = mavlink2.MAVLink(self._out, srcSystem=SYSID, srcComponent=COMPID)

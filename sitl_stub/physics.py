@@ -8,7 +8,9 @@ Model (all in SI units):
 
 - translational: ``m dv/dt = R(q) [0, 0, -sum(T_i)] + m g e_z - c_d (v - v_wind)``
 - rotational (Euler): ``J dw/dt = tau - w x (J w) - c_w w``, J diagonal,
-  ``tau = sum_i (-y_i T_i, x_i T_i, s_i k_yaw T_i)`` with s_i = +1 for CCW, -1 for CW rotors
+  ``tau = sum_i (-y_i T_i, x_i T_i, s_i k_yaw T_i)`` with s_i = +1 for CCW, -1 for CW rotors and the
+  rotor positions x_i, y_i measured from the centre of gravity (offset from the frame's centre by an
+  airframe's CG offset, zero by default)
 - kinematics: ``dq/dt = 0.5 q (x) [0, w]``; q is normalised after every step
 - motors: first-order lag ``dT_i/dt = (Tc_i - T_i) / tau_m`` with the command held over the step. It is
   solved exactly (``T(s) = Tc + (T0 - Tc) exp(-s / tau_m)``), so any ``tau_m`` >= 0 is stable; the
@@ -110,20 +112,30 @@ def initial_state(pos_ned_m: Sequence[float], yaw_rad: float = 0.0) -> list[floa
 
 
 class Multirotor:
-    """Integrator of the vehicle's rigid body and motors with a fixed step ``dt_s`` (RK4)."""
+    """Integrator of the vehicle's rigid body and motors with a fixed step ``dt_s`` (RK4).
 
-    def __init__(self, params: VehicleParams, dt_s: float) -> None:
+    ``cg_offset_m``: the centre of gravity (x forward, y right) relative to the centre the motor
+    positions are given from; the torques of the thrusts are taken about it (default: at the centre).
+    """
+
+    def __init__(self, params: VehicleParams, dt_s: float,
+                 cg_offset_m: tuple[float, float] = (0.0, 0.0)) -> None:
         if not (math.isfinite(dt_s) and 0.0 < dt_s <= 0.01):
             raise ValueError(f"Multirotor.dt_s: expected a step in (0, 0.01] s (>= 100 Hz), got {dt_s!r}")
+        if len(cg_offset_m) != 2 or not all(math.isfinite(v) for v in cg_offset_m):
+            raise ValueError(f"Multirotor.cg_offset_m: expected 2 finite numbers (x, y), got {cg_offset_m!r}")
         self.params = params
         self.dt_s = float(dt_s)
+        self.cg_offset_m = (float(cg_offset_m[0]), float(cg_offset_m[1]))
         self._m = params.mass_kg
         self._g = params.g_m_s2
         self._ixx, self._iyy, self._izz = (float(v) for v in params.inertia_kg_m2)
         self._cd = params.drag_n_per_m_s
         self._cw = params.rot_damping_nm_per_rad_s
-        self._mx = tuple(m.x_m for m in params.motors)
-        self._my = tuple(m.y_m for m in params.motors)
+        # Moment arms are measured from the centre of gravity (the body frame's origin).
+        cx, cy = self.cg_offset_m
+        self._mx = tuple(m.x_m - cx if cx else m.x_m for m in params.motors)
+        self._my = tuple(m.y_m - cy if cy else m.y_m for m in params.motors)
         self._mz = tuple(m.yaw_sign * params.k_yaw_m for m in params.motors)
         tau = params.motor_time_constant_s
         # Fraction of the initial-minus-command thrust gap left after dt/2 and dt.
