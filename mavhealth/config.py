@@ -44,8 +44,14 @@ class MonitorConfig:
     # the slowest ATTITUDE rate health is judged at (a stream slower at its start is refused, one that
     # slows in flight pauses health); 0: no rate check (bench/rates.py measures the estimator below it)
     min_rate_hz: float = MIN_RATE_HZ
+    # "auto": a vehicle whose profile was built from its log (and that has no --baseline) is identified
+    # from its first settled seconds of flight and then judged on the fast basis
+    # (mavhealth.estimate.identify); "off": never
+    identify: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.identify not in ("auto", "off"):
+            raise ConfigError("identify", "auto or off", self.identify)
         if self.health_basis not in ("auto", "fast", "steady"):
             raise ConfigError("health_basis", "auto, fast or steady", self.health_basis)
         if not (math.isfinite(self.min_rate_hz) and self.min_rate_hz >= 0):

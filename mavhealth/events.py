@@ -89,6 +89,7 @@ class RunInfo:
     compid: int | None
     baseline: dict | None = None  # {"source", "loe", "sigma"} of the baseline used
     vehicle_from_log: dict | None = None  # {"taken", "assumed"}: what the profile was built from
+    identification: dict | None = None  # the vehicle identified from this flight, or why not
 
 
 @dataclass

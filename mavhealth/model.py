@@ -56,6 +56,10 @@ class ModelParams:
     inertia_kg_m2: tuple[float, float, float]
     mixer: np.ndarray  # 4×n, eq. (2): commands u → [u_z (N), u_φ, u_θ, u_ψ (N m)]
     motor_tau_s: float = 0.0
+    # angular acceleration (rad/s², roll, pitch, yaw) the airframe has at equal commands: a centre of
+    # gravity off the motors' centre, motor-to-motor spread. 0 in the paper; identified from a flight
+    # (mavhealth.estimate.identify), so that a trim is not reported as a loss.
+    trim_rad_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         # derived once: per-unit-command acceleration of each motor (m/s² and rad/s²)
@@ -70,7 +74,8 @@ class ModelParams:
     def from_profile(cls, profile: VehicleProfile) -> ModelParams:
         m = profile.mixer()
         m.setflags(write=False)
-        return cls(profile.mass_kg, profile.g_m_s2, tuple(profile.inertia_kg_m2), m, profile.motor_tau_s)
+        return cls(profile.mass_kg, profile.g_m_s2, tuple(profile.inertia_kg_m2), m, profile.motor_tau_s,
+                   tuple(profile.trim_rad_s2))
 
     @property
     def n_motors(self) -> int:
@@ -104,9 +109,10 @@ def f(x, u, loe, p: ModelParams):
     out[..., 6] = -ax * uz_m
     out[..., 7] = -ay * uz_m
     out[..., 8] = p.g_m_s2 - az * uz_m
-    out[..., 9] = ((jyy - jzz) / jxx) * (dth * dpsi) + fz[..., 1] * (1.0 / jxx)
-    out[..., 10] = ((jzz - jxx) / jyy) * (dphi * dpsi) + fz[..., 2] * (1.0 / jyy)
-    out[..., 11] = ((jxx - jyy) / jzz) * (dphi * dth) + fz[..., 3] * (1.0 / jzz)
+    tx, ty, tz = p.trim_rad_s2
+    out[..., 9] = ((jyy - jzz) / jxx) * (dth * dpsi) + fz[..., 1] * (1.0 / jxx) + tx
+    out[..., 10] = ((jzz - jxx) / jyy) * (dphi * dpsi) + fz[..., 2] * (1.0 / jyy) + ty
+    out[..., 11] = ((jxx - jyy) / jzz) * (dphi * dth) + fz[..., 3] * (1.0 / jzz) + tz
     return out
 
 

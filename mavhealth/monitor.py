@@ -17,6 +17,7 @@ import numpy as np
 from .config import MonitorConfig
 from .estimate.estimator import Estimator
 from .estimate.gate import FlightGate
+from .estimate.identify import Calibration, Identification
 from .events import Alert, Estimate, Notice, RunInfo
 from .identity import vehicle_identity
 from .ingest.align import Aligner, Step
@@ -29,6 +30,12 @@ from .vehicle import VehicleProfile
 from .vehicle_setup import VehicleSetup
 
 log = logging.getLogger(__name__)
+# median NIS per output over the first seconds after the identification above which the identified
+# model does not describe the vehicle: a consistent filter gives 1, the identified real flights 1.1-2.4
+# over the flight and up to ~17 in those first seconds (R still adapting); the ArduPilot SITL logs,
+# identified on 8 s of a calm hover, gave 120-600 (bench/real_logs.py)
+NIS_LIMIT = 50.0
+VALIDATE_S = 5.0  # of flight after the identification the model is checked on
 
 
 def _of(part: str, name: str):
@@ -51,6 +58,9 @@ class HealthMonitor:
         self.gate = FlightGate(None, cfg.liftoff_s, cfg.ground_margin_m)
         self.estimator = Estimator(cfg.filter_name, cfg.q_loe)
         self.judge: HealthJudge | None = None  # once the vehicle's profile is known
+        self.calibration: Calibration | None = None  # identifying the vehicle from this flight
+        self.identification: Identification | None = None  # its outcome
+        self._validated = False  # the identified model was checked on the flight after it
         self.filter_name = cfg.filter_name
         self.t_s: float | None = None  # the last step's time
         self.loe_raw: np.ndarray | None = None  # the filter's LOE at the last airborne step
@@ -66,11 +76,25 @@ class HealthMonitor:
     def run_info(self) -> RunInfo:
         """What the run's summary says of the monitor's side, now."""
         p, b, pn = self.vehicle.profile, self.cfg.baseline, self.vehicle.profile_notes
+        unidentified = () if self.calibration is None else (
+            f"vehicle not identified from this flight ({self.calibration.why_not()}): health from the "
+            "steady basis",)
         return RunInfo(p.name if p else None, self.filter_name, p.n_motors if p else None,
-                       (*self.notes, *self.link_notes()), self.basis, self.input_gaps, self.sysid,
-                       self.compid,
+                       (*self.notes, *unidentified, *self.link_notes()), self.basis, self.input_gaps,
+                       self.sysid, self.compid,
                        b and {"source": b.source, "loe": list(b.loe), "sigma": list(b.sigma)},
-                       pn and {"taken": list(pn[0]), "assumed": list(pn[1])})
+                       pn and {"taken": list(pn[0]), "assumed": list(pn[1])}, self._identification_info())
+
+    def _identification_info(self) -> dict | None:
+        """The identification's summary; while (or when) the flight never identified the vehicle, why."""
+        if self.identification is not None:
+            return self.identification.summary()
+        c = self.calibration
+        if c is None:
+            return None
+        out = c.last.summary() if c.last is not None else {"ok": False}
+        out["why"] = c.why_not()
+        return out
 
     def why_no_estimate(self) -> str | None:  # naming what was missing (None: that is not the reason)
         return self.rate.refusal or self.vehicle.why_not()
@@ -98,10 +122,19 @@ class HealthMonitor:
             self.gate.position(rec.d_m, v.armed)
             self.aligner.push(rec)
         elif isinstance(rec, ServoOutput):
-            return self._outputs(rec)
+            return self._calibration_watch(self._outputs(rec))
         elif isinstance(rec, Attitude):
-            return self._attitude(rec)
+            return self._calibration_watch(self._attitude(rec))
         return []
+
+    def _calibration_watch(self, events: list) -> list:
+        """What the vehicle is identified from must be healthy: an alert before it ends the calibration."""
+        if self.calibration is not None and not self.calibration.stopped:
+            alert = next((e for e in events if isinstance(e, Alert) and e.level != "ok"), None)
+            if alert is not None:
+                self.calibration.stop(f"motor {alert.motor} was alerted at {alert.t_s:.1f} s before the "
+                                      "vehicle was identified")
+        return events
 
     def _outputs(self, s: ServoOutput) -> list[Alert | Notice]:
         s = self.vehicle.paired(self.conditioner.unwrapped(s, self._last_att_ms))
@@ -156,6 +189,10 @@ class HealthMonitor:
             v.update_channels()
             self.gate.configure(profile.hover_fraction)
             self.judge = HealthJudge(self.cfg, profile, self.notes, lambda: vehicle_identity(self))
+            cfg = self.cfg
+            if cfg.identify == "auto" and profile.source == "log" and cfg.baseline is None \
+                    and cfg.health_basis == "auto":
+                self.calibration = Calibration(profile)
         if len(step.pwm_us) != profile.n_motors:
             return []
         self.t_s = step.t_s
@@ -175,6 +212,11 @@ class HealthMonitor:
             fast_std = est.filter.loe_std * est.consistency(step.t_s, int(step.mask.sum()))
             settled = step.t_s - est.segment_start_s >= self.cfg.settle_s
             alerts, not_judged = j.airborne(step.t_s, self.loe_raw, fast_std, settled)
+            if j.basis.identified:
+                self._still_fits(step.t_s)
+            if self.calibration is not None and settled and not degraded \
+                    and not (j.outputs.at_bottom().any() or j.top_recently(step.t_s).any()):
+                self._calibrate(step, frac)  # not where an output is at an end of its range
             state = tuple(float(x) for x in est.filter.x)
         else:
             j.landed()
@@ -182,6 +224,37 @@ class HealthMonitor:
             v.landed()
             state = tuple(float(x) for x in MAVLINK12.state_from(y0))
         return [j.estimate(step.t_s, gate, state, est.filter, degraded, not_judged), *alerts]
+
+    def _still_fits(self, t_s: float) -> None:
+        """The identified model is checked on the flight that follows it, data it was not fitted to: a
+        median NIS per output above NIS_LIMIT over its first VALIDATE_S (from 1.5 s after the filter's
+        start, which converges from the measurement) while every motor is healthy (a fault explains its
+        own innovations) means it does not describe the vehicle — barely excited while identified,
+        or a log whose states disagree with each other — and health goes back to the steady basis for
+        the rest of the flight. Later a model that fits less well only widens the σ (the consistency)."""
+        est = self.estimator
+        if self._validated or t_s - est.segment_start_s < 1.5 + VALIDATE_S:
+            return
+        self._validated = True
+        nis = est.median_nis(t_s)
+        if nis is None or nis < NIS_LIMIT or any(lv != "ok" for lv in self.judge.levels()):
+            return
+        self.notes.append(f"the identified model did not fit the {VALIDATE_S:g} s after it (median NIS per "
+                          f"output {nis:.3g}, limit {NIS_LIMIT:g}; t = {t_s:.1f} s): health from the steady "
+                          "basis for the rest of the flight")
+        est.drop_model()
+        self.judge.basis.drop_identified()
+
+    def _calibrate(self, step: Step, frac) -> None:
+        result = self.calibration.add(step.t_s, step.dt_s, step.y, step.mask, frac, self.estimator.segments)
+        if result is None:
+            return
+        self.identification, self.calibration = result, None
+        self.notes.append(result.note())
+        if result.ok:
+            self.estimator.use(result.profile, result.q_rates)
+            self.judge.basis.use_identified()
+        log.info("%s", result.note())
 
 
 # what the monitor's parts know, read through it (the summary, the CLI, the MAVProxy module)

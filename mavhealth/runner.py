@@ -309,6 +309,8 @@ def _summary(builder, stats: InputStats, info: RunInfo, source_name: str) -> dic
         summary["baseline"] = info.baseline
     if info.vehicle_from_log:
         summary["vehicle_from_log"] = info.vehicle_from_log
+    if info.identification is not None:
+        summary["identification"] = info.identification
     return summary
 
 

@@ -106,6 +106,7 @@ class VehicleProfile:
     sensor_noise: SensorNoise = field(default_factory=SensorNoise)
     description: str = ""
     source: str | None = None
+    trim_rad_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)  # see ModelParams.trim_rad_s2
 
     def __post_init__(self) -> None:
         src = self.source
@@ -122,6 +123,10 @@ class VehicleProfile:
         if isinstance(self.motor_tau_s, bool) or not isinstance(self.motor_tau_s, (int, float)) \
                 or not math.isfinite(self.motor_tau_s) or self.motor_tau_s < 0:
             raise ConfigError("motor_tau_s", "a finite number >= 0", self.motor_tau_s, src)
+        if len(self.trim_rad_s2) != 3 or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                for v in self.trim_rad_s2):
+            raise ConfigError("trim_rad_s2", "three finite values [roll, pitch, yaw]", self.trim_rad_s2, src)
         if len(self.motors) < 4:
             raise ConfigError("motors", "at least 4 motors", len(self.motors), src)
         for i, m in enumerate(self.motors, start=1):
@@ -169,7 +174,7 @@ class VehicleProfile:
             return data[key]
 
         known = {"name", "description", "mass_kg", "g_m_s2", "inertia_kg_m2", "max_thrust_n",
-                 "yaw_moment_m", "motor_tau_s", "frame", "motors", "thrust", "sensor_noise"}
+                 "yaw_moment_m", "motor_tau_s", "frame", "motors", "thrust", "sensor_noise", "trim_rad_s2"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError(unknown[0], f"one of {sorted(known)}", "an unknown field", source)
@@ -184,6 +189,7 @@ class VehicleProfile:
             g_m_s2=data.get("g_m_s2", 9.80665), thrust=thrust, motor_tau_s=data.get("motor_tau_s", 0.0),
             sensor_noise=_noise_from(data.get("sensor_noise", {}), source),
             description=data.get("description", ""), source=source,
+            trim_rad_s2=tuple(data.get("trim_rad_s2", (0.0, 0.0, 0.0))),
         )
 
     @classmethod

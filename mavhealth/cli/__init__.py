@@ -71,7 +71,12 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--critical", type=float, default=0.5, help="LOE of a critical alert (default 0.5)")
     p.add_argument("--basis", choices=["auto", "fast", "steady"], default="auto",
                    help="what health levels are judged on: the filter's LOE each step (fast) or its 10 s "
-                   "median (steady); auto: steady for a vehicle built from its log or with --baseline")
+                   "median (steady); auto: steady with --baseline, and for a vehicle built from its log "
+                   "until it is identified from its own flight (--identify)")
+    p.add_argument("--identify", choices=["auto", "off"], default="auto",
+                   help="auto (default): a vehicle built from its log is identified from its first settled "
+                   "seconds of flight (self-calibration: what changes after them is detected), then "
+                   "judged each step; off: never")
 
 
 def _accept_outlier(p: argparse.ArgumentParser) -> None:

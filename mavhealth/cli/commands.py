@@ -30,7 +30,8 @@ def _monitor(args, baseline=None, basis: str | None = None, param_wait_s: float 
     return HealthMonitor(profile, MonitorConfig(filter_name=args.filter, health=health, sysid=args.sysid,
                                                 compid=getattr(args, "compid", None),
                                                 baseline=baseline, health_basis=basis or args.basis,
-                                                param_wait_s=param_wait_s))
+                                                param_wait_s=param_wait_s,
+                                                identify=getattr(args, "identify", "auto")))
 
 
 def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, gcs_links):

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import FilterDivergence
 from ..filters import FilterConfig, make_filter
+from ..filters.base import PAPER_Q_X
 from ..model import MAVLINK12, ModelParams
 from ..thrust import MotorLag
 from ..vehicle import VehicleProfile
@@ -35,17 +36,37 @@ class Estimator:
         self._need_reset = True
         self._lag: MotorLag | None = None
         self._nis_hist: deque = deque()
+        self.segments = 0  # filter (re)starts: the segment a step belongs to
+        self.model: VehicleProfile | None = None  # identified from the flight: used instead of the profile
+        self._q_rates: tuple[float, float, float] | None = None
+        self._swap = False  # the next step makes a new filter on ``model``
+        self._need_gap = True  # the next start is after a gap (the state is not carried over)
+
+    def use(self, profile: VehicleProfile, q_rates_per_s) -> None:
+        """Run on an identified model from the next step on: the filter restarts from the measurement
+        with the identified noise (``q_rates_per_s``: the rates' process noise, (rad/s)² per s)."""
+        self.model = profile
+        self._q_rates = tuple(float(q) for q in q_rates_per_s)
+        self._swap = True
+        self._nis_hist.clear()
 
     def restart(self) -> None:
         """The input restarted (a gap, a reboot): the next step starts a new segment."""
         self.restarts += 1
         self._need_reset = True
+        self._need_gap = True
 
     def stop(self) -> None:
         self._need_reset = True
+        self._need_gap = True
 
     def step(self, profile: VehicleProfile, t_s: float, dt_s: float, y, mask, frac, y0) -> bool:
         """One airborne step; returns True when the filter diverged and was restarted (degraded)."""
+        if self._swap:  # the new model takes over the state where the old filter had it: no transient
+            old, self.filter, self._swap = self.filter, None, False
+            if old is not None and not self._need_gap:
+                self._start(profile, t_s, frac, y0, carry=(np.array(old.x), np.diag(old.P_x).copy()))
+                return False
         if self.filter is None or self._need_reset:
             self._start(profile, t_s, frac, y0)
             return False
@@ -60,6 +81,21 @@ class Estimator:
             return True
         return False
 
+    def drop_model(self) -> None:
+        """Back to the vehicle's profile (the identified model stopped fitting) from the next step on."""
+        self.model, self._q_rates = None, None
+        self._swap = True
+        self._nis_hist.clear()
+
+    def median_nis(self, t_s: float, converge_s: float = 1.5, min_s: float = 1.5) -> float | None:
+        """The median NIS per output over the last NIS_WINDOW_S, leaving out the first ``converge_s``
+        after the filter (re)started (it converges from the measurement); None until ``min_s`` of it."""
+        since = self.segment_start_s + converge_s
+        if t_s - since < min_s - 1e-9:
+            return None
+        vals = [v for t, v in self._nis_hist if t >= since]
+        return float(np.median(vals)) if vals else None
+
     def consistency(self, t_s: float, n_measured: int) -> float:
         """√(median NIS / outputs) over the last 5 s, at least 1: how much the filter's own σ understates
         its error when the model does not fit (a real vehicle at 10 Hz gives NIS of hundreds). The
@@ -70,15 +106,25 @@ class Estimator:
             self._nis_hist.popleft()
         return max(1.0, float(np.median([v for _, v in self._nis_hist])) ** 0.5)
 
-    def _start(self, profile: VehicleProfile, t_s: float, frac, y0) -> None:
-        x0 = MAVLINK12.state_from(y0)
+    def _start(self, profile: VehicleProfile, t_s: float, frac, y0, carry=None) -> None:
+        """A filter from the measurement ``y0``, or (``carry``: (x, diag P_x)) from another filter's state."""
+        x0 = MAVLINK12.state_from(y0) if carry is None else carry[0]
+        profile = self.model or profile
         self._lag = MotorLag(profile.motor_tau_s, frac)
+        self._need_gap = False
+        self.segments += 1
         if self.filter is None:
             model = ModelParams.from_profile(profile)
-            # a profile built from a log is approximate: let the LOE go below 0 (a motor stronger than
-            # the model) instead of forcing the imbalance onto the other motors
-            lower = -0.5 if profile.source == "log" else 0.0
-            cfg = FilterConfig(r=profile.sensor_noise.r_diag(), q_loe=self.q_loe, loe_lower=lower)
+            # a profile built from a log, or identified from a flight, is approximate: let the LOE go
+            # below 0 (a motor stronger than the model) instead of forcing the imbalance onto the others
+            lower = -0.5 if profile.source in ("log", "identified") else 0.0
+            q_x = PAPER_Q_X
+            if self._q_rates is not None:  # per dt_ref_s of the filter
+                ref = FilterConfig().dt_ref_s
+                q_x = PAPER_Q_X[:9] + tuple(max(q * ref, PAPER_Q_X[9]) for q in self._q_rates)
+            p0_x = (1.0,) * 12 if carry is None else tuple(float(v) for v in np.clip(carry[1], 1e-9, 1.0))
+            cfg = FilterConfig(q_x=q_x, r=profile.sensor_noise.r_diag(), q_loe=self.q_loe, loe_lower=lower,
+                               p0_x=p0_x)
             self.filter = make_filter(self.filter_name, model, MAVLINK12, cfg, x0)
         else:
             self.filter.reset_state(x0)

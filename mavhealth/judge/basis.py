@@ -26,8 +26,17 @@ class HealthBasis:
         if basis == "auto":
             basis = "steady" if cfg.baseline is not None or profile.source == "log" else "fast"
         self.basis = basis
+        self.identified = False  # the model was identified from this flight: the fast basis applies
         if basis == "steady":
             self._steady_setup(notes, identity)
+
+    def use_identified(self) -> None:
+        """The filter now runs on a model identified from this flight: its LOE is relative to that
+        motor's own thrust during the calibration, and judged each step (the fast basis)."""
+        self.identified = True
+        self.basis = "fast"
+        self.steady.reset()
+        self.steady_raw = None
 
     def _steady_setup(self, notes: list[str], identity) -> None:
         cfg, b, n = self.cfg, self.cfg.baseline, self.profile.n_motors
@@ -50,6 +59,13 @@ class HealthBasis:
                      f"flight; {ref}): the vehicle model is approximate, so per-step LOE "
                      "swings are not alerted on; a critical needs the output at its maximum too")
 
+    def drop_identified(self) -> None:
+        """The identified model stopped fitting: back to the steady basis on the vehicle's profile."""
+        self.identified = False
+        self.basis = "steady"
+        self.steady.reset()
+        self.steady_raw = None
+
     def relative(self, loe: np.ndarray) -> np.ndarray:
         """The LOE to report (:func:`mavhealth.steady.relative_loe`): against the baseline if there is
         one; relative to the strongest motor where the profile is only approximate (built from a log)
@@ -57,7 +73,7 @@ class HealthBasis:
         base = self.cfg.baseline
         rel = self.cfg.relative_to_strongest
         if rel is None:
-            rel = base is not None or self.profile.source == "log"
+            rel = base is not None or (self.profile.source == "log" and not self.identified)
         return relative_loe(loe, None if base is None else base.loe, rel)
 
     def judge_on(self, t_s: float, loe_raw, fast_loe, fast_std, top_recently):

@@ -65,7 +65,9 @@ class HealthJudge:
         self.loe, self.loe_std, self.loe_is_steady, judged, judged_std = self.basis.judge_on(
             t_s, loe_raw, self.fast_loe, self.fast_std, lambda: self.top_recently(t_s))
         held = self.basis.held(t_s, judged)
-        judged = self.lost.judged(t_s, observable(judged, self.outputs.at_bottom()), self._critical())
+        h = self.cfg.health
+        judged = self.lost.judged(t_s, observable(judged, self.outputs.at_bottom()), self._critical(),
+                                  judged_std, h.sigma_k, h.critical)
         not_judged = self._report(t_s, judged, judged_std, held, settled)
         self._history.append((t_s, self.loe, self.loe_std, self.fast_loe, self.loe_is_steady))
         while self._history and self._history[0][0] < t_s - self.cfg.rollback_s:

@@ -11,6 +11,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # a critical on the steady basis is confirmed by the output at its top within this long (TopMemory)
@@ -73,12 +75,24 @@ class LostQuad:
     def reset(self) -> None:
         self.motor = None
 
-    def judged(self, t_s: float, loe: np.ndarray, critical_levels: list[bool]) -> np.ndarray:
+    def judged(self, t_s: float, loe: np.ndarray, critical_levels: list[bool], std=None, sigma_k: float = 0.0,
+               critical: float = math.inf) -> np.ndarray:
+        """The LOE the levels may follow. Before a motor is lost, when several read confidently
+        critical at once (LOE − k·σ ≥ ``critical``; the tumble after the first drives the others), only
+        the largest is let rise: the others are held this step."""
         if self.n_motors != 4:
             return loe
         if self.motor is None:
             crit = [i for i, c in enumerate(critical_levels) if c]
             if not crit:
+                if std is None:
+                    return loe
+                low = np.asarray(loe, dtype=float) - sigma_k * np.asarray(std, dtype=float)
+                over = np.flatnonzero(np.nan_to_num(low, nan=-np.inf) >= critical)
+                if len(over) > 1:
+                    loe = np.array(loe, dtype=float)
+                    keep = over[np.argmax(low[over])]
+                    loe[np.setdiff1d(over, [keep])] = np.nan
                 return loe
             self.motor = crit[0]
             self.notes.append(f"motor {crit[0] + 1} critical at t = {t_s:.2f} s: a quad that lost a motor "
