@@ -7,8 +7,13 @@ Per log: whether it was refused (and why), the health basis used, the per-motor 
 alerts, and where the log has ground truth the timing: ArduPilot SITL motor-off (the SERVOn_FUNCTION
 change and the first RCOU at the bottom of its range) and RflyMAD (the fault-injection time in
 rfly_ctrl_lxl). Propeller-cut flights are also run with the good-propeller flight of the same manoeuvre
-as ``--baseline``. The issue's acceptance criteria are then evaluated from these rows and listed as met
-or not. Nothing here is tuned to these logs.
+as ``--baseline`` (no self-calibration then: the steady basis). Per log also the self-calibration's
+outcome (``summary["identification"]``: identified or why not, when, the roll/pitch/yaw effectiveness
+with its standard error, R² and observability) and the filter's consistency: the median over airborne
+filter updates of NIS / (outputs measured at that step), separately for the steps on the fast basis and
+on the steady one (a consistent filter gives about 1). The health basis at each alert is recorded. The
+issue's acceptance criteria are then evaluated from these rows and listed as met or not. Nothing here is
+tuned to these logs.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from threadpoolctl import threadpool_limits
 from bench._common import REAL_DATA as REAL
 from bench._common import RESULTS, parser, start
 from mavhealth.errors import MavhealthError
-from mavhealth.events import Estimate
+from mavhealth.events import Alert, Estimate
 from mavhealth.ingest.records import ParamValue, ServoOutput
 from mavhealth.ingest.sources import open_log
 from mavhealth.pipeline import HealthMonitor, MonitorConfig
@@ -41,7 +46,29 @@ def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict
     steady = []  # reported LOE once the steady window is full
     truth = {"function_change_s": None, "drop_s": None}
 
+    nis = []  # (t, NIS / outputs measured, basis) per airborne filter update
+    alert_basis = {}  # id(Alert) -> the basis before the step that raised it
+    alerts_seen = []  # (t, motor, level, basis) of every alert handed out
+    step = mon._step
+
+    def observed_step(st):
+        f0 = mon.estimator.filter
+        n0, b0 = (f0.steps if f0 is not None else None), mon.basis
+        events = step(st)
+        f1 = mon.estimator.filter
+        # a filter update happened (not a (re)start, a divergence or a new filter on the identified model)
+        if mon.gate_state == "airborne" and f1 is not None and f1 is f0 and f1.steps == n0 + 1:
+            nis.append((st.t_s, float(f1.nis) / max(int(st.mask.sum()), 1), mon.basis))
+        for ev in events:
+            if isinstance(ev, Alert):
+                alert_basis[id(ev)] = b0  # the identification comes after the step's judgement
+        return events
+
+    mon._step = observed_step
+
     def on_event(ev, m):
+        if isinstance(ev, Alert):
+            alerts_seen.append((ev.t_s, ev.motor, ev.level, alert_basis.pop(id(ev), m.basis)))
         if isinstance(ev, Estimate) and ev.gate == "airborne" and m.loe_raw is not None:
             trace.append((ev.t_s, np.asarray(ev.loe), m.loe_raw.copy()))
             if m.steady_raw is not None:
@@ -81,6 +108,21 @@ def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict
         sigma = np.asarray(baseline.sigma) if baseline is not None else np.full(len(summary["motors"]),
                                                                                  AIRFRAME_SIGMA)
         out["warning_bar"] = np.round(mon.cfg.health.warning + mon.cfg.health.sigma_k * sigma, 3).tolist()
+    for a in out["alerts"]:  # the health basis when it was raised
+        a["basis"] = next((b for t, mo, lv, b in alerts_seen
+                           if mo == a["motor"] and lv == a["level"] and abs(t - a["t_s"]) < 1e-3), None)
+    out["health_basis"] = summary.get("health_basis")
+    out["identification"] = summary.get("identification")
+    if out["identification"] is None:
+        profile = mon.vehicle.profile
+        out["identification_not_tried"] = (
+            "a baseline is given: steady basis" if baseline is not None
+            else "never airborne with a profile" if profile is None
+            else f"the profile is not from the log ({profile.source}): nothing to identify")
+    for basis in ("fast", "steady"):
+        v = [x for _, x, b in nis if b == basis]
+        out[f"nis_m_{basis}"] = round(float(np.median(v)), 3) if v else None
+        out[f"nis_m_{basis}_steps"] = len(v)
     inj = getattr(getattr(src, "info", None), "fault_injection_s", None)
     if inj is not None:
         out["fault_injection_s"] = inj
@@ -139,6 +181,50 @@ def _named(r: dict) -> list[dict]:
     return [a for a in r.get("alerts", []) if a["level"] != "ok"]
 
 
+def _firsts(r: dict) -> list[dict]:
+    """The first warning or critical of each motor, in time order."""
+    seen = {}
+    for a in _named(r):
+        seen.setdefault(a["motor"], a)
+    return list(seen.values())
+
+
+def _identified(r: dict) -> bool:
+    return bool((r.get("identification") or {}).get("ok"))
+
+
+def _ident(r: dict, short: bool = False) -> str:
+    """The self-calibration's outcome in words: when and from how long, or why not."""
+    i = r.get("identification")
+    if i is None:
+        return f"not tried ({r.get('identification_not_tried', r.get('refused', '?'))})"
+    if i.get("ok"):
+        span = i["to_s"] - i["from_s"]
+        at = f"identified at {i['to_s']:.1f} s"
+        return at if short else f"{at} from {span:.1f} s ({i['from_s']:.1f}–{i['to_s']:.1f} s)"
+    return f"not identified ({_why_not(i, short)})"
+
+
+def _why_not(i: dict, short: bool = False) -> str:
+    """Why the vehicle was not identified; unless ``short``, what the last attempt found observable."""
+    axes = i.get("axes") or {}
+    weak = [a for a, f in axes.items() if not f["observable"]]
+    last = f"; the last fit ({i['from_s']:.1f}–{i['to_s']:.1f} s): " + (
+        f"{', '.join(weak)} not observable" if weak else "every axis observable") \
+        if axes and not short and "observable" not in (i.get("why") or "") else ""
+    return f"{i.get('why')}{last}"
+
+
+def _basis(r: dict) -> str:
+    """The basis the flight ended on, and since when."""
+    b = r.get("health_basis") or r.get("basis") or "—"
+    return f"fast from {r['identification']['to_s']:.1f} s" if b == "fast" and _identified(r) else b
+
+
+def _nis(v) -> str:
+    return "—" if v is None else f"{v:.3g}"
+
+
 def criteria(rows: list[dict]) -> list[tuple[str, bool, str]]:
     """The issue's acceptance criteria, from the rows: (criterion, met, what was measured)."""
     by = {r["log"]: r for r in rows}
@@ -156,27 +242,62 @@ def criteria(rows: list[dict]) -> list[tuple[str, bool, str]]:
     out.append(("healthy flights (incl. the 2014 Erle logs): they decode and raise no alert at all",
                 all(v == 0 for v in counts.values()) and len(counts) == len(healthy),
                 ", ".join(f"{k} {v} ({find(k).get('verdict')}, judged {find(k).get('judged_s')} s of "
-                          f"{find(k).get('airborne_s')} s)" for k, v in counts.items())))
+                          f"{find(k).get('airborne_s')} s, {_basis(find(k))})" for k, v in counts.items())))
+    cells, good = [], len(counts) == len(healthy)
+    for h in healthy:
+        r = find(h)
+        if r is None or "refused" in r:
+            cells.append(f"{h} {'absent' if r is None else 'refused'}")
+            good = False
+        elif not _identified(r):
+            cells.append(f"{h} {_ident(r)}")
+            good = False
+        else:
+            v = r.get("nis_m_fast")
+            good = good and v is not None and 0.5 <= v <= 2.0
+            cells.append(f"{h} {_nis(v)} ({r.get('nis_m_fast_steps')} steps; {_ident(r, short=True)}; "
+                         f"steady before: {_nis(r.get('nis_m_steady'))})")
+    out.append(("healthy flights: median NIS/m on the fast basis after identification (the filter "
+                "consistent), target 0.5–2", good, "; ".join(cells)))
     for man in ("Hover", "Straight_line"):
         med = {c: find(f"{man}_{c}") for c in ("good_prop", "20_mm", "25_mm")}
         if not all(med.values()):
             continue
+        if any("loe_median" not in med[c] for c in med):
+            out.append((f"{man}: the good, 20 and 25 mm flights give estimates", False,
+                        ", ".join(f"{c} {med[c].get('refused') or med[c].get('why_none')}" for c in med)))
+            continue
+        # without a baseline each flight is judged on its own: on the fast basis once the vehicle is
+        # identified from it (a cut present from take-off is then calibrated in), else the steady one
+        bases = "bases: " + ", ".join(f"{c} {_basis(med[c])}" for c in med)
         m1 = [med[c]["loe_median"][0] for c in ("good_prop", "20_mm", "25_mm")]
-        highest = all(int(np.argmax(med[c]["loe_median"])) == 0 for c in ("20_mm", "25_mm"))
-        out.append((f"{man}: motor 1 highest steady LOE on the 20 and 25 mm flights", highest,
-                    "; ".join(f"{c} {med[c]['loe_median']}" for c in ("20_mm", "25_mm"))))
+        highest = all(int(np.nanargmax(np.array(med[c]["loe_median"], dtype=float))) == 0
+                      for c in ("20_mm", "25_mm"))
+        out.append((f"{man}: motor 1 highest reported LOE on the 20 and 25 mm flights (no baseline: fast "
+                    "basis once self-calibrated, a cut present from take-off calibrated in)", highest,
+                    "; ".join(f"{c} {med[c]['loe_median']}" for c in ("20_mm", "25_mm")) + f"; {bases}"))
         raw1 = " < ".join(f"{med[c]['loe_raw_median'][0]:.3f}" for c in ("good_prop", "20_mm", "25_mm"))
-        out.append((f"{man}: motor 1 steady LOE good < 20 mm < 25 mm", m1[0] < m1[1] < m1[2],
-                    f"{m1[0]:.3f} < {m1[1]:.3f} < {m1[2]:.3f} (raw {raw1})"))
+        out.append((f"{man}: motor 1 reported LOE good < 20 mm < 25 mm (no baseline)",
+                    m1[0] < m1[1] < m1[2], f"{m1[0]:.3f} < {m1[1]:.3f} < {m1[2]:.3f} (raw {raw1})"))
         f1 = [med[c]["loe_flight"][0] for c in ("good_prop", "20_mm", "25_mm")]
         ordered = None not in f1 and f1[0] < f1[1] < f1[2]
-        out.append((f"{man}: motor 1 loe_flight (the summary's per-flight health) good < 20 mm < 25 mm",
-                    ordered, " < ".join("—" if v is None else f"{v:.3f}" for v in f1)))
+        out.append((f"{man}: motor 1 loe_flight (the summary's per-flight health) good < 20 mm < 25 mm "
+                    "(no baseline)", ordered, " < ".join("—" if v is None else f"{v:.3f}" for v in f1)))
+        r = med["25_mm"]
+        motors = sorted({a["motor"] for a in _named(r)})
+        at = ", ".join(f"m{a['motor']} {a['level']} {a['t_s']:.1f} s on {a.get('basis')}" for a in
+                       _firsts(r))
+        out.append((f"{man} 25 mm without a baseline (self-calibrated): a warning on motor 1 and on no "
+                    "other motor", motors == [1],
+                    f"motors warned {motors}{f' (first: {at})' if at else ''}; {_ident(r)}"))
         b = find(f"{man}_25_mm", base=True)
         if b:
             motors = sorted({a["motor"] for a in _named(b)})
-            out.append((f"{man} 25 mm with --baseline: a warning on motor 1 and on no other motor",
-                        motors == [1], f"motors warned {motors}"))
+            at = ", ".join(f"m{a['motor']} {a['level']} {a['t_s']:.1f} s on {a.get('basis')}" for a in
+                           _firsts(b))
+            out.append((f"{man} 25 mm with --baseline (steady basis, no self-calibration): a warning on "
+                        "motor 1 and on no other motor", motors == [1],
+                        f"motors warned {motors}{f' (first: {at})' if at else ''}"))
     for log in ("quad-x_m1", "hexa-x_m1"):
         r = find(log)
         if r and "drop_s" in r:
@@ -194,9 +315,25 @@ def criteria(rows: list[dict]) -> list[tuple[str, bool, str]]:
             first = named[0] if named else None
             inj = r["fault_injection_s"]
             ok = bool(first) and first["motor"] == 1 and inj <= first["t_s"] <= inj + 1.0
+            seen = (f"first motor {first['motor'] if first else None}, "
+                    f"{(first['t_s'] - inj) if first else float('nan'):+.2f} s")
             out.append((f"RflyMAD {log}: motor 1 named within 1.0 s of the injection, none before", ok,
-                        f"first motor {first['motor'] if first else None}, "
-                        f"{(first['t_s'] - inj) if first else float('nan'):+.2f} s"))
+                        seen + (f" on the {first.get('basis')} basis" if first else "")))
+            right = next((a for a in named if a["motor"] == 1), None)
+            i = r.get("identification") or {}
+            before = bool(i.get("ok")) and i["to_s"] <= inj
+            fast = ok and right is first and right.get("basis") == "fast"
+            if not before:
+                when = f"identified at {i['to_s']:.1f} s, after it" if i.get("ok") else _why_not(i)
+                why = f"not met: not identified before the injection at {inj:.1f} s ({when})" if i \
+                    else f"not met: {_ident(r)}"
+            else:
+                why = f"{_ident(r, short=True)}, injection at {inj:.1f} s"
+            on = f"motor 1 first at {right['t_s'] - inj:+.2f} s on the {right.get('basis')} basis" if right \
+                else "motor 1 never named"
+            out.append((f"RflyMAD {log}: motor 1 named within 1.0 s of the injection on the fast basis "
+                        "(self-calibrated before it), none before", fast and before,
+                        f"{why}; {on}" + ("" if right is first else f"; {seen}")))
     for log in ("mission1", "UAVLogViewer_vtol"):
         r = find(log)
         if r:
@@ -283,9 +420,13 @@ def main(argv: list[str] | None = None) -> int:
         indent=1, default=float) + "\n")
     lines = ["# Real logs through the replay path", "",
              "Produced by `python -m bench.real_logs`. LOE: median over airborne estimates after the "
-             "first 5 s, as reported (steady basis: the 10 s median made relative to the baseline "
+             "first 5 s, as reported (fast basis: the filter's estimate, once the vehicle is identified "
+             "from its own flight; steady basis: the 10 s median made relative to the baseline "
              "and the strongest motor), the filter's raw step-by-step value after it, and the "
-             "maximum reported. First warning or critical per motor. Figures: LOE over time per log "
+             "maximum reported. First warning or critical per motor, with the health basis it was "
+             "raised on. Without `--baseline` a flight is self-calibrated: what changes after the "
+             "identification is what is detected, so a cut present from take-off is calibrated in; with "
+             "`--baseline` the steady basis is used. Figures: LOE over time per log "
              "in `figures/real_*.png`.", "",
              "## The issue's criteria", "", "| criterion | met | measured |", "|---|---|---|"]
     for c, m, v in checks:
@@ -298,25 +439,62 @@ def main(argv: list[str] | None = None) -> int:
     for key in dict.fromkeys((x["window_s"], x["sigma"]) for x in sens):
         cells = {x["log"][:24]: x["motors_warned"] for x in sens if (x["window_s"], x["sigma"]) == key}
         lines.append(f"| {key[0]:g} | {key[1]} | " + " | ".join(str(cells[k]) for k in sorted(cells)) + " |")
-    lines += ["", "## Per log", "",
-              "| log | wall (s) | result | verdict (judged / airborne s) | loe_flight | basis "
-              "| LOE median reported / raw | LOE max | steady min … max | warning bar | first alerts "
-              "| truth |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["", "## Self-calibration and the filter's consistency", "",
+              "The vehicle identified from its own flight (`summary[\"identification\"]`): when (the end of "
+              "the data fitted) and from how long, or why not (with the last attempt's data); per axis the "
+              "effectiveness (rad/s² per unit) "
+              "± its standard error, the fit's R², and whether it is observable (else the log's assumed "
+              "value is kept). NIS/m: the median over airborne filter updates of NIS / outputs measured at "
+              "the step (a consistent filter: about 1), on the fast basis (after identification, or a "
+              "known profile) and on the steady one (before it, or without it); steps in brackets.", "",
+              "| log | outcome | data fitted (s) | steps @ Hz | τ (ms) | K/m | roll | pitch | yaw "
+              "| NIS/m fast | NIS/m steady |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "refused" in r:
-            lines.append(f"| {r['log']} | — | refused: {r['refused']} | | | | | |")
+            continue
+        i = r.get("identification") or {}
+        axes = i.get("axes") or {}
+
+        def axis(a, axes=axes):
+            f = axes.get(a)
+            if not f:
+                return "—"
+            return (f"{f['gain']:.4g} ± {f['gain_se']:.2g} (R² {f['r2']:.2f}"
+                    f"{'' if f['observable'] else ', not observable'})")
+
+        span = f"{i['from_s']:.1f}–{i['to_s']:.1f}" if i.get("from_s") is not None \
+            and i.get("to_s") is not None else "—"
+        tau = "—" if i.get("tau_s") is None else f"{1000 * i['tau_s']:.0f}"
+        lines.append(f"| {r['log']} | {_ident(r)} | {span} | {i.get('samples', '—')} @ "
+                     f"{i.get('rate_hz', '—')} | "
+                     f"{tau} | {_nis(i.get('k_over_m'))} | {axis('roll')} | {axis('pitch')} | "
+                     f"{axis('yaw')} | "
+                     f"{_nis(r.get('nis_m_fast'))} ({r.get('nis_m_fast_steps', 0)}) | "
+                     f"{_nis(r.get('nis_m_steady'))} ({r.get('nis_m_steady_steps', 0)}) |")
+    lines += ["", "## Per log", "",
+              "| log | wall (s) | result | verdict (judged / airborne s) | loe_flight | basis "
+              "| identified (s) / NIS/m fast / NIS/m steady "
+              "| LOE median reported / raw | LOE max | steady min … max | warning bar | first alerts (basis) "
+              "| truth |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "refused" in r:
+            lines.append(f"| {r['log']} | — | refused: {r['refused']} | | | | | | | | | | |")
             continue
         first = {}
         for a in _named(r):
             if a["motor"] not in first:
-                first[a["motor"]] = f"m{a['motor']} {a['level']} {a['t_s']:.2f}s"
+                first[a["motor"]] = f"m{a['motor']} {a['level']} {a['t_s']:.2f}s ({a.get('basis')})"
+        i = r.get("identification") or {}
+        ident = f"{i['to_s']:.1f}" if i.get("ok") else ("no" if i else "not tried")
         truth = ", ".join(f"{k} {v:.2f}" for k, v in r.items() if k in ("function_change_s", "drop_s",
                                                                            "fault_injection_s"))
-        slow = [n for n in r["notes"] if "Hz" in n]
+        slow = [n for n in r["notes"] if "Hz" in n and not n.startswith(("vehicle identified",
+                                                                           "vehicle not identified"))]
         result = slow[0] if slow else (r["why_none"] or f"{r['estimates']} estimates")
         lines.append(f"| {r['log']} | {r['wall_s']} | {result} | {r.get('verdict')} ({r.get('judged_s')} / "
                      f"{r.get('airborne_s')}) | {r.get('loe_flight')} | {r['basis'] or '—'} | "
+                     f"{ident} / {_nis(r.get('nis_m_fast'))} / {_nis(r.get('nis_m_steady'))} | "
                      f"{r.get('loe_median', '—')} / {r.get('loe_raw_median', '—')} | "
                      f"{r.get('loe_max', '—')} | {r.get('steady_min', '—')} … {r.get('steady_max', '—')} | "
                      f"{r.get('warning_bar', '—')} | "
