@@ -4,8 +4,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
+import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import NoReturn
@@ -38,3 +41,54 @@ def start(main: Callable[[list[str]], int]) -> NoReturn:
     ``mavhealth.ingest.sources`` sets it on import; a bench that imports pymavlink itself sets it before."""
     os.environ.setdefault("MAVLINK20", "1")
     raise SystemExit(main(sys.argv[1:]))
+
+
+def fly_and_replay(args: list[str], tlog: str) -> tuple[dict, float, float]:
+    """``python -m sitl_stub ARGS`` (which must write ``tlog``) in-process, then the ``mavhealth replay``
+    path over the tlog, which is removed after: ``(summary, simulator s, replay s)``."""
+    from mavhealth.ingest.sources import open_log
+    from mavhealth.monitor import HealthMonitor
+    from mavhealth.runner import run
+    from sitl_stub.__main__ import main as sim_main
+
+    t0 = time.perf_counter()
+    rc = sim_main([*args, "-q"])
+    if rc != 0:
+        raise RuntimeError(f"{Path(tlog).stem}: the simulator exited with {rc}")
+    t1 = time.perf_counter()
+    summary = run(open_log(tlog), HealthMonitor(), lambda mon: [], tlog)
+    t2 = time.perf_counter()
+    os.remove(tlog)
+    return summary, round(t1 - t0, 2), round(t2 - t1, 2)
+
+
+def _init_worker() -> None:
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+def run_pool(cases: list[dict], one: Callable[[dict, str], dict], jobs: int, prefix: str,
+             line: Callable[[dict], str] | None = None) -> list[dict]:
+    """``one(case, tmp_dir)`` for every case in a pool of ``jobs`` processes (the simulator installs
+    signal handlers, which only a process's main thread may do); rows in the order of ``cases``, keyed
+    by ``case["run"]``. ``line(row)``: what to print as each finishes (None: nothing)."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    rows: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp, \
+            ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker) as pool:
+        futures = {pool.submit(one, c, tmp): c["run"] for c in cases}
+        for fut in as_completed(futures):
+            r = fut.result()
+            rows[r["run"]] = r
+            if line is not None:
+                print(f"[{len(rows):3d}/{len(cases)}] {line(r)}", flush=True)
+    return [rows[c["run"]] for c in cases]
+
+
+def write_results(out: Path, stem: str, payload, lines: list[str]) -> None:
+    """``out/stem.json`` (the payload) and ``out/stem.md`` (the lines)."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{stem}.json").write_text(json.dumps(payload, indent=1, default=str) + "\n")
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")

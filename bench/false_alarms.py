@@ -32,23 +32,14 @@ thread may do, and the replay is pure Python, so threads would share one core.
 
 from __future__ import annotations
 
-import json
 import os
 import shlex
 import statistics
-import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-from threadpoolctl import threadpool_limits
-
-from bench._common import add_out, parser, start
+from bench._common import add_out, fly_and_replay, parser, run_pool, start, write_results
 from mavhealth.health import HealthConfig
-from mavhealth.ingest.sources import open_log
-from mavhealth.pipeline import HealthMonitor
-from mavhealth.runner import run
-from sitl_stub.__main__ import main as sim_main
 
 DURATION = {"hover": 60.0, "takeoff-hover-land": 60.0, "box": 90.0}
 # fault onsets, one per seed of a case: hover phases; the box's hover (20 s), then cruise on legs 1 and 2
@@ -151,37 +142,21 @@ def evaluate(case: dict, alerts: list[dict]) -> dict:
 
 def one(case: dict, tmp: str) -> dict:
     tlog = str(Path(tmp) / f"{case['run']}.tlog")
-    t0 = time.perf_counter()
-    rc = sim_main(sim_args(case, tlog) + ["-q"])
-    if rc != 0:
-        raise RuntimeError(f"{case['run']}: the simulator exited with {rc}")
-    t1 = time.perf_counter()
-    summary = run(open_log(tlog), HealthMonitor(), lambda mon: [], tlog)
-    t2 = time.perf_counter()
-    os.remove(tlog)
+    summary, sim_s, replay_s = fly_and_replay(sim_args(case, tlog), tlog)
     alerts = [{k: a[k] for k in ("t_s", "motor", "level", "loe", "text")} for a in summary["alerts"]]
     return {**case, "alerts": alerts, **evaluate(case, alerts),
             "loe_final": [m["loe_final"] for m in summary["motors"]],
-            "sim_s": round(t1 - t0, 2), "replay_s": round(t2 - t1, 2)}
+            "sim_s": sim_s, "replay_s": replay_s}
 
 
-def _init_worker() -> None:
-    threadpool_limits(1)
+def _line(r: dict) -> str:
+    alerts = "; ".join(f"{a['t_s']:.2f} {a['text']}" for a in r["alerts"]) or "no alert"
+    return f"{r['run']:<40s} {alerts}"
 
 
 def run_cases(cases: list[dict], jobs: int = 2, verbose: bool = True) -> list[dict]:
     """Every case in a pool of ``jobs`` processes; rows in the order of ``cases``."""
-    rows: dict[str, dict] = {}
-    with tempfile.TemporaryDirectory(prefix="false_alarms-") as tmp, \
-            ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker) as pool:
-        futures = {pool.submit(one, c, tmp): c["run"] for c in cases}
-        for fut in as_completed(futures):
-            r = fut.result()
-            rows[r["run"]] = r
-            if verbose:
-                alerts = "; ".join(f"{a['t_s']:.2f} {a['text']}" for a in r["alerts"]) or "no alert"
-                print(f"[{len(rows):3d}/{len(cases)}] {r['run']:<40s} {alerts}", flush=True)
-    return [rows[c["run"]] for c in cases]
+    return run_pool(cases, one, jobs, "false_alarms-", _line if verbose else None)
 
 
 def _median_max(v: list[float]) -> str:
@@ -328,11 +303,8 @@ def main(argv: list[str] | None = None) -> int:
     elapsed = time.perf_counter() - t0
     lines, crit = report(rows, elapsed, args.quick, args.jobs)
     stem = "false_alarms_quick" if args.quick else "false_alarms"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"{stem}.json").write_text(json.dumps(
-        {"elapsed_s": round(elapsed, 1), "jobs": args.jobs, "tuned_on_seeds": "0-5, 101-103",
-         "criteria": crit, "runs": rows}, indent=1) + "\n")
-    (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    write_results(args.out, stem, {"elapsed_s": round(elapsed, 1), "jobs": args.jobs,
+                                   "tuned_on_seeds": "0-5, 101-103", "criteria": crit, "runs": rows}, lines)
     print()
     print("\n".join(lines))
     print(f"\nwrote {args.out / stem}.md and .json; {len(rows)} flights in {elapsed:.0f} s")

@@ -27,24 +27,14 @@ reported per rate and mission, with the runs that miss it and the commands that 
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import shlex
 import statistics
-import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-from threadpoolctl import threadpool_limits
-
-from bench._common import add_out, parser, start
+from bench._common import add_out, fly_and_replay, parser, run_pool, start, write_results
 from bench.false_alarms import evaluate
-from mavhealth.ingest.sources import open_log
-from mavhealth.monitor import HealthMonitor
-from mavhealth.runner import run
-from sitl_stub.__main__ import main as sim_main
 
 # factors on the simulator's nominal quad (mass 1.4 kg, arm 0.225 m, K 11.18 N, inertia
 # 0.0211/0.0219/0.0366 kg m², lag 30 ms) except lag and delay (s), cg (mm) and spread (fraction)
@@ -159,14 +149,7 @@ def commands(case: dict) -> tuple[str, str]:
 
 def one(case: dict, tmp: str) -> dict:
     tlog = str(Path(tmp) / f"{case['run']}.tlog")
-    t0 = time.perf_counter()
-    rc = sim_main(sim_args(case, tlog) + ["-q"])
-    if rc != 0:
-        raise RuntimeError(f"{case['run']}: the simulator exited with {rc}")
-    t1 = time.perf_counter()
-    summary = run(open_log(tlog), HealthMonitor(), lambda mon: [], tlog)
-    t2 = time.perf_counter()
-    os.remove(tlog)
+    summary, sim_s, replay_s = fly_and_replay(sim_args(case, tlog), tlog)
     alerts = [{k: a[k] for k in ("t_s", "motor", "level", "loe", "text")} for a in summary["alerts"]]
     ident = summary.get("identification") or {}
     final = [m["loe_final"] for m in summary["motors"]]
@@ -174,7 +157,7 @@ def one(case: dict, tmp: str) -> dict:
            "identified": bool(ident.get("ok")),
            "identified_at_s": ident.get("to_s") if ident.get("ok") else None,
            "identification_why": ident.get("why"), "basis": summary.get("health_basis"),
-           "sim_s": round(t1 - t0, 2), "replay_s": round(t2 - t1, 2)}
+           "sim_s": sim_s, "replay_s": replay_s}
     if case["truth_final"] is not None:
         errs = [abs(f - t) if f is not None else math.inf
                 for f, t in zip(final, case["truth_final"], strict=True)]
@@ -186,23 +169,11 @@ def one(case: dict, tmp: str) -> dict:
     return row
 
 
-def _init_worker() -> None:
-    threadpool_limits(1)
-
-
-def run_cases(cases: list[dict], jobs: int) -> list[dict]:
-    rows: dict[str, dict] = {}
-    with tempfile.TemporaryDirectory(prefix="unknown_airframe-") as tmp, \
-            ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker) as pool:
-        futures = {pool.submit(one, c, tmp): c["run"] for c in cases}
-        for fut in as_completed(futures):
-            r = fut.result()
-            rows[r["run"]] = r
-            alerts = "; ".join(f"{a['t_s']:.2f} {a['text']}" for a in r["alerts"]) or "no alert"
-            ident = f"identified at {r['identified_at_s']:.1f} s" if r["identified"] else \
-                f"not identified ({r['identification_why']})"
-            print(f"[{len(rows):3d}/{len(cases)}] {r['run']:<52s} {ident}; {alerts}", flush=True)
-    return [rows[c["run"]] for c in cases]
+def _line(r: dict) -> str:
+    alerts = "; ".join(f"{a['t_s']:.2f} {a['text']}" for a in r["alerts"]) or "no alert"
+    ident = f"identified at {r['identified_at_s']:.1f} s" if r["identified"] else \
+        f"not identified ({r['identification_why']})"
+    return f"{r['run']:<52s} {ident}; {alerts}"
 
 
 def judge(r: dict) -> dict:
@@ -323,15 +294,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     cases = all_cases(args.quick)
     t0 = time.perf_counter()
-    rows = run_cases(cases, args.jobs)
+    rows = run_pool(cases, one, args.jobs, "unknown_airframe-", _line)
     elapsed = time.perf_counter() - t0
     lines, crit = report(rows, elapsed, args.quick, args.jobs)
     stem = "unknown_airframe_quick" if args.quick else "unknown_airframe"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"{stem}.json").write_text(json.dumps(
-        {"elapsed_s": round(elapsed, 1), "jobs": args.jobs, "airframes": AIRFRAMES, "criteria": crit,
-         "runs": rows}, indent=1, default=str) + "\n")
-    (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    write_results(args.out, stem, {"elapsed_s": round(elapsed, 1), "jobs": args.jobs, "airframes": AIRFRAMES,
+                                   "criteria": crit, "runs": rows}, lines)
     print()
     print("\n".join(lines[: lines.index("## Per run")] if "## Per run" in lines else lines))
     print(f"\nwrote {args.out / stem}.md and .json; {len(rows)} flights in {elapsed:.0f} s")
