@@ -61,6 +61,7 @@ class HealthMonitor:
         self.calibration: Calibration | None = None  # identifying the vehicle from this flight
         self.identification: Identification | None = None  # its outcome
         self._validated = False  # the identified model was checked on the flight after it
+        self._divergences_at_id = 0  # the filter's divergences when the identified model was taken on
         self.filter_name = cfg.filter_name
         self.t_s: float | None = None  # the last step's time
         self.loe_raw: np.ndarray | None = None  # the filter's LOE at the last airborne step
@@ -229,20 +230,29 @@ class HealthMonitor:
         """The identified model is checked on the flight that follows it, data it was not fitted to: a
         median NIS per output above NIS_LIMIT over its first VALIDATE_S (from 1.5 s after the filter's
         start, which converges from the measurement) while every motor is healthy (a fault explains its
-        own innovations) means it does not describe the vehicle — barely excited while identified,
-        or a log whose states disagree with each other — and health goes back to the steady basis for
-        the rest of the flight. Later a model that fits less well only widens the σ (the consistency)."""
+        own innovations), or the filter diverging twice on it, means it does not describe the vehicle —
+        barely excited while identified, or a log whose states disagree with each other — and health
+        goes back to the steady basis for the rest of the flight. Later a model that fits less well
+        only widens the σ (the consistency). This catches gross mismatches only: at 50 Hz the filter
+        follows the measured rates whatever the gains."""
         est = self.estimator
+        if est.divergences - self._divergences_at_id >= 2:
+            self._drop_identified(t_s, f"the filter diverged {est.divergences - self._divergences_at_id} "
+                                       "times on it")
+            return
         if self._validated or t_s - est.segment_start_s < 1.5 + VALIDATE_S:
             return
         self._validated = True
         nis = est.median_nis(t_s)
         if nis is None or nis < NIS_LIMIT or any(lv != "ok" for lv in self.judge.levels()):
             return
-        self.notes.append(f"the identified model did not fit the {VALIDATE_S:g} s after it (median NIS per "
-                          f"output {nis:.3g}, limit {NIS_LIMIT:g}; t = {t_s:.1f} s): health from the steady "
-                          "basis for the rest of the flight")
-        est.drop_model()
+        self._drop_identified(t_s, f"median NIS per output {nis:.3g} over the {VALIDATE_S:g} s after it, "
+                                   f"limit {NIS_LIMIT:g}")
+
+    def _drop_identified(self, t_s: float, why: str) -> None:
+        self.notes.append(f"the identified model did not fit the flight after it ({why}; t = {t_s:.1f} s): "
+                          "health from the steady basis for the rest of the flight")
+        self.estimator.drop_model()
         self.judge.basis.drop_identified()
 
     def _calibrate(self, step: Step, frac) -> None:
@@ -254,6 +264,7 @@ class HealthMonitor:
         if result.ok:
             self.estimator.use(result.profile, result.q_rates)
             self.judge.basis.use_identified()
+            self._divergences_at_id = self.estimator.divergences
         log.info("%s", result.note())
 
 

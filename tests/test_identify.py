@@ -202,3 +202,77 @@ def test_an_unknown_airframe_is_identified_in_flight_and_its_fault_named_at_once
     # without identification the same flight is judged on the steady basis, as before
     off = run(open_log(tlog), HealthMonitor(None, MonitorConfig(identify="off")), lambda m: [], tlog)
     assert off["health_basis"] == "steady" and "identification" not in off
+
+
+def test_a_quad_whose_motors_read_critical_together_names_only_the_largest():
+    from mavhealth.judge.policy import LostQuad
+
+    notes: list[str] = []
+    lost = LostQuad(4, notes)
+    loe = np.array([0.95, 0.85, 0.1, 0.0])
+    std = np.full(4, 0.05)
+    judged = lost.judged(1.0, loe, [False] * 4, std, 2.0, 0.5)
+    assert judged[0] == 0.95 and math.isnan(judged[1]) and judged[2] == 0.1
+    # one alone above the bar is let through, and a hexa is never held
+    assert not np.isnan(lost.judged(1.0, np.array([0.95, 0.3, 0.1, 0.0]), [False] * 4, std, 2.0, 0.5)).any()
+    hexa = LostQuad(6, notes).judged(1.0, np.full(6, 0.9), [False] * 6, np.full(6, 0.05), 2.0, 0.5)
+    assert not np.isnan(hexa).any()
+    # once motor 1 is critical the others are held for the flight, as before
+    held = lost.judged(1.2, loe, [True, False, False, False], std, 2.0, 0.5)
+    assert held[0] == 0.95 and np.isnan(held[1:]).all() and notes
+
+
+@pytest.mark.parametrize("trim", [400.0])
+def test_an_identified_model_that_does_not_fit_the_flight_after_it_falls_back_to_the_steady_basis(
+        tmp_path, trim):
+    """A model identified on the flight, then made grossly wrong (a trim of 400 rad/s²): the filter
+    diverges on it, and health goes back to the steady basis, said in the notes."""
+    from dataclasses import replace
+
+    from mavhealth.estimate import identify as ident
+    from mavhealth.ingest.sources import open_log
+    from mavhealth.monitor import HealthMonitor
+    from mavhealth.runner import run
+
+    tlog = _anonymous_flight(tmp_path)
+    real_identify = ident.identify
+
+    def wrong(rows, prior, ubar=None):
+        res = real_identify(rows, prior, ubar)
+        return res if not res.ok else replace(res, profile=replace(res.profile, trim_rad_s2=(trim, -trim, 0.0)))
+
+    ident.identify = wrong
+    try:
+        s = run(open_log(tlog), HealthMonitor(), lambda m: [], tlog)
+    finally:
+        ident.identify = real_identify
+    assert s["identification"]["ok"]
+    assert s["health_basis"] == "steady"
+    assert any("did not fit the flight after it" in n for n in s["notes"]), s["notes"]
+
+
+def test_taking_on_the_identified_model_carries_the_filters_state_over(tmp_path):
+    from mavhealth.ingest.sources import open_log
+    from mavhealth.monitor import HealthMonitor
+    from mavhealth.runner import run
+
+    tlog = _anonymous_flight(tmp_path)
+    mon = HealthMonitor()
+    seen = []
+    step = mon._step
+
+    def watch(st):
+        before = mon.estimator.filter
+        x_before = None if before is None else np.array(before.x)
+        out = step(st)
+        after = mon.estimator.filter
+        if before is not None and after is not before and mon.judge.basis.identified:
+            seen.append((x_before, np.array(after.x), after.steps))
+        return out
+
+    mon._step = watch
+    run(open_log(tlog), mon, lambda m: [], tlog)
+    assert len(seen) == 1
+    x0, x1, steps = seen[0]
+    assert steps == 0  # a new filter, on the identified model …
+    assert np.allclose(x0, x1)  # … starting where the old one was, not from a measurement and P0 = I
