@@ -225,11 +225,13 @@ class HealthModule(mp_module.MPModule):
 
     def _ask_for_streams(self, rec) -> None:
         mon = self.monitor
-        if self._asked.due(mon, rec, time.monotonic()):
+        now = time.monotonic()
+        if self._asked.due(mon, rec, now):
             master = self.mpstate.master() if callable(getattr(self.mpstate, "master", None)) else None
             if master is not None:
                 request_streams(master, mon.sysid, mon.compid, STREAM_RATES_HZ)
                 request_params(master, mon.sysid, mon.compid, PARAMS_WANTED)
+        self._asked.measure(mon, rec, now)
 
     def _say(self, text: str) -> None:
         console = getattr(self.mpstate, "console", None)

@@ -32,8 +32,8 @@ from .vehicle_setup import VehicleSetup
 log = logging.getLogger(__name__)
 # median NIS per output over the first seconds after the identification above which the identified
 # model does not describe the vehicle: a consistent filter gives 1, the identified real flights 1.1-2.4
-# over the flight and up to ~17 in those first seconds (R still adapting); the ArduPilot SITL logs,
-# identified on 8 s of a calm hover, gave 120-600 (bench/real_logs.py)
+# over the flight and up to ~17 in those first seconds (R still adapting); the ArduPilot SITL logs gave
+# 120-600 when, in development, fits were taken after 8 s of their calm hover
 NIS_LIMIT = 50.0
 VALIDATE_S = 5.0  # of flight after the identification the model is checked on
 

@@ -239,7 +239,9 @@ def test_an_identified_model_that_does_not_fit_the_flight_after_it_falls_back_to
 
     def wrong(rows, prior, ubar=None):
         res = real_identify(rows, prior, ubar)
-        return res if not res.ok else replace(res, profile=replace(res.profile, trim_rad_s2=(trim, -trim, 0.0)))
+        if not res.ok:
+            return res
+        return replace(res, profile=replace(res.profile, trim_rad_s2=(trim, -trim, 0.0)))
 
     ident.identify = wrong
     try:

@@ -134,10 +134,12 @@ def _live(args, connection: str, idle_timeout_s=None, out=None, judge=None) -> i
     asked = StreamRequests()
 
     def on_record(rec, mon: HealthMonitor) -> None:
-        if asked.due(mon, rec, time.monotonic()):
+        now = time.monotonic()
+        if asked.due(mon, rec, now):
             link.mav.srcSystem = mon.sysid
             request_streams(link, mon.sysid, mon.compid, STREAM_RATES_HZ)
             request_params(link, mon.sysid, mon.compid, PARAMS_WANTED)
+        asked.measure(mon, rec, now)
 
     table = Table(out)
     summary = run(src, monitor, _sink_factory(args, mcap, summary_path, connection, gcs), connection,

@@ -113,8 +113,12 @@ class LinkSource:
 
 
 # what a live link is asked for (the estimator's inputs and what gates and calibrates it)
-STREAM_RATES_HZ = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 25.0, "SERVO_OUTPUT_RAW": 25.0,
+STREAM_RATES_HZ = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 25.0, "SERVO_OUTPUT_RAW": 50.0,
                    "EXTENDED_SYS_STATE": 1.0, "SYS_STATUS": 1.0}
+# the estimator's inputs, whose rate granted is measured and said: record type → message
+MEASURED_STREAMS = {"Attitude": "ATTITUDE", "ServoOutput": "SERVO_OUTPUT_RAW",
+                    "LocalPosition": "LOCAL_POSITION_NED"}
+GRANTED_WINDOW_S = 5.0  # host seconds the rates are counted over after a request
 PARAMS_WANTED = ["SIM_STUB", "MOT_THST_EXPO", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_PWM_MIN", "MOT_PWM_MAX",
                  "MOT_BAT_VOLT_MAX", "MOT_BAT_VOLT_MIN", "FRAME_CLASS", "FRAME_TYPE",
                  *[f"SERVO{i}_FUNCTION" for i in range(1, 9)]]
@@ -132,6 +136,27 @@ class StreamRequests:
         self.asked_s: float | None = None
         self._boots = 0
         self._heartbeat_s: float | None = None
+        self.granted_hz: dict[str, float] | None = None  # measured after the first request
+        self._counts: dict[str, int] = {}
+
+    def measure(self, monitor, rec, now_s: float) -> None:
+        """Counts the estimator's inputs for GRANTED_WINDOW_S after the first request, then says in the
+        monitor's notes what was asked and what the vehicle sends (a vehicle may grant less)."""
+        if self.asked_s is None or self.granted_hz is not None:
+            return
+        kind = type(rec).__name__
+        if kind in MEASURED_STREAMS and getattr(rec, "port", 0) == 0:
+            self._counts[kind] = self._counts.get(kind, 0) + 1
+        span = now_s - self.asked_s
+        if span < GRANTED_WINDOW_S:
+            return
+        self.granted_hz = {MEASURED_STREAMS[k]: self._counts.get(k, 0) / span for k in MEASURED_STREAMS}
+        asked = ", ".join(f"{m} {STREAM_RATES_HZ[m]:g} Hz" for m in self.granted_hz)
+        got = ", ".join(f"{hz:.1f}" for hz in self.granted_hz.values())
+        short = [m for m, hz in self.granted_hz.items() if hz < 0.8 * STREAM_RATES_HZ[m]]
+        monitor.notes.append(f"asked the vehicle for {asked}; it sends {got} Hz" + (
+            f" — {', '.join(short)} slower than asked: health is judged at the rate that arrives "
+            "(what each rate gives: bench/rates.py)" if short else ""))
 
     def due(self, monitor, rec, now_s: float) -> bool:
         if monitor.sysid is None or monitor.compid is None:
