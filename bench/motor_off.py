@@ -5,7 +5,8 @@
 
 Each flight: ``python -m sitl_stub --fast --tlog`` flying the box (MAVLink at 50/25/25 Hz), motor N
 off (LOE 1) at 40 s, then the ``mavhealth replay`` path. The quad uses the simulator's own profile
-(fast basis); the hexa has no built-in profile, so it is built from its parameters (steady basis). Per
+(fast basis); the hexa has no built-in profile, so it is built from its parameters and identified from
+its first settled seconds (fast basis once identified; steady before, or if it cannot be). Per
 flight: the delay from the loss to the first alert naming the dead motor, its level, and every alert
 naming another motor (after the loss a quad tumbles and its opposite motor is driven to its floor).
 """

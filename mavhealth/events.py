@@ -17,6 +17,7 @@ NOT_JUDGED_SETTLING = "filter settling after a (re)start"
 NOT_JUDGED_WINDOW = "steady window not yet full"
 NOT_JUDGED_FLOOR = "output at its floor: LOE unobservable"
 NOT_JUDGED_LOST = "another motor of this quad was lost"
+NOT_JUDGED_LOST_SHARE = "another motor was lost: how the others share its load is not unique"
 
 
 @dataclass(frozen=True, slots=True)

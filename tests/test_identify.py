@@ -213,10 +213,11 @@ def test_a_quad_whose_motors_read_critical_together_names_only_the_largest():
     std = np.full(4, 0.05)
     judged = lost.judged(1.0, loe, [False] * 4, std, 2.0, 0.5)
     assert judged[0] == 0.95 and math.isnan(judged[1]) and judged[2] == 0.1
-    # one alone above the bar is let through, and a hexa is never held
+    # one alone above the bar is let through; a hexa too names only the largest of several
     assert not np.isnan(lost.judged(1.0, np.array([0.95, 0.3, 0.1, 0.0]), [False] * 4, std, 2.0, 0.5)).any()
-    hexa = LostQuad(6, notes).judged(1.0, np.full(6, 0.9), [False] * 6, np.full(6, 0.05), 2.0, 0.5)
-    assert not np.isnan(hexa).any()
+    hexa = LostQuad(6, notes).judged(1.0, np.array([0.9, 0.95, 0, 0, 0, 0]), [False] * 6, np.full(6, 0.05),
+                                     2.0, 0.5)
+    assert np.isnan(hexa[0]) and hexa[1] == 0.95
     # once motor 1 is critical the others are held for the flight, as before
     held = lost.judged(1.2, loe, [True, False, False, False], std, 2.0, 0.5)
     assert held[0] == 0.95 and np.isnan(held[1:]).all() and notes

@@ -16,6 +16,7 @@ import numpy as np
 from ..events import (
     NOT_JUDGED_FLOOR,
     NOT_JUDGED_LOST,
+    NOT_JUDGED_LOST_SHARE,
     NOT_JUDGED_SETTLING,
     NOT_JUDGED_WINDOW,
     Alert,
@@ -85,8 +86,8 @@ class HealthJudge:
         reasons = [""] * self.n
         low = self.outputs.at_bottom()
         for i in range(self.n):
-            if self.lost.motor is not None and self.n == 4 and i != self.lost.motor:
-                reasons[i] = NOT_JUDGED_LOST
+            if self.lost.motor is not None and i != self.lost.motor:
+                reasons[i] = NOT_JUDGED_LOST if self.n == 4 else NOT_JUDGED_LOST_SHARE
             elif low[i]:
                 reasons[i] = NOT_JUDGED_FLOOR
             elif not settled:

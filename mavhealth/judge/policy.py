@@ -64,8 +64,11 @@ def observable(loe: np.ndarray, floor: np.ndarray) -> np.ndarray:
 class LostQuad:
     """A quad needs all four motors for attitude control: once one is critical on its LOE, the vehicle
     tumbles out of what the model describes, and the others' LOE follows the tumble (on the simulator
-    the two motors beside a dead one read 0.3-1.0 within a second). So for a quad the other motors are
-    held (NaN) for the rest of the flight, and the summary says so."""
+    the two motors beside a dead one read 0.3-1.0 within a second). A hexa or octo flies on, but with
+    one motor out the others carry its load in a way the model cannot tell apart (more motors than the
+    four moments they balance): on the fast basis two healthy motors of a hexa whose motor 1 was
+    switched off read 0.3-0.55 ten seconds later (bench/motor_off.py). So the other motors are held
+    (NaN) for the rest of the flight, and the summary says so."""
 
     def __init__(self, n_motors: int, notes: list[str]):
         self.n_motors = n_motors
@@ -80,8 +83,6 @@ class LostQuad:
         """The LOE the levels may follow. Before a motor is lost, when several read confidently
         critical at once (LOE − k·σ ≥ ``critical``; the tumble after the first drives the others), only
         the largest is let rise: the others are held this step."""
-        if self.n_motors != 4:
-            return loe
         if self.motor is None:
             crit = [i for i, c in enumerate(critical_levels) if c]
             if not crit:
@@ -95,9 +96,10 @@ class LostQuad:
                     loe[np.setdiff1d(over, [keep])] = np.nan
                 return loe
             self.motor = crit[0]
-            self.notes.append(f"motor {crit[0] + 1} critical at t = {t_s:.2f} s: a quad that lost a motor "
-                              "is outside the model, so the other motors were not judged for the rest of "
-                              "that flight")
+            why = ("a quad that lost a motor is outside the model" if self.n_motors == 4 else
+                   "with a motor out, how the others share its load is not unique")
+            self.notes.append(f"motor {crit[0] + 1} critical at t = {t_s:.2f} s: {why}, so the other motors "
+                              "were not judged for the rest of that flight")
         loe = np.array(loe, dtype=float)
         loe[np.arange(len(loe)) != self.motor] = np.nan
         return loe
