@@ -279,3 +279,14 @@ def test_taking_on_the_identified_model_carries_the_filters_state_over(tmp_path)
     x0, x1, steps = seen[0]
     assert steps == 0  # a new filter, on the identified model …
     assert np.allclose(x0, x1)  # … starting where the old one was, not from a measurement and P0 = I
+
+
+def test_degenerate_data_gives_a_reason_not_an_exception():
+    prior = _prior(quad_x())
+    still = [((0, 0), k * 0.02, 0.02, np.zeros(9), np.full(4, 0.4)) for k in range(800)]
+    res = identify(still, prior)  # a vehicle standing still in the air: nothing moves, nothing varies
+    assert isinstance(res.ok, bool) and (res.ok or res.why)
+    assert identify(still[:10], prior).why.startswith("9 steps")
+    assert identify([], prior).ok is False
+    lone = [((0, i), r[1], r[2], r[3], r[4]) for i, r in enumerate(still)]
+    assert identify(lone, prior).why.startswith("0 steps")  # every row a new segment: no step spans a gap
