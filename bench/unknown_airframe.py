@@ -1,7 +1,7 @@
 """Unknown airframes: anonymous simulator flights of vehicles mavhealth has no profile for, replayed
 without ``--vehicle`` and without a baseline, so the vehicle must be identified from its own flight.
 
-    python -m bench.unknown_airframe            # 84 flights, ~5 min on 2 cores
+    python -m bench.unknown_airframe            # 84 quad flights + 9 of a hexa, ~5 min on 2 cores
     python -m bench.unknown_airframe --quick    # 9 of them, < 1 min
 
 Each flight: ``python -m sitl_stub --fast --anonymous --airframe SPEC --tlog`` (no ``SIM_STUB``
@@ -46,6 +46,13 @@ AIRFRAMES = {
     "light-dense": "mass=0.75,inertia=1.65,arm=0.72,thrust=0.8,yaw=0.7,lag=0.022,delay=0.04,cg=5,spread=0.04,"
                    "drag=0.7",
 }
+# a hexa (frame hexa: 6 motors on the arms of the nominal quad's body), reported apart: with more motors
+# than the four moments they balance, how a loss is shared is not unique, and the issue's criteria are
+# for quads
+HEXA_AIRFRAMES = {
+    "hexa-heavy": "mass=1.3,inertia=1.6,arm=1.3,thrust=1.25,yaw=1.3,lag=0.04,delay=0.02,cg=8,spread=0.04",
+}
+HEXA_FAULT_SEED, HEXA_FREE_SEED = 5500, 6500
 # what mavhealth has: its two built-in profiles and the one it builds from a log's parameters
 PROFILES = {"sitl-quad": {"mass": 1.4, "inertia": 0.0211, "arm": 0.225, "thrust": 11.18, "lag": 0.03},
             "uaf02e": {"mass": 1.4, "inertia": 0.0211, "arm": 0.225, "thrust": 11.18, "lag": 0.0},
@@ -81,9 +88,10 @@ def distances(spec: str) -> dict:
 
 
 def make_case(airframe: str, rate: str, seed: int, kind: str | None = None, motor: int | None = None,
-              onset: float | None = None) -> dict:
+              onset: float | None = None, frame: str = "quad") -> dict:
     mission = ("box", "hover")[seed % 2]
-    case = {"airframe": airframe, "rate": rate, "mission": mission, "seed": seed, "motor": motor,
+    case = {"airframe": airframe, "frame": frame, "rate": rate, "mission": mission, "seed": seed,
+            "motor": motor,
             "kind": kind, "fault": None, "t_fault_s": None, "t_warning_true_s": None, "truth_final": None}
     if kind is None:
         case["duration_s"] = 120.0
@@ -91,7 +99,7 @@ def make_case(airframe: str, rate: str, seed: int, kind: str | None = None, moto
         return case
     case["duration_s"] = onset + AFTER_S
     case["t_fault_s"] = onset
-    truth = [0.0] * 4
+    truth = [0.0] * (6 if frame == "hexa" else 4)
     if kind == "step":
         case["fault"] = f"{motor}:step:{STEP:g}@{onset:g}"
         case["t_warning_true_s"] = onset
@@ -129,14 +137,27 @@ def all_cases(quick: bool) -> list[dict]:
                    for i, (rate, kind) in enumerate(pairs)]
         free = [next(c for c in free if (c["rate"], c["airframe"]) == (rate, names[i]))
                 for i, rate in enumerate(RATES)]
-    return faulted + free
+        return faulted + free
+    hexa = []
+    seed = HEXA_FAULT_SEED
+    for name in HEXA_AIRFRAMES:
+        for r_i, rate in enumerate(RATES):
+            for k_i, kind in enumerate(("step", "ramp")):
+                motor = 1 + (2 * r_i + k_i) % 6
+                hexa.append(make_case(name, rate, seed, kind, motor, ONSETS[seed % 3], frame="hexa"))
+                seed += 1
+        for i, rate in enumerate(RATES):
+            hexa.append(make_case(name, rate, HEXA_FREE_SEED + i, frame="hexa"))
+    return faulted + free + hexa
 
 
 def sim_args(case: dict, tlog: str) -> list[str]:
     rates, vibration = RATES[case["rate"]]
+    spec = {**AIRFRAMES, **HEXA_AIRFRAMES}[case["airframe"]]
     args = ["--fast", "--anonymous", "--tlog", tlog, "--mission", case["mission"], "--duration",
-            f"{case['duration_s']:g}", "--seed", str(case["seed"]), "--airframe", AIRFRAMES[case["airframe"]],
-            "--rates", rates]
+            f"{case['duration_s']:g}", "--seed", str(case["seed"]), "--airframe", spec, "--rates", rates]
+    if case.get("frame", "quad") != "quad":
+        args += ["--frame", case["frame"]]
     if vibration:
         args += ["--vibration", f"{vibration:g}"]
     return args + (["--fault", case["fault"]] if case["fault"] else [])
@@ -183,7 +204,8 @@ def judge(r: dict) -> dict:
                                      for a in r["offending"])}
     if r["kind"] is None:
         out["no_alert"] = r["alarms"] == 0
-        out["final"] = r["final_err_max"] is not None and r["final_err_max"] <= err_lim
+        # None: no motor judged at the end (e.g. the flight ended in its landing), nothing to compare
+        out["final"] = None if r["final_err_max"] is None else r["final_err_max"] <= err_lim
         return out
     if r["kind"] == "step":
         out["in_time"] = bool(r["warned"]) and r["first_right"] and r["delay_s"] <= step_lim
@@ -205,6 +227,8 @@ def _med(v: list[float]) -> str:
 def report(rows: list[dict], elapsed_s: float, quick: bool, jobs: int) -> tuple[list[str], list[dict]]:
     for r in rows:
         r["criteria"] = judge(r)
+    hexa = [r for r in rows if r.get("frame") == "hexa"]
+    rows = [r for r in rows if r.get("frame", "quad") == "quad"]  # the issue's criteria: the quads
     faulted = [r for r in rows if r["kind"] is not None]
     free = [r for r in rows if r["kind"] is None]
     cmd = f"python -m bench.unknown_airframe{' --quick' if quick else ''}"
@@ -216,7 +240,7 @@ def report(rows: list[dict], elapsed_s: float, quick: bool, jobs: int) -> tuple[
              "| airframe | spec | " + " | ".join(f"vs {p}: mass / inertia / arm / thrust / lag"
                                                 for p in PROFILES) + " |",
              "|---|---|" + "---|" * len(PROFILES)]
-    for name, spec in AIRFRAMES.items():
+    for name, spec in {**AIRFRAMES, **(HEXA_AIRFRAMES if hexa else {})}.items():
         d = distances(spec)
         cells = [" / ".join("—" if v is None else f"{v:+.0%}" for v in d[p].values()) for p in PROFILES]
         lines.append(f"| {name} | `{spec}` | " + " | ".join(cells) + " |")
@@ -278,6 +302,22 @@ def report(rows: list[dict], elapsed_s: float, quick: bool, jobs: int) -> tuple[
                      f"{_or_dash(r['delay_s'])} | "
                      f"{_or_dash(r['delay_from_true_warning_s'])} | "
                      f"{r['loe_final']} | {', '.join(missed) or '—'} |")
+    if hexa:
+        lines += ["", "## A hexa (reported, not in the criteria)", "",
+                  f"{len(hexa)} flights of `{', '.join(HEXA_AIRFRAMES)}` (`--frame hexa`), seeds "
+                  f"{HEXA_FAULT_SEED}… and {HEXA_FREE_SEED}…: six motors balance four moments, so how a loss "
+                  "is shared among them is not unique and the LOE of the faulted motor may read high or "
+                  "low; the quads' limits are shown as 'missed' for comparison only.", "",
+                  "| run | fault | identified at (s) | alerts | delay (s) | from crossing 0.2 (s) | "
+                  "final LOE | worst error | would miss |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in hexa:
+            missed = [k for k, v in r["criteria"].items() if v is False]
+            alerts = "; ".join(f"{a['t_s']:.2f} {a['text']}" for a in r["alerts"]) or "none"
+            lines.append(f"| {r['run']} | {r['fault'] or '—'} | "
+                         f"{r['identified_at_s'] if r['identified'] else 'no'} | {alerts} | "
+                         f"{_or_dash(r['delay_s'])} | {_or_dash(r['delay_from_true_warning_s'])} | "
+                         f"{r['loe_final']} | {round(r['final_err_max'], 3)} | "
+                         f"{', '.join(missed) or '—'} |")
     bad = [r for r in rows if any(v is False for v in r["criteria"].values())]
     if bad:
         lines += ["", f"## To reproduce the {len(bad)} runs that miss a criterion", ""]
