@@ -19,9 +19,11 @@ CORE = ("mavhealth.filters", "mavhealth.model", "mavhealth.thrust", "mavhealth.v
         "mavhealth.config")
 OUTSIDE = ("mavhealth.ingest", "mavhealth.sinks", "mavhealth.runner", "mavhealth.cli", "mavhealth.mavproxy",
            "mavhealth.recover", "mavhealth.dialect", "mavhealth.pipeline", "mavhealth.monitor",
-           "mavhealth.vehicle_setup", "pymavlink", "mcap", "MAVProxy")
+           "mavhealth.vehicle_setup", "mavhealth.fleet", "pymavlink", "mcap", "MAVProxy", "duckdb", "dask",
+           "distributed")
 MONITOR = ("mavhealth.pipeline", "mavhealth.monitor", "mavhealth.vehicle_setup")
-SHELLS = ("mavhealth.sinks", "mavhealth.runner", "mavhealth.cli", "mavhealth.mavproxy", "mavhealth.recover")
+SHELLS = ("mavhealth.sinks", "mavhealth.runner", "mavhealth.cli", "mavhealth.mavproxy", "mavhealth.recover",
+          "mavhealth.fleet")
 RULES = [
     (CORE, OUTSIDE),
     (("mavhealth.ingest",), (*MONITOR, "mavhealth.estimate", "mavhealth.judge", "mavhealth.health",
@@ -30,6 +32,8 @@ RULES = [
                             "mavhealth.mavproxy", "mavhealth.recover")),
     (MONITOR, (*SHELLS, "pymavlink", "mcap")),
     (("mavhealth.mavproxy",), ("mavhealth.cli",)),
+    # fleets replay through runner/ingest like `replay`; log formats are read only through ingest
+    (("mavhealth.fleet",), ("mavhealth.mavproxy", "pymavlink", "pyulog", "mcap")),
     (("sitl_stub",), ("mavhealth",)),
 ]
 

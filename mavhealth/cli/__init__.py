@@ -20,6 +20,7 @@ import sys
 
 from ..errors import MavhealthError
 from ..filters import DEFAULT_FILTER, FILTERS
+from ..fleet.command import add_fleet_parser
 from .commands import _demo_result, cmd_baseline, cmd_demo, cmd_listen, cmd_recover, cmd_replay
 from .display import Table, _exit_code, _finish
 
@@ -144,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=1)
     demo.add_argument("--port", type=int, help="UDP port on 127.0.0.1 (default: a free one)")
     demo.set_defaults(func=cmd_demo, no_send=False, name=None, signing_key=None, require_signing=False)
+    add_fleet_parser(sub)  # `mavhealth fleet run|status` (mavhealth/fleet/)
     return ap
 
 

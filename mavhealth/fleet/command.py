@@ -1,0 +1,84 @@
+"""``mavhealth fleet run`` and ``mavhealth fleet status``: the parser (registered by ``mavhealth.cli``)
+and the two commands. Dask and DuckDB are imported only when a fleet command runs."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+FLEET_EPILOG = """exit codes:
+  fleet run     over the batch, as replay per log: 0 every flight replayed (or skipped: in the history)
+                healthy; 1 a warning or a critical in any; 2 any file failed or could not be judged, or
+                an error (the history in use by another run, a scheduler that does not answer)
+  fleet status  0; 2 on an error
+  all           130 interrupted (Ctrl-C), 143 terminated: the flights committed stay committed"""
+
+
+def add_fleet_parser(sub) -> None:
+    """``fleet run`` / ``fleet status`` on the subcommands ``sub`` of the ``mavhealth`` parser."""
+    fmt = argparse.RawDescriptionHelpFormatter
+    fleet = sub.add_parser("fleet", help="many logs of many vehicles into one history (a DuckDB file)",
+                           epilog=FLEET_EPILOG, formatter_class=fmt)
+    cmds = fleet.add_subparsers(dest="fleet_command", required=True)
+    run = cmds.add_parser("run", help="replay every log found into the history, in parallel on Dask",
+                          epilog=FLEET_EPILOG, formatter_class=fmt)
+    run.add_argument("paths", nargs="+", metavar="LOG_OR_DIR",
+                     help="logs (.tlog, .bin, .ulg: read by content) and folders (searched recursively)")
+    run.add_argument("--db", required=True, metavar="FILE",
+                     help="the history (a DuckDB file; made if missing)")
+    run.add_argument("--workers", type=int, metavar="N",
+                     help="worker processes of the local cluster (default: one per CPU)")
+    run.add_argument("--scheduler", metavar="ADDRESS",
+                     help="a running Dask scheduler, e.g. tcp://HOST:8786, instead of a local cluster (its "
+                     "workers must have this mavhealth and see the logs at the same paths)")
+    run.add_argument("--force", action="store_true",
+                     help="replay logs already in the history too, replacing their rows")
+    run.add_argument("--vehicle-id", metavar="ID",
+                     help="the vehicle of every log of this run (default: from each log: the flight "
+                     "controller's unique id, else SYSID_THISMAV and the frame, else the folder's name)")
+    run.set_defaults(func=cmd_fleet_run)
+    status = cmds.add_parser("status", help="each vehicle's flights and its worst motors",
+                             epilog=FLEET_EPILOG, formatter_class=fmt)
+    status.add_argument("--db", required=True, metavar="FILE", help="the history")
+    status.set_defaults(func=cmd_fleet_status)
+
+
+def cmd_fleet_run(args) -> int:
+    from .batch import run_batch
+
+    return run_batch(args.paths, args.db, workers=args.workers, scheduler=args.scheduler, force=args.force,
+                     vehicle_id=args.vehicle_id).exit_code
+
+
+def _n(n: int, what: str) -> str:
+    return f"{n} {what}" + ("" if n == 1 else "s")
+
+
+def _loe(v: float | None) -> str:
+    return "   —" if v is None else f"{v:.3f}"
+
+
+def cmd_fleet_status(args, out=None) -> int:
+    from .batch import _shown
+    from .history import History
+
+    out = out or sys.stdout
+    with History(args.db, read_only=True) as history:
+        vehicles = history.status()
+    flights = sum(v.flights for v in vehicles)
+    judged = sum(v.judged for v in vehicles)
+    out.write(f"{_shown(args.db)}: {_n(len(vehicles), 'vehicle')}, {_n(flights, 'flight')} ({judged} judged, "
+              f"{flights - judged} not judged)\n")
+    for v in vehicles:
+        when = f"{v.latest_time:%Y-%m-%d %H:%M:%S} UTC, " if v.latest_time is not None else ""
+        why = f" ({v.latest_reason})" if v.latest_reason else ""
+        out.write(f"\n{v.vehicle_id} (by {v.vehicle_from}): {_n(v.flights, 'flight')}, {v.judged} judged, "
+                  f"{v.not_judged} not judged; latest {v.latest_verdict.upper()}{why}, {when}"
+                  f"{_shown(v.latest_path)}\n")
+        if not v.motors:
+            out.write("  no motor judged in any flight\n")
+        for m in v.motors:
+            ci = f"[{_loe(m.ci[0])}, {_loe(m.ci[1])}]"
+            seen = "" if m.latest else f"   (flight {m.flight_no} of {v.flights}: not judged since)"
+            out.write(f"  motor {m.motor:<2d}  loe_flight {_loe(m.loe_flight)} {ci}  {m.verdict}{seen}\n")
+    return 0
