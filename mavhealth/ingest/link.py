@@ -118,7 +118,7 @@ STREAM_RATES_HZ = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 25.0, "SERVO_OUTPUT_R
 # the estimator's inputs, whose rate granted is measured and said: record type → message
 MEASURED_STREAMS = {"Attitude": "ATTITUDE", "ServoOutput": "SERVO_OUTPUT_RAW",
                     "LocalPosition": "LOCAL_POSITION_NED"}
-GRANTED_WINDOW_S = 5.0  # host seconds the rates are counted over after a request
+GRANTED_WINDOW_S = 5.0  # vehicle seconds the rates are counted over after a request
 PARAMS_WANTED = ["SIM_STUB", "MOT_THST_EXPO", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_PWM_MIN", "MOT_PWM_MAX",
                  "MOT_BAT_VOLT_MAX", "MOT_BAT_VOLT_MIN", "FRAME_CLASS", "FRAME_TYPE",
                  *[f"SERVO{i}_FUNCTION" for i in range(1, 9)]]
@@ -138,19 +138,31 @@ class StreamRequests:
         self._heartbeat_s: float | None = None
         self.granted_hz: dict[str, float] | None = None  # measured after the first request
         self._counts: dict[str, int] = {}
+        self._t0: float | None = None  # vehicle time the measurement window starts at
 
     def measure(self, monitor, rec, now_s: float) -> None:
-        """Counts the estimator's inputs for GRANTED_WINDOW_S after the first request, then says in the
-        monitor's notes what was asked and what the vehicle sends (a vehicle may grant less)."""
+        """Counts the estimator's inputs over GRANTED_WINDOW_S of the vehicle's own time (its records'
+        stamps: a simulator faster than real time, or a link that delivers in bursts, would fool host
+        time) after the first request, then says in the monitor's notes what was asked and what the
+        vehicle sends (a vehicle or a radio may grant less)."""
         if self.asked_s is None or self.granted_hz is not None:
             return
         kind = type(rec).__name__
-        if kind in MEASURED_STREAMS and getattr(rec, "port", 0) == 0:
-            self._counts[kind] = self._counts.get(kind, 0) + 1
-        span = now_s - self.asked_s
-        if span < GRANTED_WINDOW_S:
+        if kind not in MEASURED_STREAMS or getattr(rec, "port", 0) != 0:
             return
-        self.granted_hz = {MEASURED_STREAMS[k]: self._counts.get(k, 0) / span for k in MEASURED_STREAMS}
+        t = rec.t_boot_us / 1e6 if kind == "ServoOutput" else rec.t_boot_ms / 1e3
+        if self._t0 is None:
+            if kind != "Attitude":
+                return
+            self._t0 = t  # the window starts at the first ATTITUDE after the request
+        if t < self._t0:  # a reboot: start again
+            self._t0, self._counts = None, {}
+            return
+        if t - self._t0 < GRANTED_WINDOW_S:
+            self._counts[kind] = self._counts.get(kind, 0) + 1
+            return
+        self.granted_hz = {MEASURED_STREAMS[k]: self._counts.get(k, 0) / GRANTED_WINDOW_S
+                           for k in MEASURED_STREAMS}
         asked = ", ".join(f"{m} {STREAM_RATES_HZ[m]:g} Hz" for m in self.granted_hz)
         got = ", ".join(f"{hz:.1f}" for hz in self.granted_hz.values())
         short = [m for m, hz in self.granted_hz.items() if hz < 0.8 * STREAM_RATES_HZ[m]]
