@@ -162,7 +162,10 @@ class Calibration:
 
     def why_not(self) -> str:
         if self.stopped:
-            return self.stopped
+            last = self.last.why if self.last is not None and self.last.why else None
+            if last is None or last in self.stopped:
+                return self.stopped
+            return f"{self.stopped}; the last fit: {last}"
         if self.last is None:
             return f"{self.span_s:.1f} s of settled flight, a fit needs {self.min_s:g}"
         return self.last.why or ""
