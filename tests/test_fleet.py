@@ -6,7 +6,6 @@ queries. Dask runs on loopback only; every cluster is closed (no worker process 
 from __future__ import annotations
 
 import contextlib
-import io
 import json
 import random
 import re
@@ -19,6 +18,8 @@ import duckdb
 import psutil
 import pytest
 from distributed import LocalCluster
+from fleetdb import cli as _cli
+from fleetdb import query as _query
 
 from mavhealth.cli import main
 from mavhealth.fleet.discover import find_logs
@@ -51,12 +52,6 @@ def fleet(tmp_path_factory):
     (root / "quad2" / "notes.txt").write_text("pilot notes, not a log\n")
     return root
 
-
-def _cli(*argv: str) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main(list(argv))
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _children() -> set[int]:
@@ -105,13 +100,6 @@ def _dump(db: Path) -> dict:
     finally:
         con.close()
 
-
-def _query(db: Path, sql: str, params=()) -> list:
-    con = duckdb.connect(str(db), read_only=True)
-    try:
-        return con.execute(sql, list(params)).fetchall()
-    finally:
-        con.close()
 
 
 def test_batch_stores_every_flight_and_fails_the_corrupt_one_alone(batch):

@@ -10,7 +10,6 @@ Every process started here is ended in the teardown (terminate, then kill) and n
 from __future__ import annotations
 
 import contextlib
-import io
 import json
 import os
 import queue
@@ -23,12 +22,12 @@ import threading
 import time
 from pathlib import Path
 
-import duckdb
 import psutil
 import pytest
 from distributed import Client
+from fleetdb import cli as _cli
+from fleetdb import query as _query
 
-from mavhealth.cli import main
 from mavhealth.fleet.work import ReplaySettings, replay_log
 from sitl_stub.__main__ import main as sim_main
 
@@ -231,19 +230,6 @@ def spawned():
             p.stdout.close()  # its stderr: closed by the thread that reads it, at its end
 
 
-def _cli(*argv: str) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main(list(argv))
-    return rc, out.getvalue(), err.getvalue()
-
-
-def _query(db: Path, sql: str, params=()) -> list:
-    con = duckdb.connect(str(db), read_only=True)
-    try:
-        return con.execute(sql, list(params)).fetchall()
-    finally:
-        con.close()
 
 
 def _check_history(db: Path, expected: dict) -> None:
