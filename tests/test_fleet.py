@@ -269,3 +269,18 @@ def test_log_time_and_firmware_from_a_tlog(tmp_path):
     assert meta.log_time_s == 1_700_000_000.0
     assert meta.firmware == "ArduCopter V4.3.6 (4c2a8b4f)"
     assert meta.board_id == "AUTOPILOT_VERSION uid2 " + bytes(range(1, 19)).hex()
+
+
+def test_a_local_cluster_that_cannot_start_is_a_clear_error_not_a_traceback(monkeypatch):
+    import distributed
+
+    from mavhealth.errors import MavhealthError
+    from mavhealth.fleet import batch
+
+    def no_cluster(*a, **k):
+        raise RuntimeError("Cluster failed to start")
+
+    monkeypatch.setattr(distributed, "LocalCluster", no_cluster)
+    with pytest.raises(MavhealthError, match="cannot start the local Dask cluster"), \
+            batch.dask_client(None, 2):
+        pass

@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import InputError, OutputError, UsageError
+from ..errors import InputError, MavhealthError, UsageError
 from .discover import find_logs
 from .history import History
 from .vehicles import vehicle_key
@@ -82,8 +82,8 @@ def dask_client(scheduler: str | None, workers: int):
                                            host="127.0.0.1", dashboard_address=None,
                                            silence_logs=logging.ERROR)
             except (RuntimeError, OSError, TimeoutError) as exc:  # a worker process that would not start
-                raise OutputError(f"cannot start the local Dask cluster ({workers} worker processes): "
-                                  f"{exc}") from None
+                raise MavhealthError(f"cannot start the local Dask cluster ({workers} worker processes): "
+                                     f"{exc}") from None
             client = Client(cluster)
         yield client
     finally:

@@ -297,7 +297,7 @@ class History:
                 con.execute("ROLLBACK")
             except duckdb.Error:
                 pass
-            raise OutputError(f"{self.path}: cannot write the flight of {outcome.path}: {exc}") from None
+            raise OutputError(self.path, f"the flight of {outcome.path}: {exc}") from None
         return True
 
     def status(self) -> list[VehicleStatus]:
