@@ -4,6 +4,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..errors import InputError
+
+
+def checked_log(path: str | Path, max_bytes: int, of: str = "") -> tuple[Path, int]:
+    """``(path, size)`` of a log file that exists and is at most ``max_bytes``, else the
+    :class:`InputError` every reader gives (``of``: what kind of log, for the message)."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such file")
+    size = p.stat().st_size
+    if size > max_bytes:
+        raise InputError(f"{p}: {size} bytes is larger than the {max_bytes} we read{of}")
+    return p, size
+
 
 def file_starts_with(path: str | Path, magic: bytes) -> bool:
     """Whether the file begins with ``magic`` (False if it cannot be read)."""

@@ -13,6 +13,7 @@ from ..dialect import mavlink
 from ..errors import InputError
 from ..events import InputStats
 from .loss import decode_stream
+from .magic import checked_log
 from .records import Raw, Record
 
 log = logging.getLogger("mavhealth.ingest.sources")  # the name it had before the split: kept for -v output
@@ -43,12 +44,7 @@ class TlogSource:
     """
 
     def __init__(self, path: str | Path):
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise InputError(f"{self.path}: no such file")
-        self.size = self.path.stat().st_size
-        if self.size > MAX_LOG_BYTES:
-            raise InputError(f"{self.path}: {self.size} bytes is larger than the {MAX_LOG_BYTES} we read")
+        self.path, self.size = checked_log(path, MAX_LOG_BYTES)
         self.stats = InputStats()
         self.skipped_bytes = 0  # in corrupt regions
         self._pos = 0

@@ -13,7 +13,7 @@ from pathlib import Path
 from ...errors import InputError
 from ...events import InputStats
 from ..decode import raw_of
-from ..magic import file_starts_with
+from ..magic import checked_log, file_starts_with
 from ..records import Attitude, Heartbeat, LocalPosition, Raw, Record, ServoOutput
 from .facts import LogFacts, _arming_story, _file_span_us, _first_pass
 from .frame import FRAME_CLASS_NAMES
@@ -43,13 +43,7 @@ class DataflashSource:
     ``progress()`` is the fraction of the file read; ``facts`` is what the first pass found."""
 
     def __init__(self, path: str | Path):
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise InputError(f"{self.path}: no such file")
-        self.size = self.path.stat().st_size
-        if self.size > MAX_DATAFLASH_BYTES:
-            raise InputError(f"{self.path}: {self.size} bytes is larger than the {MAX_DATAFLASH_BYTES} "
-                             "we read from a DataFlash log")
+        self.path, self.size = checked_log(path, MAX_DATAFLASH_BYTES, " from a DataFlash log")
         if not looks_like_dataflash(self.path):
             raise InputError(f"{self.path}: not an ArduPilot DataFlash log (it does not start with the "
                              "FMT header A3 95 80)")

@@ -20,7 +20,7 @@ from pyulog.core import ULogException
 
 from ...errors import InputError
 from ...events import InputStats
-from ..magic import file_starts_with
+from ..magic import checked_log, file_starts_with
 from ..records import Raw, Record
 from .facts import FaultEvent, UlogInfo, _faults, _heartbeats
 from .topics import _attitude, _battery, _landed, _local_position, _params, _servo, _Stream
@@ -78,12 +78,7 @@ class UlogSource:
     """
 
     def __init__(self, path: str | Path):
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise InputError(f"{self.path}: no such file")
-        self.size = self.path.stat().st_size
-        if self.size > MAX_ULOG_BYTES:
-            raise InputError(f"{self.path}: {self.size} bytes is larger than the {MAX_ULOG_BYTES} we read")
+        self.path, self.size = checked_log(path, MAX_ULOG_BYTES)
         if not looks_like_ulog(self.path):
             raise InputError(f"{self.path}: not a ULog file (it does not start with the ULog magic bytes)")
         self.stats = InputStats()
