@@ -189,6 +189,13 @@ def _firsts(r: dict) -> list[dict]:
     return list(seen.values())
 
 
+def _warned(r: dict) -> tuple[list[int], str]:
+    """The motors warned or worse in a row, and that in words with each motor's first alert."""
+    motors = sorted({a["motor"] for a in _named(r)})
+    at = ", ".join(f"m{a['motor']} {a['level']} {a['t_s']:.1f} s on {a.get('basis')}" for a in _firsts(r))
+    return motors, f"motors warned {motors}{f' (first: {at})' if at else ''}"
+
+
 def _identified(r: dict) -> bool:
     return bool((r.get("identification") or {}).get("ok"))
 
@@ -284,20 +291,14 @@ def criteria(rows: list[dict]) -> list[tuple[str, bool, str]]:
         out.append((f"{man}: motor 1 loe_flight (the summary's per-flight health) good < 20 mm < 25 mm "
                     "(no baseline)", ordered, " < ".join("—" if v is None else f"{v:.3f}" for v in f1)))
         r = med["25_mm"]
-        motors = sorted({a["motor"] for a in _named(r)})
-        at = ", ".join(f"m{a['motor']} {a['level']} {a['t_s']:.1f} s on {a.get('basis')}" for a in
-                       _firsts(r))
+        motors, text = _warned(r)
         out.append((f"{man} 25 mm without a baseline (self-calibrated): a warning on motor 1 and on no "
-                    "other motor", motors == [1],
-                    f"motors warned {motors}{f' (first: {at})' if at else ''}; {_ident(r)}"))
+                    "other motor", motors == [1], f"{text}; {_ident(r)}"))
         b = find(f"{man}_25_mm", base=True)
         if b:
-            motors = sorted({a["motor"] for a in _named(b)})
-            at = ", ".join(f"m{a['motor']} {a['level']} {a['t_s']:.1f} s on {a.get('basis')}" for a in
-                           _firsts(b))
+            motors, text = _warned(b)
             out.append((f"{man} 25 mm with --baseline (steady basis, no self-calibration): a warning on "
-                        "motor 1 and on no other motor", motors == [1],
-                        f"motors warned {motors}{f' (first: {at})' if at else ''}"))
+                        "motor 1 and on no other motor", motors == [1], text))
     for log in ("quad-x_m1", "hexa-x_m1"):
         r = find(log)
         if r and "drop_s" in r:
