@@ -91,6 +91,8 @@ class RunInfo:
     baseline: dict | None = None  # {"source", "loe", "sigma"} of the baseline used
     vehicle_from_log: dict | None = None  # {"taken", "assumed"}: what the profile was built from
     identification: dict | None = None  # the vehicle identified from this flight, or why not
+    balance: object | None = None  # the flight's steady balance (mavhealth.estimate.balance.Balance)
+    low_rate: bool = False  # the stream was too slow for the filter: judged on the balance alone
 
 
 @dataclass

@@ -15,6 +15,7 @@ import logging
 import numpy as np
 
 from .config import MonitorConfig
+from .estimate.balance import BalanceTracker, judge_balance
 from .estimate.estimator import Estimator
 from .estimate.gate import FlightGate
 from .estimate.identify import Calibration, Identification
@@ -60,6 +61,7 @@ class HealthMonitor:
         self.judge: HealthJudge | None = None  # once the vehicle's profile is known
         self.calibration: Calibration | None = None  # identifying the vehicle from this flight
         self.identification: Identification | None = None  # its outcome
+        self.balance: BalanceTracker | None = None  # the flight's steady balance (once the profile is known)
         self._validated = False  # the identified model was checked on the flight after it
         self._divergences_at_id = 0  # the filter's divergences when the identified model was taken on
         self.filter_name = cfg.filter_name
@@ -70,6 +72,7 @@ class HealthMonitor:
         self._notices: list[Notice] = []  # for the next events returned
         self._reboots_said = 0
         self._d_m: float | None = None
+        self._low_rate_said = False
 
     def levels(self) -> list[str]:
         return self.judge.levels() if self.judge is not None else []  # empty until flying
@@ -84,7 +87,20 @@ class HealthMonitor:
                        (*self.notes, *unidentified, *self.link_notes()), self.basis, self.input_gaps,
                        self.sysid, self.compid,
                        b and {"source": b.source, "loe": list(b.loe), "sigma": list(b.sigma)},
-                       pn and {"taken": list(pn[0]), "assumed": list(pn[1])}, self._identification_info())
+                       pn and {"taken": list(pn[0]), "assumed": list(pn[1])}, self._identification_info(),
+                       self._balance_info(), self.low_rate)
+
+    def _balance_info(self) -> dict | None:
+        """The balance's summary, per motor judged (:func:`mavhealth.estimate.balance.judge`)."""
+        if self.balance is None:
+            return None
+        return judge_balance(self.balance.result(), self.cfg.health)
+
+    @property
+    def low_rate(self) -> bool:
+        """The stream is too slow for the filter (:class:`~mavhealth.stream.RateCheck`): the flight is
+        judged on its steady balance alone (:mod:`mavhealth.estimate.balance`)."""
+        return self.rate.too_slow_hz is not None
 
     def _identification_info(self) -> dict | None:
         """The identification's summary; while (or when) the flight never identified the vehicle, why."""
@@ -98,6 +114,13 @@ class HealthMonitor:
         return out
 
     def why_no_estimate(self) -> str | None:  # naming what was missing (None: that is not the reason)
+        if self.low_rate:
+            b = self.balance.result() if self.balance is not None else None
+            if b is not None and b.ok:
+                return None  # judged on the balance
+            rate = f"ATTITUDE arrives at {self.rate.too_slow_hz:.1f} Hz, too slow for the filter"
+            why = self.vehicle.why_not() or (b.why if b is not None else "the vehicle was never modelled")
+            return f"{rate}, and its steady balance cannot be judged: {why}"
         return self.rate.refusal or self.vehicle.why_not()
 
     def link_notes(self) -> list[str]:
@@ -121,6 +144,8 @@ class HealthMonitor:
             v.battery_v = rec.voltage_v
         elif isinstance(rec, LocalPosition):
             self.gate.position(rec.d_m, v.armed)
+            if self.low_rate:  # no steps carry it
+                self._d_m = rec.d_m
             self.aligner.push(rec)
         elif isinstance(rec, ServoOutput):
             return self._calibration_watch(self._outputs(rec))
@@ -143,6 +168,8 @@ class HealthMonitor:
             return []
         s = self.conditioner.deglitched(s)
         self.aligner.push(s)
+        if self.low_rate:
+            return self._low_rate_frame(s)
         alerts = self._output_checks(s)
         if self._notices:
             alerts, self._notices = [*self._notices, *alerts], []
@@ -162,9 +189,57 @@ class HealthMonitor:
         if pwm is None:
             return []
         curve = self.vehicle.thrust_curve()
+        frac = curve.fraction(pwm, self.vehicle.battery_v)
+        if self.balance is not None and len(frac) == self.balance.n:
+            self.balance.add(t_s, frac)
         settled = t_s - self.estimator.segment_start_s >= self.cfg.settle_s
-        return self.judge.output_frame(t_s, pwm, curve.fraction(pwm, self.vehicle.battery_v),
-                                       curve.pwm_min_us, settled, self.t_s)
+        return self.judge.output_frame(t_s, pwm, frac, curve.pwm_min_us, settled, self.t_s)
+
+    def _low_rate_frame(self, s: ServoOutput) -> list[Notice]:
+        """An output frame of a stream too slow for the filter: the flight gate and the balance only
+        (no alert: a per-flight verdict, at the end). The first one, once the vehicle is modelled, says
+        so (and so opens the run's outputs)."""
+        t_s = s.t_boot_us / 1e6
+        v = self.vehicle
+        if s.port != 0 or (self.judge is None and not v.armed) or self._ready(t_s) is None:
+            return []  # modelled once armed: a ground station downloads the parameters before
+        pwm = self.aligner.motor_pwm(s)
+        if pwm is None or len(pwm) != v.profile.n_motors:
+            return []
+        frac = v.thrust_curve().fraction(pwm, v.battery_v)
+        gate = self.gate.update(t_s, v.armed, v.landed_state, float(np.mean(frac)), self._d_m)
+        self.t_s = t_s
+        if gate == "airborne":
+            self.balance.add(t_s, frac)
+        else:
+            self.balance.off()
+            v.landed()
+        if self._low_rate_said:
+            return []
+        self._low_rate_said = True
+        note = (f"the stream is too slow for the filter ({self.rate.too_slow_hz:.1f} Hz): the flight is "
+                "judged on its steady balance (how hard each motor was driven over the flight): a verdict "
+                "for the flight, no alert during it")
+        self.notes.append(note)
+        return [Notice(t_s, "mavhealth: " + note[:120])]
+
+    def _ready(self, t_s: float) -> VehicleProfile | None:
+        """The vehicle's profile once it can be modelled (the judge and the balance made then), else None."""
+        v = self.vehicle
+        if v.vehicle_type is None or v.waiting_for_params(t_s) or v.unsupported is not None:
+            return None
+        profile = v.ensure_profile()
+        if self.judge is None:
+            v.update_channels()
+            self.gate.configure(profile.hover_fraction)
+            notes = [] if self.low_rate else self.notes  # its basis notes: not this run's
+            self.judge = HealthJudge(self.cfg, profile, notes, lambda: vehicle_identity(self))
+            self.balance = BalanceTracker(profile)
+            cfg = self.cfg
+            if cfg.identify == "auto" and profile.source == "log" and cfg.baseline is None \
+                    and cfg.health_basis == "auto" and not self.low_rate:
+                self.calibration = Calibration(profile)
+        return profile
 
     def _attitude(self, a: Attitude) -> list[Estimate | Alert | Notice]:
         self._last_att_ms = a.t_boot_ms
@@ -183,17 +258,9 @@ class HealthMonitor:
 
     def _step(self, step: Step) -> list[Estimate | Alert]:
         v = self.vehicle
-        if v.waiting_for_params(step.t_s) or v.unsupported is not None:
+        profile = self._ready(step.t_s)
+        if profile is None:
             return []
-        profile = v.ensure_profile()
-        if self.judge is None:
-            v.update_channels()
-            self.gate.configure(profile.hover_fraction)
-            self.judge = HealthJudge(self.cfg, profile, self.notes, lambda: vehicle_identity(self))
-            cfg = self.cfg
-            if cfg.identify == "auto" and profile.source == "log" and cfg.baseline is None \
-                    and cfg.health_basis == "auto":
-                self.calibration = Calibration(profile)
         if len(step.pwm_us) != profile.n_motors:
             return []
         self.t_s = step.t_s
@@ -223,6 +290,7 @@ class HealthMonitor:
             j.landed()
             est.stop()
             v.landed()
+            self.balance.off()
             state = tuple(float(x) for x in MAVLINK12.state_from(y0))
         return [j.estimate(step.t_s, gate, state, est.filter, degraded, not_judged), *alerts]
 

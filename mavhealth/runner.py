@@ -41,6 +41,7 @@ from .ingest.sources import open_log
 from .pipeline import HealthMonitor
 from .sinks import FailedOutput
 from .sinks.summary import SummaryBuilder, write_summary
+from .sinks.summary.verdict import add_balance
 from .steady import Baseline
 
 log = logging.getLogger(__name__)
@@ -311,6 +312,8 @@ def _summary(builder, stats: InputStats, info: RunInfo, source_name: str) -> dic
         summary["vehicle_from_log"] = info.vehicle_from_log
     if info.identification is not None:
         summary["identification"] = info.identification
+    if info.balance is not None:
+        add_balance(summary, info.balance, info.low_rate)
     return summary
 
 

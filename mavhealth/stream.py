@@ -178,8 +178,9 @@ class RateCheck:
         self._times = None  # judged once
         if rate < self.min_hz:
             self.too_slow_hz = rate
-            self.refusal = (f"ATTITUDE arrives at {rate:.1f} Hz; the estimator needs at least "
-                            f"{self.min_hz:g} Hz (bench/rates.py): no health estimate from this stream")
+            self.refusal = (f"ATTITUDE arrives at {rate:.1f} Hz; the filter needs at least {self.min_hz:g} "
+                            "Hz: "
+                            "no estimate during the flight, the flight judged on its steady balance only")
             self.notes.append(self.refusal)
             return True
         return False  # the sample that completed the judgement is used

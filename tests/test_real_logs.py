@@ -12,13 +12,22 @@ from mavhealth.cli import main
 pytestmark = needs_real_data
 
 
-def test_one_hz_telemetry_ends_with_a_clear_line(tmp_path, capsys):
+def test_one_hz_telemetry_is_judged_on_its_steady_balance(tmp_path, capsys):
+    """A ground station's 1-2 Hz tlog: too slow for the filter, judged as a flight on its balance."""
     rc = main(["replay", str(REAL / "phoenix" / "mission1_2018-09-17_16-44-06.tlog"),
                "--mcap", str(tmp_path / "p.mcap")])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and "Hz" in err[0] and "4 Hz" in err[0]
+    out = capsys.readouterr().out
     summary = json.loads((tmp_path / "p.summary.json").read_text())
-    assert summary["estimates"] == 0 and "Hz" in summary["notes"][0]
+    assert summary["estimates"] == 0 and summary["health_basis"] == "balance"
+    assert "Hz" in summary["notes"][0] and "balance" in summary["notes"][0]
+    assert summary["balance"]["why"] is None and summary["balance"]["samples"] > 100
+    assert 0.5 < summary["balance"]["rate_hz"] < 2.5
+    for m in summary["motors"]:  # a healthy airframe's balance, with its uncertainty
+        b = m["balance"]
+        assert m["loe_flight_from"] == "balance" and m["loe_flight"] == b["loe"] and 0 < b["se"] < 0.05
+        assert m["judged_s"] > 200 and b["sigma"] >= 0.15
+    assert rc == {"healthy": 0, "warning": 1, "critical": 1}[summary["verdict"]]
+    assert "(balance basis)" in out and "judged on its steady balance" in out
 
 
 def test_the_quadplane_is_refused(tmp_path, capsys):

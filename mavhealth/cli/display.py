@@ -96,7 +96,7 @@ def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
         out.write("assumed: " + "; ".join(vfl["assumed"]) + "\n")
     for note in summary.get("notes", []):
         out.write(f"note: {note}\n")
-    if not summary.get("estimates"):
+    if not summary.get("estimates") and summary.get("health_basis") != "balance":
         out.write("no health estimate: the vehicle never flew (or never sent ATTITUDE and "
                   "SERVO_OUTPUT_RAW)\n")
     else:
@@ -109,6 +109,8 @@ def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:
             out.write(f"  {t}  {a.get('text') or a['level']}\n")
     elif summary.get("estimates"):
         out.write("no alert raised\n")
+    elif summary.get("health_basis") == "balance":
+        out.write("no alert during the flight: judged on its steady balance, a verdict for the flight\n")
     inp = summary.get("input", {})
     if inp.get("bad"):
         out.write(f"input: {inp['bad']} bad messages skipped\n")

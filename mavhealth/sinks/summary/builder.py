@@ -19,6 +19,12 @@ The summary::
                "signing": {"require": bool, "good": int, "bad_signature": int, "rejected": int,
                            "unsigned_accepted": int}}}   (live links with --signing-key only)
 
+The run adds (:mod:`mavhealth.runner`): ``notes``, ``health_basis``, ``identification``, and the flight's
+steady balance (:mod:`mavhealth.estimate.balance`): ``balance`` {"samples", "span_s", "rate_hz", "why",
+"sigma_airframe"} and each motor's ``balance`` {"eff", "loe", "se", "sigma", "level"} (null without one);
+a stream too slow for the filter is judged on it (``health_basis`` "balance",
+:func:`mavhealth.sinks.summary.verdict.add_balance`).
+
 Times are seconds of vehicle boot time; floats are rounded to 4 decimals; NaN/inf become null.
 
 *Judged*: a motor is judged at an estimate when the estimate gives no reason for it in

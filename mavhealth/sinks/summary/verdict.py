@@ -35,3 +35,45 @@ def vehicle_verdict(motors: list[dict], stopped: str | None = None) -> tuple[str
     if stopped:
         return "not judged", f"reading stopped early ({stopped}): the rest of the flight was not judged"
     return "healthy", f"every motor judged healthy for at least {MIN_JUDGED_S:g} s of flight"
+
+
+def add_balance(summary: dict, balance: dict, low_rate: bool) -> None:
+    """The flight's steady balance (:func:`mavhealth.estimate.balance.judge_balance`) into ``summary``:
+    ``balance`` at the top (samples, span, rate, why not), each motor's ``balance`` (eff, loe, se, sigma,
+    level; null when there is none). A stream too slow for the filter (``low_rate``) is judged on it:
+    ``health_basis`` "balance", each motor's verdict its balance level (``not judged`` without a
+    balance), ``loe_flight`` its balance LOE ± 2σ (``loe_flight_from`` "balance"), ``judged_s`` the
+    airborne seconds the balance spans, and the vehicle's verdict from those by the usual rule."""
+    per = balance.get("motors")
+    summary["balance"] = {k: v for k, v in balance.items() if k != "motors"}
+    motors = summary.get("motors", [])
+    for i, m in enumerate(motors):
+        m["balance"] = None if per is None or i >= len(per) else dict(per[i])
+    if not low_rate:
+        return
+    summary["health_basis"] = "balance"
+    span = balance.get("span_s") or 0.0
+    for m in motors:
+        b = m["balance"]
+        if b is None:
+            m["verdict"] = "not judged"
+            m["not_judged"] = {f"balance: {balance.get('why')}": span}
+            continue
+        m["verdict"] = b["level"]
+        m["loe_flight"] = b["loe"]
+        m["loe_flight_ci"] = [round(max(b["loe"] - 2 * b["sigma"], 0.0), 4),
+                              round(min(b["loe"] + 2 * b["sigma"], 1.0), 4)]
+        m["loe_flight_from"] = "balance"
+        m["judged_s"] = round(span, 4)
+    stopped = summary.get("input", {}).get("stopped")
+    summary["verdict"], summary["verdict_reason"] = vehicle_verdict(motors, stopped)
+    if per is None:
+        summary["verdict_reason"] = ("not judged: the stream is too slow for the filter and "
+                                     f"{balance.get('why')}")
+    elif summary["verdict"] == "healthy":
+        summary["verdict_reason"] = (f"every motor's steady balance healthy over {span:.0f} s of flight (the "
+                                     "stream is too slow for the filter)")
+    else:
+        summary["verdict_reason"] += " on the flight's steady balance (the stream is too slow for the filter)"
+    summary["judged_s"] = round(span, 4) if per is not None else 0.0
+    summary["airborne_s"] = max(summary.get("airborne_s") or 0.0, round(span, 4))

@@ -1,0 +1,199 @@
+"""A flight's steady balance: how hard each motor was driven, on average, to hold the vehicle level.
+
+A weak motor is driven harder than the others for as long as it is weak. While the vehicle flies, the
+torques its motors make average to zero (the angular accelerations do: it neither spins up nor tips
+over), so with thrust Tᵢ = eᵢ · fᵢ (effectiveness × the commanded thrust fraction of
+:meth:`mavhealth.thrust.ThrustCurve.fraction`) the roll, pitch and yaw rows of the mixer
+(:meth:`mavhealth.vehicle.VehicleProfile.mixer_unit`) give ``B · (e ∘ f̄) = 0``. On a quad these three
+equations leave one thrust distribution ``w`` (its null space: equal thrusts for a symmetric X), so
+``eᵢ ∝ wᵢ / f̄ᵢ`` — no dynamics, no filter, no rate needed: it holds for a 1 Hz telemetry log as well as
+for a 50 Hz one. Each sample's fractions are divided by their mean first (a climb and a hover weigh the
+same). What it cannot tell: a loss shared by every motor (the collective is not identifiable; the LOE
+is relative to the strongest motor, as on the steady basis), and one motor from another on a frame of
+more than four (six motors, three torques: a family of distributions balances).
+
+A centre of gravity off the middle, motors and propellers that differ a little, a frame not quite
+square, all shift the balance of a healthy airframe (``AIRFRAME_SIGMA`` of :mod:`mavhealth.steady`,
+0.15): one flight alone tells only a clear loss, and a fleet's history tells much smaller ones by
+comparing a vehicle's flights with its own first healthy ones (:mod:`mavhealth.fleet.drift`).
+
+Its uncertainty comes from the samples: the flight's samples in ``BLOCKS`` consecutive blocks, each
+block's balance, their spread / √blocks (batch means: successive samples are far from independent).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..vehicle import VehicleProfile
+
+BLOCKS = 8  # batch means for the standard error
+MIN_SAMPLES = 24  # airborne samples, 3 per block
+MIN_SPAN_S = 30.0  # airborne seconds spanned
+EDGE = 0.02  # a sample with a motor's fraction within this of 0 or 1 is saturated: the balance is not held
+SETTLE_S = 2.0  # after the gate turns airborne (lift-off transients)
+
+
+def null_distribution(profile: VehicleProfile) -> tuple[np.ndarray | None, str | None]:
+    """The thrust distribution (mean 1) that makes no roll, pitch or yaw torque, or (None, why)."""
+    b = profile.mixer_unit()[1:4]
+    n = b.shape[1]
+    if n != 4:
+        return None, (f"a {n}-motor frame's balance does not tell its motors apart (3 torques, {n} motors): "
+                      "only a quad's does")
+    scale = np.abs(b).max(axis=1, keepdims=True)  # rows in their own units: N·m per N of arm and of drag
+    _, sv, vt = np.linalg.svd(b / np.where(scale > 0, scale, 1.0))
+    w = vt[-1]
+    if sv.size < 3 or sv[-1] < 1e-6 * sv[0]:
+        return None, "the frame's geometry leaves more than one balanced thrust distribution"
+    w = w if w.sum() > 0 else -w
+    if (w <= 0).any():
+        return None, "the frame's geometry balances only with a motor pulling down"
+    return w / w.mean(), None
+
+
+@dataclass(frozen=True)
+class Balance:
+    """The flight's balance. ``eff``: each motor's effectiveness, mean 1 (an airframe's own pattern plus
+    any loss); ``loe``: 1 − eff / max(eff) (relative to the strongest); ``se``: the standard error of
+    ``eff`` (batch means); ``samples`` used, spanning ``span_s`` airborne seconds at ``rate_hz``;
+    ``why``: why there is none (None when there is)."""
+
+    eff: tuple[float, ...] | None
+    loe: tuple[float, ...] | None
+    se: tuple[float, ...] | None
+    samples: int
+    span_s: float
+    rate_hz: float | None
+    why: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.why is None
+
+    def summary(self) -> dict:
+        return {"samples": self.samples, "span_s": round(self.span_s, 2),
+                "rate_hz": None if self.rate_hz is None else round(self.rate_hz, 2), "why": self.why}
+
+    def motor(self, i: int) -> dict | None:
+        if not self.ok:
+            return None
+        se = self.se[i]
+        return {"eff": round(self.eff[i], 4), "loe": round(self.loe[i], 4),
+                "se": round(se, 4) if math.isfinite(se) else None}
+
+
+def balance_of(eff_blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(eff, se) from per-block effectiveness rows (each of mean 1)."""
+    eff = eff_blocks.mean(axis=0)
+    eff = eff / eff.mean()
+    k = eff_blocks.shape[0]
+    se = eff_blocks.std(axis=0, ddof=1) / math.sqrt(k) if k > 1 else np.full(eff.shape, np.nan)
+    return eff, se
+
+
+class BalanceTracker:
+    """Fed the thrust fractions of every airborne output frame (:meth:`add`); :meth:`result` at any time.
+    Samples are kept as the running sum of each motor's share (the fractions over their mean) in chunks
+    of time, so memory stays bounded (a few hundred floats) however long the flight."""
+
+    CHUNK_S = 2.0
+
+    def __init__(self, profile: VehicleProfile):
+        self.n = profile.n_motors
+        self.w, self.why_not = null_distribution(profile)
+        self._chunks: list[tuple[float, int, np.ndarray]] = []  # (airborne time at start, samples, sum)
+        self._airborne_since: float | None = None
+        self._last_t: float | None = None
+        self._span_s = 0.0
+        self._samples = 0
+        self._intervals: list[float] = []
+
+    def off(self) -> None:
+        """Not airborne (or not fit to judge): the next airborne sample starts a new settling."""
+        self._airborne_since = None
+        self._last_t = None
+
+    def add(self, t_s: float, frac) -> None:
+        if self._airborne_since is None:
+            self._airborne_since = t_s
+        if t_s - self._airborne_since < SETTLE_S:
+            self._last_t = None
+            return
+        f = np.asarray(frac, dtype=float)
+        if f.shape != (self.n,) or not np.isfinite(f).all() or (f <= EDGE).any() or (f >= 1.0 - EDGE).any():
+            return
+        if self._last_t is not None and 0.0 < t_s - self._last_t <= 5.0:
+            dt = t_s - self._last_t
+            self._span_s += dt
+            if len(self._intervals) < 1000:
+                self._intervals.append(dt)
+        self._last_t = t_s
+        share = f / f.mean()
+        if not self._chunks or self._span_s - self._chunks[-1][0] >= self.CHUNK_S:
+            self._chunks.append((self._span_s, 0, np.zeros(self.n)))
+        start, count, total = self._chunks[-1]
+        total += share
+        self._chunks[-1] = (start, count + 1, total)
+        self._samples += 1
+
+    def result(self) -> Balance:
+        rate = 1.0 / float(np.median(self._intervals)) if self._intervals else None
+        none = Balance(None, None, None, self._samples, self._span_s, rate)
+        if self.w is None:
+            return _why(none, self.why_not)
+        if self._samples < MIN_SAMPLES or self._span_s < MIN_SPAN_S:
+            return _why(none, f"{self._samples} steady airborne samples over {self._span_s:.0f} s: the "
+                              "balance "
+                              f"needs {MIN_SAMPLES} over {MIN_SPAN_S:g} s")
+        # chunks into BLOCKS blocks of about equal samples, in time order
+        blocks: list[np.ndarray] = []
+        per = self._samples / BLOCKS
+        acc, cnt = np.zeros(self.n), 0
+        for _, count, total in self._chunks:
+            acc, cnt = acc + total, cnt + count
+            if cnt >= per * 0.999 and len(blocks) < BLOCKS - 1:
+                blocks.append(acc / cnt)
+                acc, cnt = np.zeros(self.n), 0
+        if cnt:
+            blocks.append(acc / cnt)
+        eff_blocks = np.array([self.w / b for b in blocks])
+        eff_blocks /= eff_blocks.mean(axis=1, keepdims=True)
+        eff, se = balance_of(eff_blocks)
+        if len(blocks) < 3:  # a few long chunks (a slow stream): the spread of the samples instead
+            se = np.full(self.n, np.nan)
+        loe = 1.0 - eff / eff.max()
+        return Balance(tuple(map(float, eff)), tuple(map(float, loe)), tuple(map(float, se)),
+                       self._samples, self._span_s, rate)
+
+
+def _why(b: Balance, why: str | None) -> Balance:
+    return Balance(None, None, None, b.samples, b.span_s, b.rate_hz, why)
+
+
+def judge_balance(b: Balance, health, airframe_sigma: float | None = None) -> dict:
+    """The balance as the summary gives it: ``{"samples", "span_s", "rate_hz", "why", "sigma_airframe",
+    "motors": [{"eff", "loe", "se", "sigma", "level"}, …] | null}``. A motor's level is the health
+    levels' rule (LOE − k·σ at or above a threshold, :class:`mavhealth.health.HealthConfig`) with σ the
+    spread of a healthy uncalibrated airframe's balance and the flight's own standard error together:
+    one flight tells a motor apart from a healthy airframe only when its loss stands out of that."""
+    from ..steady import AIRFRAME_SIGMA
+
+    sig_air = AIRFRAME_SIGMA if airframe_sigma is None else airframe_sigma
+    out = b.summary()
+    out["sigma_airframe"] = sig_air
+    if not b.ok:
+        out["motors"] = None
+        return out
+    motors = []
+    for i in range(len(b.eff)):
+        se = b.se[i] if math.isfinite(b.se[i]) else 0.0
+        sigma = math.hypot(sig_air, se)
+        low = b.loe[i] - health.sigma_k * sigma
+        level = "critical" if low >= health.critical else "warning" if low >= health.warning else "healthy"
+        motors.append({**b.motor(i), "sigma": round(sigma, 4), "level": level})
+    out["motors"] = motors
+    return out
