@@ -59,26 +59,43 @@ def _loe(v: float | None) -> str:
 
 
 def cmd_fleet_status(args, out=None) -> int:
+    """Per vehicle: its flights, its baseline, the motors to inspect (drift flags, worst first, with the
+    evidence), then every motor's latest flight LOE and drift against the baseline; the vehicles with a
+    flag first."""
     from .batch import _shown
+    from .drift import vehicle_drift
     from .history import History
 
     out = out or sys.stdout
     with History(args.db, read_only=True) as history:
         vehicles = history.status()
+        drift = {d.vehicle_id: d for d in vehicle_drift(history)}
     flights = sum(v.flights for v in vehicles)
     judged = sum(v.judged for v in vehicles)
+    n_flags = sum(len(d.flags) for d in drift.values())
     out.write(f"{_shown(args.db)}: {_n(len(vehicles), 'vehicle')}, {_n(flights, 'flight')} ({judged} judged, "
-              f"{flights - judged} not judged)\n")
+              f"{flights - judged} not judged); {_n(n_flags, 'motor')} to inspect\n")
+    # the vehicles with a flag first, the largest drift first
+    rank = {vid: i for i, vid in enumerate(vid for vid, d in drift.items() if d.flags)}
+    vehicles.sort(key=lambda v: rank.get(v.vehicle_id, len(rank)))  # stable: the rest as status() has them
     for v in vehicles:
+        d = drift.get(v.vehicle_id)
         when = f"{v.latest_time:%Y-%m-%d %H:%M:%S} UTC, " if v.latest_time is not None else ""
         why = f" ({v.latest_reason})" if v.latest_reason else ""
         out.write(f"\n{v.vehicle_id} (by {v.vehicle_from}): {_n(v.flights, 'flight')}, {v.judged} judged, "
                   f"{v.not_judged} not judged; latest {v.latest_verdict.upper()}{why}, {when}"
                   f"{_shown(v.latest_path)}\n")
+        if d is not None:
+            out.write(f"  baseline: {d.baseline_note}\n")
+            for f in d.flags:
+                out.write(f"  INSPECT {f.evidence}\n")
         if not v.motors:
             out.write("  no motor judged in any flight\n")
         for m in v.motors:
             ci = f"[{_loe(m.ci[0])}, {_loe(m.ci[1])}]"
             seen = "" if m.latest else f"   (flight {m.flight_no} of {v.flights}: not judged since)"
-            out.write(f"  motor {m.motor:<2d}  loe_flight {_loe(m.loe_flight)} {ci}  {m.verdict}{seen}\n")
+            pts = [p for p in (d.series.get(m.motor, ()) if d is not None else ()) if p.drift_loe is not None]
+            drifted = f"  drift {pts[-1].drift_loe:.3f} (flight {pts[-1].flight_no})" if pts else ""
+            out.write(f"  motor {m.motor:<2d}  loe_flight {_loe(m.loe_flight)} {ci}  {m.verdict}"
+                      f"{drifted}{seen}\n")
     return 0

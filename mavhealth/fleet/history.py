@@ -27,7 +27,13 @@ from pathlib import Path
 from .. import __version__
 from ..errors import InputError, OutputError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+# what a history of an earlier schema lacks, added in place by the next `fleet run` (DuckDB's ALTER TABLE)
+MIGRATIONS = {1: ("ALTER TABLE flights ADD COLUMN balance_samples INTEGER",
+                  "ALTER TABLE flights ADD COLUMN balance_why VARCHAR",
+                  "ALTER TABLE motor_results ADD COLUMN balance_eff DOUBLE",
+                  "ALTER TABLE motor_results ADD COLUMN balance_loe DOUBLE",
+                  "ALTER TABLE motor_results ADD COLUMN balance_se DOUBLE")}
 
 SCHEMA = """
 CREATE TABLE meta (key VARCHAR PRIMARY KEY, value VARCHAR NOT NULL);
@@ -77,7 +83,9 @@ CREATE TABLE flights (
     settings JSON NOT NULL,
     summary JSON NOT NULL,
     replay_wall_s DOUBLE,
-    stored_utc TIMESTAMP NOT NULL
+    stored_utc TIMESTAMP NOT NULL,
+    balance_samples INTEGER,
+    balance_why VARCHAR
 );
 CREATE TABLE motor_results (
     log_sha256 VARCHAR NOT NULL,
@@ -94,6 +102,9 @@ CREATE TABLE motor_results (
     loe_max DOUBLE,
     first_warning_s DOUBLE,
     first_critical_s DOUBLE,
+    balance_eff DOUBLE,
+    balance_loe DOUBLE,
+    balance_se DOUBLE,
     PRIMARY KEY (log_sha256, motor)
 );
 CREATE TABLE alerts (
@@ -128,6 +139,12 @@ def _utc(unix_s: float | None) -> datetime | None:
     if unix_s is None:
         return None
     return datetime.fromtimestamp(unix_s, UTC).replace(tzinfo=None)
+
+
+def _balance(motor: dict) -> tuple:
+    """(eff, loe, se) of a motor's flight balance, or Nones."""
+    b = motor.get("balance") or {}
+    return b.get("eff"), b.get("loe"), b.get("se")
 
 
 def _connect(path: Path, read_only: bool):
@@ -183,6 +200,11 @@ class History:
         if read_only and not self.path.is_file():
             raise InputError(f"{self.path}: no such history (a 'mavhealth fleet run … --db {self.path}' "
                              "makes one)")
+        if not read_only:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)  # as the other outputs' folders are
+            except OSError as exc:
+                raise OutputError(self.path, f"cannot make its folder: {exc.strerror or exc}") from None
         self.con = _connect(self.path, read_only)
         try:
             self._check_schema(read_only)
@@ -213,9 +235,27 @@ class History:
         if missing:
             raise InputError(f"{self.path}: not a mavhealth fleet history (no table {', '.join(missing)})")
         row = self.con.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+        if row is not None and row[0].isdigit() and int(row[0]) in MIGRATIONS and not read_only:
+            self._migrate(int(row[0]))
+            return
+        if row is not None and row[0].isdigit() and int(row[0]) in MIGRATIONS:
+            raise InputError(f"{self.path}: a fleet history of schema version {row[0]}: the next "
+                             f"'mavhealth fleet run … --db {self.path}' upgrades it to version "
+                             f"{SCHEMA_VERSION}")
         if row is None or row[0] != str(SCHEMA_VERSION):
             raise InputError(f"{self.path}: a fleet history of schema version {row[0] if row else '?'}; this "
                              f"mavhealth {__version__} reads version {SCHEMA_VERSION}")
+
+    def _migrate(self, version: int) -> None:
+        """An earlier schema upgraded in one transaction: its flights keep their rows, the new columns
+        are null for them (``--force`` replays them to fill those)."""
+        self.con.execute("BEGIN")
+        while version in MIGRATIONS:
+            for stmt in MIGRATIONS[version]:
+                self.con.execute(stmt)
+            version += 1
+        self.con.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", [str(version)])
+        self.con.execute("COMMIT")
 
     def verdicts(self) -> dict[str, str]:
         """The verdict of every flight stored, by the SHA-256 of its log."""
@@ -260,12 +300,14 @@ class History:
             "notes": list(s.get("notes", [])), "mavhealth_version": __version__,
             "settings": json.dumps(settings, sort_keys=True), "summary": json.dumps(s),
             "replay_wall_s": round(outcome.wall_s, 3), "stored_utc": _utc(datetime.now(UTC).timestamp()),
+            "balance_samples": (s.get("balance") or {}).get("samples"),
+            "balance_why": (s.get("balance") or {}).get("why"),
         }
         motors = [(outcome.sha256, m["motor"], m["verdict"], m.get("loe_flight"),
                    *((m.get("loe_flight_ci") or [None, None])[:2]), m.get("loe_flight_from"),
                    m.get("judged_s", 0.0), json.dumps(m.get("not_judged", {})), m.get("loe_final"),
                    m.get("loe_last_judged"), m.get("loe_max"), m.get("first_warning_s"),
-                   m.get("first_critical_s")) for m in s.get("motors", [])]
+                   m.get("first_critical_s"), *_balance(m)) for m in s.get("motors", [])]
         alerts = [(outcome.sha256, i + 1, a.get("t_s"), a.get("motor"), a.get("level"), a.get("loe"),
                    a.get("text")) for i, a in enumerate(s.get("alerts", []))]
         con = self.con
@@ -286,7 +328,7 @@ class History:
             con.execute(f"INSERT INTO flights ({cols}) VALUES ({', '.join('?' * len(flight))})",
                         list(flight.values()))
             if motors:
-                con.executemany(f"INSERT INTO motor_results VALUES ({', '.join('?' * 14)})", motors)
+                con.executemany(f"INSERT INTO motor_results VALUES ({', '.join('?' * 17)})", motors)
             if alerts:
                 con.executemany("INSERT INTO alerts VALUES (?, ?, ?, ?, ?, ?, ?)", alerts)
             if exists:  # the flight may have moved to another vehicle (--vehicle-id): none left empty
