@@ -1,5 +1,6 @@
-"""``mavhealth fleet run`` and ``mavhealth fleet status``: the parser (registered by ``mavhealth.cli``)
-and the two commands. Dask and DuckDB are imported only when a fleet command runs."""
+"""``mavhealth fleet run``, ``mavhealth fleet status`` and ``mavhealth fleet report``: the parser
+(registered by ``mavhealth.cli``) and the three commands. Dask and DuckDB (and matplotlib, for the report) are
+imported only when a fleet command runs."""
 
 from __future__ import annotations
 
@@ -11,11 +12,13 @@ FLEET_EPILOG = """exit codes:
                 healthy; 1 a warning or a critical in any; 2 any file failed or could not be judged, or
                 an error (the history in use by another run, a scheduler that does not answer)
   fleet status  0; 2 on an error
+  fleet report  0; 2 on an error (the history cannot be read, the report folder cannot be written)
   all           130 interrupted (Ctrl-C), 143 terminated: the flights committed stay committed"""
 
 
 def add_fleet_parser(sub) -> None:
-    """``fleet run`` / ``fleet status`` on the subcommands ``sub`` of the ``mavhealth`` parser."""
+    """``fleet run`` / ``fleet status`` / ``fleet report`` on the subcommands ``sub`` of the ``mavhealth``
+    parser."""
     fmt = argparse.RawDescriptionHelpFormatter
     fleet = sub.add_parser("fleet", help="many logs of many vehicles into one history (a DuckDB file)",
                            epilog=FLEET_EPILOG, formatter_class=fmt)
@@ -41,6 +44,14 @@ def add_fleet_parser(sub) -> None:
                              epilog=FLEET_EPILOG, formatter_class=fmt)
     status.add_argument("--db", required=True, metavar="FILE", help="the history")
     status.set_defaults(func=cmd_fleet_status)
+    report = cmds.add_parser("report", help="a static HTML page of the history: an overview, and each "
+                             "vehicle's motors over its flights in a picture", epilog=FLEET_EPILOG,
+                             formatter_class=fmt)
+    report.add_argument("--db", required=True, metavar="FILE", help="the history (opened read-only)")
+    report.add_argument("--out", required=True, metavar="DIR",
+                        help="the folder to write index.html and one PNG per vehicle into (made if missing; "
+                        "other files in it are left alone)")
+    report.set_defaults(func=cmd_fleet_report)
 
 
 def cmd_fleet_run(args) -> int:
@@ -98,4 +109,20 @@ def cmd_fleet_status(args, out=None) -> int:
             drifted = f"  drift {pts[-1].drift_loe:.3f} (flight {pts[-1].flight_no})" if pts else ""
             out.write(f"  motor {m.motor:<2d}  loe_flight {_loe(m.loe_flight)} {ci}  {m.verdict}"
                       f"{drifted}{seen}\n")
+    return 0
+
+
+def cmd_fleet_report(args, out=None) -> int:
+    from datetime import UTC, datetime
+
+    from .batch import _shown
+    from .history import History
+    from .report import write_report
+
+    out = out or sys.stdout
+    with History(args.db, read_only=True) as history:
+        result = write_report(history, args.out, source=_shown(args.db),
+                              generated=datetime.now(UTC).replace(tzinfo=None))
+    out.write(f"fleet report: {_n(result.vehicles, 'vehicle')}, {_n(result.flagged_motors, 'flagged motor')} "
+              f"-> {_shown(result.index)}\n")
     return 0
