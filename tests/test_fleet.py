@@ -204,10 +204,10 @@ def test_status_puts_the_faulted_vehicle_and_its_motor_first(batch):
     assert blocks[0].startswith("folder:quad7 (by folder): 1 flight, 1 judged, 0 not judged; latest WARNING")
     motors = re.findall(r"motor (\d+)\s+loe_flight (\S+)", blocks[0])
     assert motors[0] == ("1", "0.400") and len(motors) == 4
-    # quad2's latest flight was too short to judge: its motors' loe_flight are that flight's, not judged
+    # quad2's latest flight was too short to judge: its motors are shown from the flight that judged them
     assert blocks[1].startswith("folder:quad2 (by folder): 2 flights, 1 judged, 1 not judged; "
                                 "latest NOT JUDGED")
-    assert len(re.findall(r"motor \d+ .* not judged\n", blocks[1])) == 4
+    assert len(re.findall(r"motor \d+ .* healthy .*\(flight 1 of 2: not judged since\)\n", blocks[1])) == 4
 
 
 def test_the_readme_queries_run(batch):

@@ -344,7 +344,7 @@ class History:
 
     def status(self) -> list[VehicleStatus]:
         """Every vehicle with its flights, its latest flight and its motors with their latest
-        ``loe_flight`` (from the last flight in which each has one), worst first (a motor alerted on in
+        ``loe_flight`` (from the last flight that judged it: a flight too short to judge has a median but no verdict), worst first (a motor alerted on in
         that flight, critical before warning, then by ``loe_flight``); the vehicles with the worst
         latest verdict first."""
         rows = self.con.execute("""
@@ -365,7 +365,7 @@ class History:
             SELECT f.vehicle_id, m.motor, m.loe_flight, m.loe_flight_ci_low, m.loe_flight_ci_high, m.verdict,
                    f.flight_no, last.last_no
             FROM motor_results m JOIN vehicle_flights f USING (log_sha256) JOIN last USING (vehicle_id)
-            WHERE m.loe_flight IS NOT NULL
+            WHERE m.loe_flight IS NOT NULL AND m.verdict <> 'not judged'
             QUALIFY row_number() OVER (PARTITION BY f.vehicle_id, m.motor ORDER BY f.flight_no DESC) = 1
         """).fetchall():
             motors.setdefault(vid, []).append(MotorStatus(motor, loe, (lo, hi), verdict, no, no == last))
