@@ -360,7 +360,7 @@ def test_a_task_dask_gives_up_on_is_that_files_failure(logs, single, spawned, tm
         assert 1 <= len(failed) <= n_lost, err
         for _name, reason in failed:
             assert reason.startswith("the worker replaying it died (") \
-                and "workers died while running it" in reason, reason
+                and "died while running it; Dask gave up on it" in reason and len(reason) < 150, reason
         n_failed = len(failed)
         done = _progress(err)  # k/N at each flight stored (a failed file has its FAILED line instead)
         assert len(done) + n_failed == N_LOGS and done == sorted(set(done)), err
@@ -375,3 +375,25 @@ def test_a_task_dask_gives_up_on_is_that_files_failure(logs, single, spawned, tm
         assert f"{n_failed} flight{'' if n_failed == 1 else 's'} stored" in out \
             and f"{N_LOGS - n_failed} skipped, 0 failed" in out, out + err
         _check_history(db, single)
+
+
+def test_a_batch_whose_every_worker_died_ends_failing_the_rest(logs, single, spawned, tmp_path):
+    """Nothing restarts a --scheduler's workers: with none left the batch does not wait for ever but,
+    after --worker-wait, fails the files not replayed (exit 2), keeping the flights committed."""
+    with _cluster(tmp_path / "dask") as c:
+        c.ready()
+        db = tmp_path / "fleet.duckdb"
+        proc, lines = _run_async(["fleet", "run", str(logs), "--db", str(db), "--scheduler", c.address,
+                                  "--worker-wait", "2"], tmp_path, spawned)
+        seen, _ = _kill_a_busy_worker_after_the_first_flight(c, lines)
+        for w in c.workers.values():  # and the other one
+            if w.poll() is None:
+                os.kill(w.pid, signal.SIGKILL)
+                w.wait(STOP_TIMEOUT_S)
+        rc, out, err = _finish(proc, lines, seen)
+    assert rc == 2, out + err
+    failed = re.findall(r"^fleet: FAILED (\S+): (.*)$", err, re.M)
+    assert failed and all("no Dask worker left on the cluster for 2 s" in r for _n, r in failed), err
+    n_stored = len(_query(db, "SELECT log_sha256 FROM flights"))
+    assert n_stored >= 1 and n_stored + len(failed) == N_LOGS, err
+    assert f"{n_stored} flight{'' if n_stored == 1 else 's'} stored" in out, out

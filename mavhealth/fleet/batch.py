@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -28,7 +29,8 @@ from .work import ReplaySettings, file_sha256, replay_log
 log = logging.getLogger(__name__)
 
 CONNECT_TIMEOUT_S = 10  # a --scheduler that does not answer
-WORKERS_TIMEOUT_S = 30  # a scheduler with no worker
+WORKERS_TIMEOUT_S = 30  # a scheduler with no worker (at the start, or every worker gone mid-batch)
+POLL_S = 1.0  # how often a batch waiting for its flights looks whether the cluster still has a worker
 
 
 def default_workers() -> int:
@@ -180,7 +182,7 @@ class BatchResult:
 
 def run_batch(targets, db: str | Path, *, workers: int | None = None, scheduler: str | None = None,
               force: bool = False, vehicle_id: str | None = None, settings: ReplaySettings | None = None,
-              out=None, err=None) -> BatchResult:
+              out=None, err=None, worker_wait_s: float = WORKERS_TIMEOUT_S) -> BatchResult:
     """Replay every log of ``targets`` (files and folders) into the history ``db``. The exit code is
     ``replay``'s over the batch: 2 if any file failed (or could not be judged), else 1 if any flight had a
     warning or a critical, else 0; a log skipped because it is in the history counts with its stored
@@ -193,6 +195,8 @@ def run_batch(targets, db: str | Path, *, workers: int | None = None, scheduler:
         raise UsageError(f"--workers: expected a number of worker processes >= 1, got {workers}")
     if workers is not None and scheduler:
         raise UsageError("--workers is for the local cluster; a --scheduler's workers are its own")
+    if not worker_wait_s > 0:
+        raise UsageError(f"--worker-wait: expected seconds > 0, got {worker_wait_s}")
     found = find_logs(targets)
     result = BatchResult()
     for path, why in found.missing:
@@ -236,7 +240,8 @@ def run_batch(targets, db: str | Path, *, workers: int | None = None, scheduler:
                                                        + ("" if n_workers == 1 else "es"))
                      if todo else "nothing to replay") + "\n")
         if todo:
-            _replay_all(todo, history, result, n_workers, scheduler, force, vehicle_id, settings, err)
+            _replay_all(todo, history, result, n_workers, scheduler, force, vehicle_id, settings, err,
+                        worker_wait_s)
         result.skipped += copies
     counts = ", ".join(f"{n} {v}" for v, n in sorted(result.stored.items(), key=lambda kv: kv[0]))
     n_stored = sum(result.stored.values())
@@ -246,10 +251,58 @@ def run_batch(targets, db: str | Path, *, workers: int | None = None, scheduler:
     return result
 
 
-def _replay_all(todo, history: History, result: BatchResult, n_workers: int, scheduler: str | None,
-                force: bool, vehicle_id: str | None, settings: ReplaySettings, err) -> None:
-    from distributed import as_completed
+class NoWorkerLeft(Exception):
+    """Every worker of the cluster is gone and none came back in time: the futures left cannot finish."""
 
+
+def _as_done(client, futures: dict, worker_wait_s: float):
+    """``(future, None)`` as each finishes (as ``distributed.as_completed``), while the cluster has a
+    worker; with none for ``worker_wait_s`` (every worker of a ``--scheduler`` died, and nothing restarts
+    them) every future left is cancelled and given as ``(future, NoWorkerLeft)``, instead of the batch
+    waiting for ever."""
+    from distributed import wait
+
+    pending = set(futures)
+    alone_since: float | None = None
+    while pending:
+        try:
+            done = wait(list(pending), timeout=POLL_S, return_when="FIRST_COMPLETED").done
+        except TimeoutError:
+            done = set()
+        for fut in done:
+            pending.discard(fut)
+            yield fut, None
+        if done:
+            alone_since = None
+            continue
+        if client.scheduler_info().get("workers"):
+            alone_since = None
+        elif alone_since is None:
+            alone_since = time.monotonic()
+        elif time.monotonic() - alone_since >= worker_wait_s:
+            for fut in list(pending):
+                pending.discard(fut)
+                fut.cancel()
+                yield fut, NoWorkerLeft(f"no Dask worker left on the cluster for {worker_wait_s:g} s: not "
+                                        "replayed (run the batch again when workers are back)")
+
+
+def _failure(exc: Exception) -> str:
+    """A file's failure from the exception its future raised, in one short line."""
+    name = type(exc).__name__
+    if name == "KilledWorker":  # Dask's message is a paragraph with the task key and the worker address
+        n = re.search(r"on (\d+) different workers", str(exc))
+        died = f"{n.group(1)} workers" if n and n.group(1) != "1" else "its worker"
+        return (f"the worker replaying it died ({died} died while running it; Dask gave up on it: the "
+                "workers' logs say why)")
+    if isinstance(exc, NoWorkerLeft):
+        return str(exc)
+    return f"{name}: {exc}"[:300]
+
+
+def _replay_all(todo, history: History, result: BatchResult, n_workers: int, scheduler: str | None,
+                force: bool, vehicle_id: str | None, settings: ReplaySettings, err,
+                worker_wait_s: float = WORKERS_TIMEOUT_S) -> None:
     progress = Progress(len(todo), sum(size for _, _, size in todo), err)
     settings_json = settings.as_dict()
     with dask_client(scheduler, n_workers) as client:
@@ -258,13 +311,14 @@ def _replay_all(todo, history: History, result: BatchResult, n_workers: int, sch
             for p, digest, size in todo:
                 fut = client.submit(replay_log, str(p), settings, digest, pure=False)
                 futures[fut] = (p, size)
-            for fut in as_completed(list(futures)):
+            for fut, gave_up in _as_done(client, futures, worker_wait_s):
                 p, size = futures.pop(fut)
                 try:
+                    if gave_up is not None:
+                        raise gave_up
                     outcome = fut.result()
                 except Exception as exc:  # noqa: BLE001 - the worker died on it (KilledWorker), cancelled …
-                    reason = (f"the worker replaying it died ({exc})" if type(exc).__name__ == "KilledWorker"
-                              else f"{type(exc).__name__}: {exc}")
+                    reason = _failure(exc)
                     outcome = None
                 finally:
                     fut.release()

@@ -34,6 +34,9 @@ def add_fleet_parser(sub) -> None:
     run.add_argument("--scheduler", metavar="ADDRESS",
                      help="a running Dask scheduler, e.g. tcp://HOST:8786, instead of a local cluster (its "
                      "workers must have this mavhealth and see the logs at the same paths)")
+    run.add_argument("--worker-wait", type=float, default=30.0, metavar="S",
+                     help="how long the batch waits while the cluster has no worker (every worker of a "
+                     "--scheduler gone) before it fails the logs not yet replayed (default 30)")
     run.add_argument("--force", action="store_true",
                      help="replay logs already in the history too, replacing their rows")
     run.add_argument("--vehicle-id", metavar="ID",
@@ -58,7 +61,7 @@ def cmd_fleet_run(args) -> int:
     from .batch import run_batch
 
     return run_batch(args.paths, args.db, workers=args.workers, scheduler=args.scheduler, force=args.force,
-                     vehicle_id=args.vehicle_id).exit_code
+                     vehicle_id=args.vehicle_id, worker_wait_s=args.worker_wait).exit_code
 
 
 def _n(n: int, what: str) -> str:
