@@ -15,12 +15,14 @@ the history keeps per motor (``motor_results.balance_eff``). So each vehicle is 
   from the flight's and the baseline's.
 - **flag** (evaluated at every flight, in order): *rising* — over the last :attr:`DriftSettings.window`
   flights with a drift (at least 3) the least-squares trend climbs (slope above zero by 2 standard
-  errors), its value at the flight is at least :attr:`DriftSettings.flag_loe`, and so are the last two
-  flights' own drifts (one noisy flight, or one flight with a fault in it, is not a trend); or
-  *persistent* — the last three flights' drifts all at least ``flag_loe`` above 2 standard errors (a
-  loss that came at once and stayed: a damaged propeller flown on). A flag holds until a flight's drift
-  is back under half of ``flag_loe`` (the motor was repaired or replaced); ``flagged_at`` is the flight
-  at which the current flag was first raised.
+  errors), its value at the flight is at least :attr:`DriftSettings.flag_loe`, and the last two
+  flights' own drifts are at least ``flag_loe`` by 2 standard errors (one noisy flight, or one flight
+  with a fault in it, is not a trend); or *persistent* — the last three flights' drifts all are (a
+  loss that came at once and stayed: a damaged propeller flown on). A drift's standard error holds
+  the flight's own (its samples'), the baseline's, and how much the baseline's healthy flights
+  differed from each other beyond their own errors (battery, wind, mission: pooled over the motors).
+  A flag holds until a flight's drift is back under half of ``flag_loe`` (the motor was repaired or
+  replaced); ``flagged_at`` is the flight at which the current flag was first raised.
 
 Everything is computed from the history when asked (no table of its own): a flight replayed with
 ``--force``, or an older flight added later, changes the answer as it should.
@@ -145,9 +147,13 @@ def _one(vid: str, vfrom: str, flights: dict, st: DriftSettings) -> VehicleDrift
         spread = effs.std(axis=0, ddof=1) if k > 1 else np.zeros(len(motors))
         within = np.sqrt(np.nanmean(ses ** 2, axis=0)) if np.isfinite(ses).any() else np.zeros(len(motors))
         base_se = np.sqrt(np.maximum(spread, within) ** 2 / k)
-        base = (base_eff, np.nan_to_num(base_se))
+        # how much a healthy flight's balance differs from the next (battery, wind, payload, mission),
+        # beyond what each flight's own samples say: pooled over the motors (k - 1 flights each)
+        between = float(np.sqrt(np.mean(np.maximum(spread ** 2 - within ** 2, 0.0) / base_eff ** 2))) \
+            if k > 1 else 0.0
+        base = (base_eff, np.nan_to_num(base_se), between)
         note = (f"flights {', '.join(map(str, base_nos))}: the first {k} judged healthy with a balance; "
-                f"their motors' balance spread {float(spread.max()):.3f} at most")
+                f"a healthy flight's balance differs from the next by {between:.3f} (pooled SD)")
     else:
         have = len(base_nos)
         note = (f"no baseline yet: {have} of the {st.baseline_flights} flights judged healthy with a balance "
@@ -162,7 +168,7 @@ def _one(vid: str, vfrom: str, flights: dict, st: DriftSettings) -> VehicleDrift
             r = b[0] / base[0]
             top = int(np.argmax(r))
             drift = 1.0 - r / r[top]
-            rel = np.sqrt(np.nan_to_num(b[1] / b[0]) ** 2 + (base[1] / base[0]) ** 2)
+            rel = np.sqrt(np.nan_to_num(b[1] / b[0]) ** 2 + (base[1] / base[0]) ** 2 + base[2] ** 2)
             se = np.sqrt(rel ** 2 + rel[top] ** 2)  # the ratio to the strongest: both errors
         for i, m in enumerate(motors):
             mverdict, loe = fl["motors"].get(m, ("not judged", None, None, None))[:2]
@@ -192,6 +198,11 @@ def _trend(points: list[FlightPoint]) -> tuple[float, float, float]:
     return slope, math.sqrt(s2 / sxx) if sxx > 0 else math.inf, fit_last
 
 
+def _clear(p: FlightPoint, flag_loe: float) -> bool:
+    """The point's drift is at least ``flag_loe`` by 2 standard errors."""
+    return p.drift_loe - 2.0 * (p.drift_se or 0.0) >= flag_loe
+
+
 def _flag(motor: int, points: list[FlightPoint], st: DriftSettings) -> DriftFlag | None:
     with_drift = [p for p in points if p.drift_loe is not None]
     flagged_at, kind = None, ""
@@ -204,8 +215,8 @@ def _flag(motor: int, points: list[FlightPoint], st: DriftSettings) -> DriftFlag
             continue
         slope, slope_se, fit = _trend(last)
         rising = (slope - 2.0 * slope_se > 0 and fit >= st.flag_loe
-                  and all(p.drift_loe >= st.flag_loe for p in last[-2:]))
-        persistent = all(p.drift_loe - 2.0 * (p.drift_se or 0.0) >= st.flag_loe for p in last[-3:])
+                  and all(_clear(p, st.flag_loe) for p in last[-2:]))
+        persistent = all(_clear(p, st.flag_loe) for p in last[-3:])
         if rising or persistent:
             flagged_at, kind = now.flight_no, "rising" if rising else "persistent"
     if flagged_at is None:

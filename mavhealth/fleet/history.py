@@ -344,9 +344,9 @@ class History:
 
     def status(self) -> list[VehicleStatus]:
         """Every vehicle with its flights, its latest flight and its motors with their latest
-        ``loe_flight`` (from the last flight that judged it: a flight too short to judge has a median but no verdict), worst first (a motor alerted on in
-        that flight, critical before warning, then by ``loe_flight``); the vehicles with the worst
-        latest verdict first."""
+        ``loe_flight`` (from the last flight that judged it: a flight too short to judge has a median but
+        no verdict), worst first (a motor alerted on in that flight, critical before warning, then by
+        ``loe_flight``); the vehicles with the worst latest verdict first."""
         rows = self.con.execute("""
             WITH counts AS (
                 SELECT vehicle_id, count(*) AS flights,
