@@ -20,15 +20,14 @@ Read once more, after the replay, each reader asked only for the few messages ne
 clocks, so that the UTC of any vehicle time ``t_s`` is ``utc_at_boot_s + t_s``; ``first_utc_s``: the UTC
 of that sample itself.
 
-These readers reach into private parts of :mod:`mavhealth.ingest` (``TlogSource._packets``, the
-DataFlash ``_open`` / ``_matching``, ``UlogSource._parse``): they belong in ``ingest/`` and should move
-there once it has a public "these message types of this log" reader.
+Each goes through the ingest reader of its format (``TlogSource.messages``, ``dataflash.reader.
+read_messages``, ``UlogSource.parse``): the same framing, recovery and error messages as the replay.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
-import mmap
 import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -99,13 +98,10 @@ def read_log_meta(path: str | Path, kind: str, sysid: int | None = None,
 def _tlog_meta(path: Path, sysid: int | None, compid: int | None) -> LogMeta:
     from ..ingest.tlog import TlogSource
 
-    src = TlogSource(path)
-    if not src.size:
-        return LogMeta()
     utc = first_utc = first_stamp = None
     firmware = version = board = uid = ""
-    with open(path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
-        for msg in src._packets(data):
+    with contextlib.closing(TlogSource(path).messages()) as messages:
+        for msg in messages:
             if first_stamp is None:
                 first_stamp = msg._timestamp
             if sysid is not None and msg.get_srcSystem() != sysid:
@@ -133,13 +129,13 @@ def _tlog_meta(path: Path, sysid: int | None, compid: int | None) -> LogMeta:
 
 
 def _dataflash_meta(path: Path) -> LogMeta:
-    from ..ingest.dataflash.reader import _matching, _open
+    from ..ingest.dataflash.reader import read_messages
 
-    reader = _open(path)
     utc = first_utc = None
     firmware = board = ""
+    messages = read_messages(path, ["MSG", "GPS"])
     try:
-        for m in _matching(reader, ["MSG", "GPS"], []):
+        for m in messages:
             if m.get_type() == "MSG":
                 text = str(getattr(m, "Message", "") or "")
                 firmware = firmware or _firmware_text(text)
@@ -154,7 +150,7 @@ def _dataflash_meta(path: Path) -> LogMeta:
             if utc is not None and firmware and board:
                 break
     finally:
-        reader.close()
+        messages.close()
     return LogMeta(utc, first_utc, None, firmware, board)
 
 
@@ -163,7 +159,7 @@ def _ulog_meta(path: Path) -> LogMeta:
 
     from ..ingest.ulog import UlogSource
 
-    ulog, _cut = UlogSource(path)._parse(("vehicle_gps_position", "sensor_gps"))
+    ulog, _cut = UlogSource(path).parse(("vehicle_gps_position", "sensor_gps"))
     info = ulog.msg_info_dict
     utc = first_utc = None
     for name in ("vehicle_gps_position", "sensor_gps"):

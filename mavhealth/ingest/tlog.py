@@ -73,6 +73,19 @@ class TlogSource:
                     log.warning("%s: skipped %d bytes of corrupt data (%d bad)", self.path.name,
                                 self.skipped_bytes, self.stats.bad)
 
+    def messages(self) -> Iterator:
+        """Every pymavlink message of the tlog, of any sender, in order (``_timestamp``: its tlog stamp),
+        past corrupt bytes as the records are — for a reader that needs what the records leave out
+        (:mod:`mavhealth.fleet.logmeta`). No stats are kept."""
+        if not self.size:
+            return
+        try:
+            fh = open(self.path, "rb")
+        except OSError as exc:
+            raise InputError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
+        with fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            yield from self._packets(data)
+
     def _packets(self, data) -> Iterator:
         """pymavlink messages of the records of ``data``, resynchronising after corrupt bytes."""
         mav = mavlink.MAVLink(None)

@@ -13,6 +13,7 @@ import os
 import struct
 import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 from ...dialect import DFReader
@@ -210,6 +211,17 @@ def _scale_of(reader, name: str | None, column: str, centi_chars: str) -> float:
         return 1.0
     i = f.colhash[column]
     return 0.01 if f.format[i] in centi_chars and f.msg_mults[i] is None else 1.0
+
+
+def read_messages(path: str | Path, types: list[str]) -> Iterator:
+    """The DataFlash messages of ``types`` in the log at ``path``, in order, through the tolerant reader
+    (corrupt regions passed over) — for a reader that needs what the records leave out
+    (:mod:`mavhealth.fleet.logmeta`). The file is closed when the iteration ends or is dropped."""
+    reader = _open(Path(path))
+    try:
+        yield from _matching(reader, list(types), [])
+    finally:
+        reader.close()
 
 
 def _matching(reader, types: list[str], stopped: list[str]):

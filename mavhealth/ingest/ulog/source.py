@@ -176,6 +176,11 @@ class UlogSource:
                      ", ".join(f"{n} {why}" for why, n in sorted(self.skipped.items())))
         return self._info
 
+    def parse(self, topics: tuple[str, ...]):
+        """The pyulog ``ULog`` of the file with only ``topics`` (its info fields always), and what was
+        cut — for a reader that needs what the records leave out (:mod:`mavhealth.fleet.logmeta`)."""
+        return self._parse(tuple(topics))
+
     def _parse(self, topics: tuple[str, ...]):
         printed = io.StringIO()  # pyulog reports problems with print(); they go to our log instead
         try:
