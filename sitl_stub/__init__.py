@@ -16,6 +16,7 @@ An airframe the estimator does not know (see ``sitl_stub.airframe``), with rotor
 """
 
 from .airframe import AIRFRAME_KEYS, Airframe, AirframeSpec, parse_airframe
+from .board import BoardId, parse_board_uid
 from .controller import Controller, ControllerGains, Mixer, MixerOutput
 from .faults import FaultSchedule, FaultSpec, parse_fault_spec, parse_faults
 from .missions import MISSIONS, Leg, Mission, Setpoint, box, hover, make_mission, takeoff_hover_land
@@ -34,6 +35,9 @@ from .params import (
 from .physics import Multirotor
 from .sim import EstimatorModel, Sample, SensorNoise, Simulator, Trace, Vibration, WindModel
 
+__version__ = "0.1.0"
+"""The simulator's own version (with ``--board-uid`` it is AUTOPILOT_VERSION's ``flight_sw_version``)."""
+
 __all__ = [
     "AIRFRAME_KEYS",
     "CCW",
@@ -41,6 +45,7 @@ __all__ = [
     "MISSIONS",
     "Airframe",
     "AirframeSpec",
+    "BoardId",
     "Controller",
     "ControllerGains",
     "EstimatorModel",
@@ -66,6 +71,7 @@ __all__ = [
     "hexa_x",
     "hover",
     "make_mission",
+    "parse_board_uid",
     "octo_x",
     "parse_airframe",
     "parse_fault_spec",

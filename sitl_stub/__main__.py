@@ -21,6 +21,15 @@ low-passed state estimate. ``--anonymous`` leaves out the SIM_STUB parameter; ``
 adds rotor vibration of that amplitude to the reported body rates (and, integrated, the Euler angles).
 Without these options every output is exactly what it was before they existed.
 
+``--board-uid HEX`` (24 hex digits, as ArduPilot prints the MCU id: ``001A002F3039511333333539``) makes
+the vehicle announce its flight controller's unique id as ArduPilot does (``sitl_stub.board``): the
+banner STATUSTEXT "sitl_stub 001A002F 30395113 33333539" (``--board-name`` for another board name) and
+AUTOPILOT_VERSION at boot and when asked -- so that simulated vehicles can be told apart.
+``--airframe-seed N`` draws the airframe (its CG direction, its motors' spread) from N instead of
+``--seed``: one vehicle's airframe over flights of different seeds. ``--tlog-epoch UNIX_S``: the tlog's
+clock at simulation time 0 (default 1700000000, 2023-11-14T22:13:20Z), e.g. to give a vehicle's
+successive flights successive times. Without them, again, nothing changes.
+
 Exit status: 0 when the run completed, 2 (one line on stderr) for bad arguments or a link/tlog that
 cannot be opened, 130 / 143 when stopped by SIGINT (Ctrl-C) / SIGTERM -- the tlog written so far is
 flushed and closed in every case.
@@ -37,6 +46,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from .airframe import Airframe, parse_airframe
+from .board import BOARD_NAME, BoardId, parse_board_uid
 from .faults import parse_faults
 from .missions import MISSIONS, Mission, make_mission
 from .params import VehicleParams, hexa_x, octo_x, quad_x
@@ -82,12 +92,24 @@ def _parser() -> argparse.ArgumentParser:
                         "mm, random direction) or cgx, cgy (mm, x forward, y right), spread (motor thrust "
                         "factors drawn from [1-spread, 1+spread]); drawn from --seed; the controller then "
                         "flies on a noisy state estimate; e.g. mass=1.3,lag=0.05,cg=10,spread=0.04")
+    p.add_argument("--airframe-seed", type=int, metavar="N",
+                   help="draw the --airframe (CG direction, motor spread) from this seed instead of --seed: "
+                        "one vehicle's airframe over flights of different seeds (default: --seed)")
     p.add_argument("--anonymous", action="store_true",
                    help="publish only ordinary ArduCopter parameters (no SIM_STUB)")
     p.add_argument("--vibration", type=float, default=0.0, metavar="RAD_S",
                    help="rotor vibration amplitude on the reported body rates, rad/s, at the rotors' "
                         "rotation frequencies (~110 Hz in a hover; aliased at low stream rates) "
                         "(default: 0 = off)")
+    p.add_argument("--board-uid", metavar="HEX",
+                   help="announce this flight-controller unique id as ArduPilot does: 24 hex digits, e.g. "
+                        "001A002F3039511333333539 (banner STATUSTEXT board line and AUTOPILOT_VERSION at "
+                        "boot and when asked; default: none)")
+    p.add_argument("--board-name", metavar="NAME",
+                   help=f"the board name of the --board-uid banner line (default: {BOARD_NAME})")
+    p.add_argument("--tlog-epoch", type=float, metavar="UNIX_S",
+                   help="tlog timestamp of simulation time 0, Unix s (default: 1700000000, "
+                        "2023-11-14T22:13:20Z)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     return p
@@ -151,9 +173,13 @@ def _run(args: argparse.Namespace) -> int:
         raise _UsageError(f"--fault: {e}") from None
     mission, duration_s, note = _mission(args.mission, args.duration)
     airframe: Airframe | None = None
+    if args.airframe_seed is not None and (args.airframe is None or args.airframe_seed < 0):
+        raise _UsageError("--airframe-seed: expected an int >= 0 given with --airframe, got "
+                          f"{args.airframe_seed}{'' if args.airframe is not None else ' without --airframe'}")
     if args.airframe is not None:
         try:
-            airframe = parse_airframe(args.airframe).realise(vehicle, args.seed)
+            airframe = parse_airframe(args.airframe).realise(
+                vehicle, args.seed if args.airframe_seed is None else args.airframe_seed)
         except ValueError as e:
             raise _UsageError(f"--airframe: {e}") from None
     vibration: Vibration | None = None
@@ -163,8 +189,33 @@ def _run(args: argparse.Namespace) -> int:
                               f"got {args.vibration!r}")
         vibration = Vibration(args.vibration)
 
+    board: BoardId | None = None
+    if args.board_name is not None and args.board_uid is None:
+        raise _UsageError("--board-name: give it with --board-uid")
+    if args.board_uid is not None:
+        try:
+            name = BOARD_NAME if args.board_name is None else args.board_name
+            board = parse_board_uid(args.board_uid, name)
+        except ValueError as e:
+            raise _UsageError(f"--board-uid: {e}") from None
+    epoch_us: int | None = None
+    if args.tlog_epoch is not None:
+        if not args.tlog:
+            raise _UsageError("--tlog-epoch: give it with --tlog")
+        if not (math.isfinite(args.tlog_epoch) and 0 <= args.tlog_epoch < 9e12):
+            raise _UsageError(f"--tlog-epoch: expected a Unix time in s in [0, 9e12), "
+                              f"got {args.tlog_epoch!r}")
+        epoch_us = round(args.tlog_epoch * 1e6)
+
     # pymavlink (and its MAVLINK20 environment variable) only once the arguments are known to be good.
-    from .mavlink_out import MavlinkEmitter, StreamRates, TlogWriter, open_link, parse_connection
+    from .mavlink_out import (
+        TLOG_EPOCH_US,
+        MavlinkEmitter,
+        StreamRates,
+        TlogWriter,
+        open_link,
+        parse_connection,
+    )
 
     try:
         rates = StreamRates.from_text(args.rates)
@@ -191,10 +242,11 @@ def _run(args: argparse.Namespace) -> int:
         tlog = None
         if args.tlog:
             try:
-                tlog = stack.enter_context(TlogWriter.create(args.tlog))
+                tlog = stack.enter_context(TlogWriter.create(
+                    args.tlog, TLOG_EPOCH_US if epoch_us is None else epoch_us))
             except OSError as e:
                 raise _UsageError(f"--tlog: {e}") from None
-        emitter = MavlinkEmitter(sim, links, tlog, rates, anonymous=args.anonymous)
+        emitter = MavlinkEmitter(sim, links, tlog, rates, anonymous=args.anonymous, board=board)
         stack.callback(_install_stop_handlers(emitter.request_stop))
         if note:
             log.info("%s", note)
@@ -207,7 +259,9 @@ def _run(args: argparse.Namespace) -> int:
                      airframe.spec.to_text() or "nominal", 1e3 * cx, 1e3 * cy,
                      " ".join(f"{f:.3f}" for f in airframe.thrust_factors), airframe.hover_thrust_fraction)
         extras = (["anonymous (no SIM_STUB)"] if args.anonymous else []) + (
-            [f"vibration {args.vibration:g} rad/s"] if vibration is not None else [])
+            [f"vibration {args.vibration:g} rad/s"] if vibration is not None else []) + (
+            [f"board {board.text}"] if board is not None else []) + (
+            [f"tlog epoch {epoch_us / 1e6:.6f} s"] if epoch_us is not None else [])
         if extras:
             log.info("%s", ", ".join(extras))
         stats = emitter.run(duration_s, speed=args.speed, fast=args.fast)

@@ -33,6 +33,18 @@ Unknown message ids (HEARTBEAT included) get MAV_RESULT_UNSUPPORTED, a negative 
 a non-finite one MAV_RESULT_DENIED, any other command MAV_RESULT_UNSUPPORTED. Messages addressed to
 another system (or to a component other than 0/1) are ignored.
 
+Board id (``board``, ``--board-uid``; :mod:`sitl_stub.board`): the vehicle announces its flight
+controller's unique id as ArduPilot does. Its banner -- the STATUSTEXT (MAV_SEVERITY_INFO) board line
+"sitl_stub 001A002F 30395113 33333539" -- and one AUTOPILOT_VERSION go out at boot (step 0, before the
+parameters); the banner again on PARAM_REQUEST_LIST (before the parameters, as ArduPilot's
+``handle_param_request_list``) and on MAV_CMD_DO_SEND_BANNER; AUTOPILOT_VERSION on MAV_CMD_REQUEST_MESSAGE
+(param1 148), on MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (param1 1; another value is FAILED, as
+ArduPilot) and on the legacy AUTOPILOT_VERSION_REQUEST message, each command ACCEPTED (the ack before the
+message). AUTOPILOT_VERSION: ``uid2`` the raw 12-byte id (``uid`` 0, as ArduPilot), ``flight_sw_version``
+the simulator's own version (``sitl_stub.__version__``, FIRMWARE_VERSION_TYPE_DEV), capabilities
+PARAM_FLOAT | MAVLINK2 (what the simulator does), everything else 0. Without a board none of this exists:
+those commands stay UNSUPPORTED and the output is what it always was.
+
 Links: everything the vehicle sends goes to every link and to the tlog, as one packet stream with one
 sequence counter (replies to one ground station included, so no link sees gaps in the sequence). Incoming
 messages are read without blocking from each link between steps; undecodable bytes are counted and
@@ -65,6 +77,8 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
+from . import __version__ as _SIM_VERSION  # noqa: E402
+from .board import BoardId  # noqa: E402
 from .params import VehicleParams, ardupilot_params  # noqa: E402
 from .sim import Sample, Simulator  # noqa: E402
 
@@ -78,6 +92,8 @@ __all__ = [
     "StreamRates",
     "TlogWriter",
     "VehicleStatus",
+    "autopilot_version_message",
+    "banner_messages",
     "build_messages",
     "due_messages",
     "mav_type_for",
@@ -317,6 +333,29 @@ def vehicle_parameters(vehicle: VehicleParams, *, hover_thrust: float | None = N
     return dict(sorted(params.items()))
 
 
+# --- the board's announcements (--board-uid) ----------------------------------------------------------
+CAPABILITIES = mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+
+
+def flight_sw_version(version: str = _SIM_VERSION) -> int:
+    """``"0.1.0"`` -> AUTOPILOT_VERSION.flight_sw_version 0xMMmmpp00 (FIRMWARE_VERSION_TYPE_DEV)."""
+    parts = [int(p) for p in version.split(".")[:3]]
+    major, minor, patch = (parts + [0, 0, 0])[:3]
+    return (major << 24 | minor << 16 | patch << 8 | mavlink2.FIRMWARE_VERSION_TYPE_DEV) & 0xFFFFFFFF
+
+
+def autopilot_version_message(board: BoardId) -> mavlink2.MAVLink_message:
+    """AUTOPILOT_VERSION as ArduPilot's ``send_autopilot_version`` fills it for this board (pure)."""
+    zeros8 = [0] * 8
+    return mavlink2.MAVLink_autopilot_version_message(
+        CAPABILITIES, flight_sw_version(), 0, 0, 0, zeros8, zeros8, zeros8, 0, 0, 0, list(board.uid2))
+
+
+def banner_messages(board: BoardId) -> list[mavlink2.MAVLink_message]:
+    """The banner's STATUSTEXT: the board id line (pure)."""
+    return [mavlink2.MAVLink_statustext_message(mavlink2.MAV_SEVERITY_INFO, board.text.encode("ascii"))]
+
+
 # --- links and tlog -----------------------------------------------------------------------------------
 class Link(Protocol):
     """A bidirectional MAVLink link as pymavlink's mavfile provides it."""
@@ -467,7 +506,8 @@ class MavlinkEmitter:
     """
 
     def __init__(self, sim: Simulator, links: Sequence[Link] = (), tlog: TlogWriter | None = None,
-                 rates: StreamRates | None = None, *, anonymous: bool = False) -> None:
+                 rates: StreamRates | None = None, *, anonymous: bool = False,
+                 board: BoardId | None = None) -> None:
         if not isinstance(sim, Simulator):
             raise ValueError(f"MavlinkEmitter.sim: expected a Simulator, got {sim!r}")
         self.sim = sim
@@ -486,7 +526,11 @@ class MavlinkEmitter:
         self._param_names = tuple(self.params)
         self._out = _Collector()
         self._mav = mavlink2.MAVLink(self._out, srcSystem=SYSID, srcComponent=COMPID)
-        self._pending: deque[mavlink2.MAVLink_message] = deque(self._param_messages())
+        if board is not None and not isinstance(board, BoardId):
+            raise ValueError(f"MavlinkEmitter.board: expected a BoardId or None, got {board!r}")
+        self.board = board
+        boot = [] if board is None else [*banner_messages(board), autopilot_version_message(board)]
+        self._pending: deque[mavlink2.MAVLink_message] = deque([*boot, *self._param_messages()])
         self._stop_reason: str | None = None
         self.packets_sent = 0
         self.bytes_sent = 0
@@ -591,6 +635,7 @@ class MavlinkEmitter:
             "PARAM_REQUEST_LIST": self._on_param_request_list,
             "PARAM_REQUEST_READ": self._on_param_request_read,
             "PARAM_SET": self._on_param_set,
+            **({"AUTOPILOT_VERSION_REQUEST": self._on_autopilot_version_request} if self.board else {}),
         }.get(kind)
         if handler is None:
             return
@@ -618,7 +663,33 @@ class MavlinkEmitter:
             for i in idx]
 
     def _on_param_request_list(self, m: mavlink2.MAVLink_message) -> None:
-        self._queue(self._param_messages())
+        banner = banner_messages(self.board) if self.board is not None else []
+        self._queue([*banner, *self._param_messages()])
+
+    def _on_autopilot_version_request(self, m: mavlink2.MAVLink_message) -> None:
+        assert self.board is not None
+        self._queue([autopilot_version_message(self.board)])
+
+    def _on_board_command(self, m: mavlink2.MAVLink_message) -> bool:
+        """The commands a board answers (``--board-uid``); False: not one of them."""
+        board = self.board
+        assert board is not None
+        if (m.command == mavlink2.MAV_CMD_REQUEST_MESSAGE
+                and m.param1 == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
+            self._ack(m, mavlink2.MAV_RESULT_ACCEPTED)
+            self._queue([autopilot_version_message(board)])
+        elif m.command == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            if m.param1 != 1:
+                self._ack(m, mavlink2.MAV_RESULT_FAILED)
+            else:
+                self._ack(m, mavlink2.MAV_RESULT_ACCEPTED)
+                self._queue([autopilot_version_message(board)])
+        elif m.command == mavlink2.MAV_CMD_DO_SEND_BANNER:
+            self._ack(m, mavlink2.MAV_RESULT_ACCEPTED)
+            self._queue(banner_messages(board))
+        else:
+            return False
+        return True
 
     def _param_index(self, param_id: object) -> int | None:
         name = param_id.decode("ascii", "replace") if isinstance(param_id, bytes) else str(param_id)
@@ -649,6 +720,8 @@ class MavlinkEmitter:
             m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())])
 
     def _on_command_long(self, m: mavlink2.MAVLink_message) -> None:
+        if self.board is not None and self._on_board_command(m):
+            return
         if m.command != mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._ack(m, mavlink2.MAV_RESULT_UNSUPPORTED)
             return
