@@ -284,3 +284,12 @@ def test_a_local_cluster_that_cannot_start_is_a_clear_error_not_a_traceback(monk
     with pytest.raises(MavhealthError, match="cannot start the local Dask cluster"), \
             batch.dask_client(None, 2):
         pass
+
+
+def test_a_board_is_one_vehicle_whether_its_log_has_the_boot_line_or_autopilot_version():
+    from mavhealth.fleet.logmeta import _board_text, _uid2_text
+
+    line = _board_text("CUAVv5Nano 001A002F 30395113 33333539")
+    raw = b"".join(bytes.fromhex(g)[::-1] for g in ("001A002F", "30395113", "33333539"))  # the MCU's order
+    assert line == _uid2_text(raw + bytes(6)) == "board 001A002F 30395113 33333539"
+    assert _uid2_text(bytes(range(1, 19))).startswith("AUTOPILOT_VERSION uid2 ")  # not ArduPilot's layout

@@ -64,7 +64,21 @@ def _firmware_text(text: str) -> str:
 
 
 def _board_text(text: str) -> str:
-    return f"board {text.strip()}" if BOARD_ID_RE.match(text.strip()) else ""
+    """The MCU id of ArduPilot's boot line "CUAVv5Nano 001A002F 30395113 33333539" as
+    "board 001A002F 30395113 33333539" (the board's name left out: the id is the board's, whatever name
+    its firmware gives it), or ""."""
+    m = BOARD_ID_RE.match(text.strip())
+    return f"board {m.group(2)} {m.group(3)} {m.group(4)}" if m else ""
+
+
+def _uid2_text(uid2: bytes) -> str:
+    """AUTOPILOT_VERSION ``uid2``: ArduPilot's 12-byte MCU id (the rest zero) as its boot line prints it —
+    each 32-bit little-endian word most significant byte first — so that a tlog with only one of the two
+    gives the same vehicle; any other content as hex."""
+    raw = bytes(uid2)
+    if len(raw) >= 12 and any(raw[:12]) and not any(raw[12:]):
+        return "board " + " ".join(raw[k:k + 4][::-1].hex().upper() for k in (0, 4, 8))
+    return "AUTOPILOT_VERSION uid2 " + raw.hex()
 
 
 def _version_word(v: int) -> str:
@@ -120,7 +134,7 @@ def _tlog_meta(path: Path, sysid: int | None, compid: int | None) -> LogMeta:
                 if msg.flight_sw_version and not version:
                     version = _version_word(int(msg.flight_sw_version))
                 if not uid and any(msg.uid2):
-                    uid = "AUTOPILOT_VERSION uid2 " + bytes(msg.uid2).hex()
+                    uid = _uid2_text(bytes(msg.uid2))
                 elif not uid and msg.uid:
                     uid = f"AUTOPILOT_VERSION uid {int(msg.uid):016x}"
             if utc is not None and firmware and (board or uid):
