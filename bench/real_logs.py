@@ -90,7 +90,10 @@ def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict
     summary = run(src, mon, lambda m: [], str(path), on_event=on_event, on_record=on_record)
     out = {"wall_s": round(time.perf_counter() - t0, 2), "size_mb": round(path.stat().st_size / 1e6, 2),
            "estimates": summary["estimates"], "basis": mon.basis, "notes": summary.get("notes", []),
-           "alerts": summary["alerts"], "vehicle": summary["vehicle"], "why_none": mon.why_no_estimate()}
+           "alerts": summary["alerts"], "vehicle": summary["vehicle"], "why_none": mon.why_no_estimate(),
+           "health_basis": summary.get("health_basis"), "flight_verdict": summary.get("verdict"),
+           "balance": summary.get("balance"),
+           "balance_loe": [(m.get("balance") or {}).get("loe") for m in summary.get("motors", [])]}
     with warnings.catch_warnings():  # a motor never judged has an all-NaN column: NaN, said as null
         warnings.simplefilter("ignore", RuntimeWarning)
         if raw:
@@ -118,6 +121,7 @@ def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict
         out["identification_not_tried"] = (
             "a baseline is given: steady basis" if baseline is not None
             else "never airborne with a profile" if profile is None
+            else "the stream is too slow for the filter: judged on the balance" if mon.low_rate
             else f"the profile is not from the log ({profile.source}): nothing to identify")
     for basis in ("fast", "steady"):
         v = [x for _, x, b in nis if b == basis]
@@ -335,12 +339,19 @@ def criteria(rows: list[dict]) -> list[tuple[str, bool, str]]:
             out.append((f"RflyMAD {log}: motor 1 named within 1.0 s of the injection on the fast basis "
                         "(self-calibrated before it), none before", fast and before,
                         f"{why}; {on}" + ("" if right is first else f"; {seen}")))
-    for log in ("mission1", "UAVLogViewer_vtol"):
-        r = find(log)
-        if r:
-            msg = r.get("refused") or "; ".join(r.get("notes", []))
-            out.append((f"{log}: a clear message, no numbers", ("refused" in r or r.get("estimates") == 0)
-                        and bool(msg), msg[:90]))
+    r = find("mission1")
+    if r:  # a ground station's 1-2 Hz telemetry: too slow for the filter, judged on its balance
+        b = r.get("balance") or {}
+        ok = r.get("health_basis") == "balance" and r.get("flight_verdict") != "not judged" and not _named(r)
+        out.append(("mission1 (1-2 Hz telemetry): judged on the flight's steady balance, a verdict, "
+                    "no alert", ok,
+                    f"{r.get('flight_verdict')}; {b.get('samples')} samples at {b.get('rate_hz')} Hz over "
+                    f"{b.get('span_s')} s; balance LOE per motor {r.get('balance_loe')}"))
+    r = find("UAVLogViewer_vtol")
+    if r:
+        msg = r.get("refused") or "; ".join(r.get("notes", []))
+        out.append(("UAVLogViewer_vtol: a clear message, no numbers",
+                    ("refused" in r or r.get("estimates") == 0) and bool(msg), msg[:90]))
     bins = [r for r in rows if r["log"].lower().endswith(".bin") and "wall_s" in r
             and not r["log"].endswith(")")]
     if bins:
