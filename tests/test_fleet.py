@@ -14,7 +14,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import duckdb
 import psutil
 import pytest
 from distributed import LocalCluster
@@ -23,15 +22,13 @@ from fleetdb import query as _query
 
 from mavhealth.cli import main
 from mavhealth.fleet.discover import find_logs
-from mavhealth.fleet.history import RUN_TO_RUN, TABLES
+from mavhealth.fleet.history import result_rows
 from mavhealth.fleet.logmeta import read_log_meta
 from mavhealth.fleet.vehicles import vehicle_key
 from mavhealth.identity import VehicleIdentity
 from sitl_stub.__main__ import main as sim_main
 
 README = Path(__file__).resolve().parents[1] / "README.md"
-KEYS = {"vehicles": "vehicle_id", "flights": "log_sha256", "motor_results": "log_sha256, motor",
-        "alerts": "log_sha256, alert_no", "meta": "key"}
 
 
 def _sim(path: Path, seed: int, *extra: str, duration: str = "30") -> None:
@@ -86,22 +83,6 @@ def scheduler():
         cluster.close()
 
 
-def _dump(db: Path) -> dict:
-    """Every table's rows, in key order, without the columns that change from run to run."""
-    con = duckdb.connect(str(db), read_only=True)
-    try:
-        out = {}
-        for table in TABLES:
-            cols = [r[0] for r in con.execute(f"DESCRIBE {table}").fetchall()
-                    if r[0] not in RUN_TO_RUN.get(table, ())]
-            sql = f"SELECT {', '.join(cols)} FROM {table} ORDER BY {KEYS[table]}"
-            out[table] = con.execute(sql).fetchall()
-        return out
-    finally:
-        con.close()
-
-
-
 def test_batch_stores_every_flight_and_fails_the_corrupt_one_alone(batch):
     db, rc, out, err = batch
     assert rc == 2  # the corrupt file (and the flight too short to judge)
@@ -124,7 +105,7 @@ def test_two_workers_give_the_same_rows(batch, fleet, tmp_path):
     rc, _out, err = _cli("fleet", "run", str(fleet), "--db", str(db2), "--workers", "2")
     assert not _children() - before, "a Dask process was left running"
     assert rc == 2 and "on 2 local worker processes" in err
-    assert _dump(db2) == _dump(db1)
+    assert result_rows(db2) == result_rows(db1)
 
 
 def test_each_flight_is_what_replay_says(batch, fleet, tmp_path):
@@ -157,14 +138,14 @@ def test_each_flight_is_what_replay_says(batch, fleet, tmp_path):
 def test_second_run_skips_and_force_replaces(batch, fleet, scheduler, tmp_path):
     db = tmp_path / "again.duckdb"
     shutil.copy(batch[0], db)
-    before = _dump(db)
+    before = result_rows(db)
     stamps = _query(db, "SELECT log_sha256, stored_utc FROM flights ORDER BY 1")
     rc, out, err = _cli("fleet", "run", str(fleet), "--db", str(db), "--scheduler", scheduler)
     assert rc == 2 and "0 flights stored, 3 skipped, 1 failed" in out, out + err
     assert _query(db, "SELECT log_sha256, stored_utc FROM flights ORDER BY 1") == stamps  # not rewritten
     rc, out, err = _cli("fleet", "run", str(fleet), "--db", str(db), "--scheduler", scheduler, "--force")
     assert rc == 2 and "3 flights stored" in out and "0 skipped" in out, out + err
-    assert _dump(db) == before  # the same rows, none twice
+    assert result_rows(db) == before  # the same rows, none twice
     restamped = _query(db, "SELECT log_sha256, stored_utc FROM flights ORDER BY 1")
     assert all(new > old for (_, new), (_, old) in zip(restamped, stamps, strict=True))
 

@@ -127,6 +127,27 @@ TABLES = ("meta", "vehicles", "flights", "motor_results", "alerts")
 # columns that differ from one run of the same logs to the next (the rest is the result)
 RUN_TO_RUN = {"flights": ("replay_wall_s", "stored_utc")}
 SEVERITY = {"critical": 0, "warning": 1, "not judged": 2, "healthy": 3}
+KEYS = {"vehicles": "vehicle_id", "flights": "log_sha256", "motor_results": "log_sha256, motor",
+        "alerts": "log_sha256, alert_no", "meta": "key"}  # each table's primary key
+
+
+def result_rows(path: str | Path) -> dict[str, list[tuple]]:
+    """Every table's rows of the history at ``path`` in key order, less the columns that differ from one
+    run of the same logs to the next (:data:`RUN_TO_RUN`): two histories of the same logs compare equal
+    whatever the workers, the order of arrival or the machine."""
+    import duckdb
+
+    con = duckdb.connect(str(path), read_only=True)
+    try:
+        out = {}
+        for table in TABLES:
+            cols = [r[0] for r in con.execute(f"DESCRIBE {table}").fetchall()
+                    if r[0] not in RUN_TO_RUN.get(table, ())]
+            sql = f"SELECT {', '.join(cols)} FROM {table} ORDER BY {KEYS[table]}"
+            out[table] = con.execute(sql).fetchall()
+        return out
+    finally:
+        con.close()
 
 
 class HistoryInUse(InputError):
