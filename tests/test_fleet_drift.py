@@ -146,3 +146,20 @@ def test_a_history_of_the_first_schema_is_upgraded_in_place_keeping_its_flights(
         assert h.con.execute("SELECT count(balance_eff) FROM motor_results").fetchone() == (4,)
         (d,) = vehicle_drift(h)  # the view over the upgraded tables
         assert d.flights == 3 and "1 of the 3" in d.baseline_note
+
+
+def test_the_drift_settings_are_options_of_status(tmp_path):
+    from fleetdb import cli
+
+    h = History(tmp_path / "fleet.duckdb")
+    for n in range(1, 13):
+        worn = (0, 0, 0, max(0.0, 0.04 * (n - 3)))
+        h.store(_flight(n, worn, seed=2), VehicleKey("uid:Z", "uid", uid="Z"), {})
+    h.close()
+    db = str(tmp_path / "fleet.duckdb")
+    rc, out, _ = cli("fleet", "status", "--db", db)
+    assert rc == 0 and "baseline: flights 1, 2, 3:" in out and "INSPECT motor 4" in out
+    rc, out, _ = cli("fleet", "status", "--db", db, "--baseline-flights", "2", "--flag-loe", "0.5")
+    assert rc == 0 and "baseline: flights 1, 2:" in out and "INSPECT" not in out
+    rc, _, err = cli("fleet", "status", "--db", db, "--drift-window", "2")
+    assert rc == 2 and "drift window" in err

@@ -46,6 +46,7 @@ def add_fleet_parser(sub) -> None:
     status = cmds.add_parser("status", help="each vehicle's flights and its worst motors",
                              epilog=FLEET_EPILOG, formatter_class=fmt)
     status.add_argument("--db", required=True, metavar="FILE", help="the history")
+    _drift_options(status)
     status.set_defaults(func=cmd_fleet_status)
     report = cmds.add_parser("report", help="a static HTML page of the history: an overview, and each "
                              "vehicle's motors over its flights in a picture", epilog=FLEET_EPILOG,
@@ -54,7 +55,29 @@ def add_fleet_parser(sub) -> None:
     report.add_argument("--out", required=True, metavar="DIR",
                         help="the folder to write index.html and one PNG per vehicle into (made if missing; "
                         "other files in it are left alone)")
+    _drift_options(report)
     report.set_defaults(func=cmd_fleet_report)
+
+
+def _drift_options(p) -> None:
+    """The drift's settings (:class:`~mavhealth.fleet.drift.DriftSettings`) on ``status`` and ``report``."""
+    p.add_argument("--baseline-flights", type=int, default=3, metavar="N",
+                   help="a vehicle's first N flights judged healthy with a balance are its baseline "
+                   "(default 3)")
+    p.add_argument("--drift-window", type=int, default=5, metavar="N",
+                   help="the trend of a motor's drift is taken over its last N flights (default 5, at "
+                   "least 3)")
+    p.add_argument("--flag-loe", type=float, default=0.1, metavar="LOE",
+                   help="the drift a motor is flagged at, 2 standard errors above it (default 0.1)")
+
+
+def _drift_settings(args):
+    from .drift import DriftSettings
+
+    d = DriftSettings()  # what a caller's namespace lacks (a script's own, say) keeps its default
+    return DriftSettings(baseline_flights=getattr(args, "baseline_flights", d.baseline_flights),
+                         window=getattr(args, "drift_window", d.window),
+                         flag_loe=getattr(args, "flag_loe", d.flag_loe))
 
 
 def cmd_fleet_run(args) -> int:
@@ -83,7 +106,7 @@ def cmd_fleet_status(args, out=None) -> int:
     out = out or sys.stdout
     with History(args.db, read_only=True) as history:
         vehicles = history.status()
-        drift = {d.vehicle_id: d for d in vehicle_drift(history)}
+        drift = {d.vehicle_id: d for d in vehicle_drift(history, _drift_settings(args))}
     flights = sum(v.flights for v in vehicles)
     judged = sum(v.judged for v in vehicles)
     n_flags = sum(len(d.flags) for d in drift.values())
@@ -125,7 +148,8 @@ def cmd_fleet_report(args, out=None) -> int:
     out = out or sys.stdout
     with History(args.db, read_only=True) as history:
         result = write_report(history, args.out, source=_shown(args.db),
-                              generated=datetime.now(UTC).replace(tzinfo=None))
+                              generated=datetime.now(UTC).replace(tzinfo=None),
+                              settings=_drift_settings(args))
     out.write(f"fleet report: {_n(result.vehicles, 'vehicle')}, {_n(result.flagged_motors, 'flagged motor')} "
               f"-> {_shown(result.index)}\n")
     return 0
