@@ -304,7 +304,6 @@ def _summary(builder, stats: InputStats, info: RunInfo, source_name: str) -> dic
         total.stopped = stopped
     summary = _result(builder, total, info, source_name)
     summary["notes"] = list(info.notes)
-    _link_loss(summary, stats, info)
     summary["health_basis"] = info.basis
     if info.baseline is not None:
         summary["baseline"] = info.baseline
@@ -314,6 +313,7 @@ def _summary(builder, stats: InputStats, info: RunInfo, source_name: str) -> dic
         summary["identification"] = info.identification
     if info.balance is not None:
         add_balance(summary, info.balance, info.low_rate)
+    _link_loss(summary, stats, info)  # last: it may overrule a verdict, the balance's of a slow stream too
     return summary
 
 

@@ -135,3 +135,20 @@ def test_a_fast_stream_keeps_the_filter_and_records_the_balance_beside_it(tmp_pa
     assert s["health_basis"] != "balance" and s["estimates"] > 1000
     assert s["balance"]["why"] is None
     assert all(m["balance"]["se"] < 0.02 for m in s["motors"])
+
+
+def test_a_slow_stream_that_lost_most_of_its_packets_is_not_called_healthy_on_its_balance():
+    """The link-loss rule (a healthy verdict on a stream with holes is 'not judged') applies to a flight
+    judged on its balance too: the balance must not overrule it."""
+    from mavhealth.events import InputStats, RunInfo
+    from mavhealth.runner import _summary
+
+    t = BalanceTracker(_quad())
+    _feed(t, [1.0] * 4, noise=0.02)
+    info = RunInfo("sitl-quad", "atsukf", 4, (), "steady", 0, 1, 1,
+                   balance=judge_balance(t.result(), HealthConfig()), low_rate=True)
+    kept = _summary(None, InputStats(messages=100, seq_received={(1, 1): 100}), info, "x")
+    assert kept["verdict"] == "healthy" and kept["health_basis"] == "balance"
+    lossy = _summary(None, InputStats(messages=100, seq_received={(1, 1): 100}, seq_lost={(1, 1): 100}),
+                     info, "x")
+    assert lossy["verdict"] == "not judged" and "lost on the link" in lossy["verdict_reason"]
