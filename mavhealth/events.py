@@ -91,7 +91,7 @@ class RunInfo:
     baseline: dict | None = None  # {"source", "loe", "sigma"} of the baseline used
     vehicle_from_log: dict | None = None  # {"taken", "assumed"}: what the profile was built from
     identification: dict | None = None  # the vehicle identified from this flight, or why not
-    balance: object | None = None  # the flight's steady balance (mavhealth.estimate.balance.Balance)
+    balance: dict | None = None  # the flight's steady balance, judged (estimate.balance.judge_balance)
     low_rate: bool = False  # the stream was too slow for the filter: judged on the balance alone
 
 

@@ -91,7 +91,7 @@ class HealthMonitor:
                        self._balance_info(), self.low_rate)
 
     def _balance_info(self) -> dict | None:
-        """The balance's summary, per motor judged (:func:`mavhealth.estimate.balance.judge`)."""
+        """The balance's summary, per motor judged (:func:`mavhealth.estimate.balance.judge_balance`)."""
         if self.balance is None:
             return None
         return judge_balance(self.balance.result(), self.cfg.health)

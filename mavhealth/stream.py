@@ -179,8 +179,7 @@ class RateCheck:
         if rate < self.min_hz:
             self.too_slow_hz = rate
             self.refusal = (f"ATTITUDE arrives at {rate:.1f} Hz; the filter needs at least {self.min_hz:g} "
-                            "Hz: "
-                            "no estimate during the flight, the flight judged on its steady balance only")
+                            "Hz: no estimate during the flight, the flight judged on its steady balance only")
             self.notes.append(self.refusal)
             return True
         return False  # the sample that completed the judgement is used

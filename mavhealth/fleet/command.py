@@ -100,23 +100,19 @@ def cmd_fleet_status(args, out=None) -> int:
     evidence), then every motor's latest flight LOE and drift against the baseline; the vehicles with a
     flag first."""
     from .batch import _shown
-    from .drift import vehicle_drift
+    from .drift import flagged_first, vehicle_drift
     from .history import History
 
     out = out or sys.stdout
     with History(args.db, read_only=True) as history:
         vehicles = history.status()
-        drift = {d.vehicle_id: d for d in vehicle_drift(history, _drift_settings(args))}
+        drifts = vehicle_drift(history, _drift_settings(args))
     flights = sum(v.flights for v in vehicles)
     judged = sum(v.judged for v in vehicles)
-    n_flags = sum(len(d.flags) for d in drift.values())
+    n_flags = sum(len(d.flags) for d in drifts)
     out.write(f"{_shown(args.db)}: {_n(len(vehicles), 'vehicle')}, {_n(flights, 'flight')} ({judged} judged, "
               f"{flights - judged} not judged); {_n(n_flags, 'motor')} to inspect\n")
-    # the vehicles with a flag first, the largest drift first
-    rank = {vid: i for i, vid in enumerate(vid for vid, d in drift.items() if d.flags)}
-    vehicles.sort(key=lambda v: rank.get(v.vehicle_id, len(rank)))  # stable: the rest as status() has them
-    for v in vehicles:
-        d = drift.get(v.vehicle_id)
+    for v, d in flagged_first(vehicles, drifts):
         when = f"{v.latest_time:%Y-%m-%d %H:%M:%S} UTC, " if v.latest_time is not None else ""
         why = f" ({v.latest_reason})" if v.latest_reason else ""
         out.write(f"\n{v.vehicle_id} (by {v.vehicle_from}): {_n(v.flights, 'flight')}, {v.judged} judged, "

@@ -116,6 +116,16 @@ def vehicle_drift(history, settings: DriftSettings | None = None) -> list[Vehicl
                                       d.vehicle_id))
 
 
+def flagged_first(statuses: list, drifts: list[VehicleDrift]) -> list[tuple]:
+    """``(status, its VehicleDrift or None)`` of each of ``statuses`` (:meth:`History.status`), as
+    ``fleet status`` and ``fleet report`` list vehicles: those with a drift flag first, in
+    :func:`vehicle_drift`'s order (the largest drift first), then the rest in ``statuses``' own order."""
+    by_id = {d.vehicle_id: d for d in drifts}
+    rank = {vid: i for i, vid in enumerate(d.vehicle_id for d in drifts if d.flags)}
+    rows = [(st, by_id.get(st.vehicle_id)) for st in statuses]
+    return sorted(rows, key=lambda r: rank.get(r[0].vehicle_id, len(rank)))  # stable
+
+
 def _balance(fl: dict) -> tuple[np.ndarray, np.ndarray] | None:
     """(eff, se) of a flight whose every motor has a balance, else None."""
     ms = fl["motors"]
@@ -130,18 +140,15 @@ def _balance(fl: dict) -> tuple[np.ndarray, np.ndarray] | None:
 def _one(vid: str, vfrom: str, flights: dict, st: DriftSettings) -> VehicleDrift:
     nos = sorted(flights)
     motors = sorted({m for no in nos for m in flights[no]["motors"]})
-    base_nos: list[int] = []
-    for no in nos:
-        fl = flights[no]
-        b = _balance(fl)
-        if fl["verdict"] == "healthy" and b is not None and len(b[0]) == len(motors):
-            base_nos.append(no)
-        if len(base_nos) == st.baseline_flights:
-            break
+    # each flight's (eff, se), None where not every motor of the vehicle has a balance
+    bal = {no: b if (b := _balance(flights[no])) is not None and len(b[0]) == len(motors) else None
+           for no in nos}
+    base_nos = [no for no in nos if flights[no]["verdict"] == "healthy" and bal[no] is not None]
+    base_nos = base_nos[:st.baseline_flights]
     base = None
     if len(base_nos) == st.baseline_flights:
-        effs = np.array([_balance(flights[no])[0] for no in base_nos])
-        ses = np.array([_balance(flights[no])[1] for no in base_nos])
+        effs = np.array([bal[no][0] for no in base_nos])
+        ses = np.array([bal[no][1] for no in base_nos])
         base_eff = effs.mean(axis=0)
         k = len(base_nos)
         spread = effs.std(axis=0, ddof=1) if k > 1 else np.zeros(len(motors))
@@ -161,10 +168,9 @@ def _one(vid: str, vfrom: str, flights: dict, st: DriftSettings) -> VehicleDrift
                                              "healthy, is not one)"))
     series: dict[int, list[FlightPoint]] = {m: [] for m in motors}
     for no in nos:
-        fl = flights[no]
-        b = _balance(fl)
+        fl, b = flights[no], bal[no]
         drift = se = None
-        if base is not None and b is not None and len(b[0]) == len(motors):
+        if base is not None and b is not None:
             r = b[0] / base[0]
             top = int(np.argmax(r))
             drift = 1.0 - r / r[top]

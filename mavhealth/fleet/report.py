@@ -403,16 +403,6 @@ def _has_points(vd: VehicleDrift | None) -> bool:
     return vd is not None and any(_value(p)[0] is not None for pts in vd.series.values() for p in pts)
 
 
-def _ordered(statuses: list[VehicleStatus], drifts: list[VehicleDrift]):
-    """(status, drift) of each vehicle, as ``fleet status`` lists them: the vehicles with drift flags first
-    (in :func:`~mavhealth.fleet.drift.vehicle_drift`'s order: the largest drift first), then the rest in
-    :meth:`History.status`'s order (the worst latest verdict first)."""
-    by_id = {vd.vehicle_id: vd for vd in drifts}
-    rank = {vid: i for i, vid in enumerate(vd.vehicle_id for vd in drifts if vd.flags)}
-    rows = [(st, by_id.get(st.vehicle_id)) for st in statuses]
-    return sorted(rows, key=lambda r: rank.get(r[0].vehicle_id, len(rank)))  # stable
-
-
 def render_report(statuses: list[VehicleStatus], drifts: list[VehicleDrift], out_dir: str | Path, *,
                   source: str = "", generated: datetime | None = None) -> ReportResult:
     """Writes the page and the pictures of ``statuses`` (:meth:`History.status`) with their ``drifts``
@@ -425,7 +415,9 @@ def render_report(statuses: list[VehicleStatus], drifts: list[VehicleDrift], out
         raise OutputError(out, f"cannot create the report folder: {exc.strerror or exc}") from None
     if not out.is_dir():
         raise OutputError(out, "not a folder")
-    rows = _ordered(statuses, drifts)
+    from .drift import flagged_first
+
+    rows = flagged_first(statuses, drifts)
     names: dict[str, str] = {}
     pictures: list[Path] = []
     sections = []
