@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
+from tlogs import read_tlog
 
 from sitl_stub import (
     AIRFRAME_KEYS,
@@ -52,17 +52,6 @@ def _trace_digest(tr: Trace) -> str:
     for f in fields(tr):
         h.update(np.ascontiguousarray(getattr(tr, f.name)).tobytes())
     return h.hexdigest()
-
-
-def _read_tlog(path: Path) -> list[mav2.MAVLink_message]:
-    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
-    msgs = []
-    try:
-        while (m := conn.recv_msg()) is not None:
-            msgs.append(m)
-    finally:
-        conn.close()
-    return msgs
 
 
 def _flight_errors(sim: Simulator, tr: Trace, after_s: float) -> tuple[float, float]:
@@ -285,7 +274,7 @@ def test_cli_anonymous_vibrating_airframe_tlog(tmp_path: Path) -> None:
     quiet, shaky = tmp_path / "quiet.tlog", tmp_path / "shaky.tlog"
     assert main(["--tlog", str(quiet), *common]) == 0
     assert main(["--tlog", str(shaky), *common, "--anonymous", "--vibration", "0.3"]) == 0
-    msgs = {p: _read_tlog(p) for p in (quiet, shaky)}
+    msgs = {p: read_tlog(p) for p in (quiet, shaky)}
     params = {p: {m.param_id: m.param_value for m in ms if m.get_type() == "PARAM_VALUE"}
               for p, ms in msgs.items()}
     assert params[quiet]["SIM_STUB"] == 1.0 and "SIM_STUB" not in params[shaky]

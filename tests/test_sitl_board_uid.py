@@ -16,8 +16,8 @@ import hashlib
 from pathlib import Path
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
+from tlogs import read_tlog
 
 from sitl_stub import BoardId, Simulator, __version__, make_mission, parse_board_uid
 from sitl_stub.__main__ import main
@@ -27,17 +27,6 @@ HEX = "001A002F3039511333333539"
 LINE = "sitl_stub 001A002F 30395113 33333539"
 RAW = bytes([0x2F, 0x00, 0x1A, 0x00, 0x13, 0x51, 0x39, 0x30, 0x39, 0x35, 0x33, 0x33])
 SPEC = "mass=1.2,inertia=1.3,arm=0.9,thrust=1.1,lag=0.035,delay=0.02,cg=8,spread=0.04"
-
-
-def _read(path: Path) -> list[mav2.MAVLink_message]:
-    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
-    out = []
-    try:
-        while (m := conn.recv_msg()) is not None:
-            out.append(m)
-    finally:
-        conn.close()
-    return out
 
 
 def _fly(path: Path, *argv: str, duration: str = "3") -> Path:
@@ -89,7 +78,7 @@ def test_cli_errors_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureF
 
 # --- what the vehicle sends -------------------------------------------------------------------------------
 def test_tlog_announces_the_board_at_boot(tmp_path: Path) -> None:
-    msgs = _read(_fly(tmp_path / "b.tlog", "--anonymous", "--board-uid", HEX))
+    msgs = read_tlog(_fly(tmp_path / "b.tlog", "--anonymous", "--board-uid", HEX))
     texts = [m for m in msgs if m.get_type() == "STATUSTEXT"]
     versions = [m for m in msgs if m.get_type() == "AUTOPILOT_VERSION"]
     assert [(t.text, t.severity) for t in texts] == [(LINE, mav2.MAV_SEVERITY_INFO)]
@@ -193,8 +182,8 @@ def test_options_at_their_defaults_change_no_byte(tmp_path: Path) -> None:
 
 
 def test_tlog_epoch_moves_the_stamps_only(tmp_path: Path) -> None:
-    a = _read(_fly(tmp_path / "a.tlog"))
-    b = _read(_fly(tmp_path / "b.tlog", "--tlog-epoch", "1700086400.5"))
+    a = read_tlog(_fly(tmp_path / "a.tlog"))
+    b = read_tlog(_fly(tmp_path / "b.tlog", "--tlog-epoch", "1700086400.5"))
     assert [m.get_msgbuf() for m in a] == [m.get_msgbuf() for m in b]
     assert b[0]._timestamp == pytest.approx(1700086400.5) and a[0]._timestamp == 1_700_000_000
     assert {round(mb._timestamp - ma._timestamp, 6) for ma, mb in zip(a, b, strict=True)} == {86400.5}
@@ -202,7 +191,7 @@ def test_tlog_epoch_moves_the_stamps_only(tmp_path: Path) -> None:
 
 def test_airframe_seed_keeps_one_vehicle_over_flights(tmp_path: Path) -> None:
     def hover_param(path: Path) -> float:
-        return next(m.param_value for m in _read(path)
+        return next(m.param_value for m in read_tlog(path)
                     if m.get_type() == "PARAM_VALUE" and m.param_id == "MOT_THST_HOVER")
 
     one = [hover_param(_fly(tmp_path / f"s{s}.tlog", "--airframe", SPEC, "--airframe-seed", "77", "--seed",

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
+from tlogs import read_tlog
 
 from sitl_stub import Simulator, hexa_x, make_mission, parse_faults, quad_x
 from sitl_stub.__main__ import main
@@ -59,18 +60,6 @@ def _tlog_records(path: Path) -> list[tuple[int, bytes]]:
     return out
 
 
-def _read_tlog(path: Path) -> list[mav2.MAVLink_message]:
-    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
-    msgs = []
-    try:
-        while (m := conn.recv_msg()) is not None:
-            assert m.get_type() != "BAD_DATA", m
-            msgs.append(m)
-    finally:
-        conn.close()
-    return msgs
-
-
 def _make_tlog(path: Path, seed: int = SEED) -> Path:
     rc = main(["--tlog", str(path), "--fast", "--mission", MISSION, "--duration", str(DURATION_S),
                "--fault", FAULT, "--seed", str(seed), "-q"])
@@ -85,7 +74,7 @@ def tlog(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def tlog_msgs(tlog: Path) -> list[mav2.MAVLink_message]:
-    return _read_tlog(tlog)
+    return read_tlog(tlog, strict=True)
 
 
 def _of(msgs: list[mav2.MAVLink_message], kind: str) -> list[mav2.MAVLink_message]:
@@ -463,7 +452,7 @@ def test_sigterm_leaves_a_readable_tlog(tmp_path: Path) -> None:
         proc.stderr.close()  # type: ignore[union-attr]
     assert rc == 128 + signal.SIGTERM
     records = _tlog_records(out)  # whole records only
-    msgs = _read_tlog(out)
+    msgs = read_tlog(out, strict=True)
     assert len(msgs) == len(records)
     n_att = sum(m.get_type() == "ATTITUDE" for m in msgs)
     assert 25 < n_att < 500  # ~1.5 s of a 30 s run at 50 Hz
@@ -477,7 +466,7 @@ def test_cli_fast_box_tlog(tmp_path: Path) -> None:
                         "-q"], cwd=REPO, env=ENV, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stderr == ""
-    assert Counter(m.get_type() for m in _read_tlog(out))["ATTITUDE"] == 6000
+    assert Counter(m.get_type() for m in read_tlog(out, strict=True))["ATTITUDE"] == 6000
 
 
 # --- independence -------------------------------------------------------------------------------------
