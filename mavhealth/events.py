@@ -16,6 +16,7 @@ NOT_JUDGED_MARK = "—"  # what tables and status lines show for a motor not jud
 NOT_JUDGED_SETTLING = "filter settling after a (re)start"
 NOT_JUDGED_WINDOW = "steady window not yet full"
 NOT_JUDGED_FLOOR = "output at its floor: LOE unobservable"
+NOT_JUDGED_BALANCE = "the flight's balance does not see it weak: model mismatch"
 NOT_JUDGED_LOST = "another motor of this quad was lost"
 NOT_JUDGED_LOST_SHARE = "another motor was lost: how the others share its load is not unique"
 

@@ -73,11 +73,13 @@ class HealthTracker:
     def levels(self) -> list[str]:
         return [LEVELS[m.level] for m in self.motors]
 
-    def update(self, t_s: float, loe, loe_std) -> list[Alert]:
+    def update(self, t_s: float, loe, loe_std, rise_to=None) -> list[Alert]:
+        """``rise_to``: per motor, the highest level this step's evidence may raise it to (None: any);
+        a motor already above it is not lowered by that, only by its LOE falling."""
         cfg = self.cfg
         out = []
         for i, (m, g, s) in enumerate(zip(self.motors, loe, loe_std, strict=True)):
-            target = self._target(m.level, float(g), float(s))
+            target = self._target(m.level, float(g), float(s), 2 if rise_to is None else int(rise_to[i]))
             if target != m.candidate:
                 m.candidate, m.since_s = target, t_s
             if m.candidate != m.level and t_s - m.since_s >= cfg.persistence_s - 1e-9:
@@ -89,13 +91,13 @@ class HealthTracker:
                 out.append(Alert(t_s, i + 1, name, float(g), alert_text(i + 1, float(g), name)))
         return out
 
-    def _target(self, level: int, loe: float, std: float) -> int:
+    def _target(self, level: int, loe: float, std: float, rise_to: int = 2) -> int:
         if not (math.isfinite(loe) and math.isfinite(std)):
             return level  # no evidence this step: hold
         cfg = self.cfg
         low = loe - cfg.sigma_k * std
         target = level
-        while target < 2 and low >= cfg.threshold(target + 1):  # rise, confidently
+        while target < min(2, rise_to) and low >= cfg.threshold(target + 1):  # rise, confidently
             target += 1
         if target == level:
             while target > 0 and loe < cfg.threshold(target) - cfg.hysteresis:  # fall, with hysteresis

@@ -233,8 +233,8 @@ class HealthMonitor:
             v.update_channels()
             self.gate.configure(profile.hover_fraction)
             notes = [] if self.low_rate else self.notes  # its basis notes: not this run's
-            self.judge = HealthJudge(self.cfg, profile, notes, lambda: vehicle_identity(self))
             self.balance = BalanceTracker(profile)
+            self.judge = HealthJudge(self.cfg, profile, notes, lambda: vehicle_identity(self), self.balance)
             cfg = self.cfg
             if cfg.identify == "auto" and profile.source == "log" and cfg.baseline is None \
                     and cfg.health_basis == "auto" and not self.low_rate:

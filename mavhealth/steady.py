@@ -22,6 +22,14 @@ harder than the others for as long as it is weak. So on the *steady* basis:
 - the fast estimate still raises a critical when it is confirmed by the outputs: LOE − 2σ above the
   critical level while that motor's output is at the top of its range (the controller asking all it
   has of a motor that does not deliver). A dead motor is named in a fraction of a second that way.
+  That is the only way to critical on this basis: the steady LOE alone rises to a warning at most;
+- on a quad without a baseline, a warning from the steady LOE needs the model-free balance of the same
+  window to see that motor weak too (:meth:`mavhealth.estimate.balance.BalanceTracker.recent_loe` at
+  or above the warning level). An assumed model that fits an airframe badly can put a loss on the
+  wrong motors: a motor 0.39 weak from take-off read [-0.40, 0.19, 0.70, 0.76] raw on an airframe
+  unlike the assumed one, i.e. motors 3 and 4 at 0.78 and 0.83 against the strongest, while the
+  balance said motor 2, 0.41 (tests/test_steady_balance.py). Where the two disagree the motor is not
+  judged that step, and says why.
 """
 
 from __future__ import annotations
@@ -30,12 +38,12 @@ import json
 import logging
 import math
 import re
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import InputError, UsageError
+from .estimate.running import WindowMedian
 from .identity import VehicleIdentity
 
 log = logging.getLogger(__name__)
@@ -75,6 +83,13 @@ def relative_loe(loe_raw, base_loe=None, to_strongest: bool = True) -> np.ndarra
     return np.clip(1.0 - eff, 0.0, 1.0)
 
 
+def confirmed_critical(fast_loe, fast_std, at_top, critical: float, sigma_k: float) -> np.ndarray:
+    """Per motor: the fast estimate is confidently critical (LOE − k·σ ≥ ``critical``) while the output
+    is at its top — the controller asks all it has of a motor that does not deliver."""
+    fast_loe = np.asarray(fast_loe, dtype=float)
+    return (fast_loe - sigma_k * np.asarray(fast_std, dtype=float) >= critical) & np.asarray(at_top, dtype=bool)
+
+
 def steady_judgement(t_s: float, steady_loe, steady_std, fast_loe, fast_std, at_top, hold_until,
                      critical: float, sigma_k: float, window_s: float):
     """What the health levels are judged on, per motor, on the steady basis → (loe, std, hold_until).
@@ -91,7 +106,7 @@ def steady_judgement(t_s: float, steady_loe, steady_std, fast_loe, fast_std, at_
     else:
         loe = np.array(steady_loe, dtype=float)
         std = np.broadcast_to(np.asarray(steady_std, dtype=float), loe.shape).copy()
-    confirmed = (fast_loe - sigma_k * fast_std >= critical) & np.asarray(at_top, dtype=bool)
+    confirmed = confirmed_critical(fast_loe, fast_std, at_top, critical, sigma_k)
     loe[confirmed], std[confirmed] = fast_loe[confirmed], fast_std[confirmed]
     hold_until = np.where(confirmed, t_s + window_s, hold_until)
     hold = ~confirmed & (t_s < hold_until)
@@ -106,25 +121,27 @@ class SteadyWindow:
 
     def __init__(self, window_s: float = STEADY_WINDOW_S):
         self.window_s = window_s
-        self._buf: deque = deque()
+        self._medians: list[WindowMedian] = []  # one per motor, made at the first push
         self._start_s: float | None = None
         self.value: np.ndarray | None = None
 
     def reset(self) -> None:
-        self._buf.clear()
+        for m in self._medians:
+            m.clear()
         self._start_s = None
         self.value = None
 
     def push(self, t_s: float, loe_raw) -> np.ndarray | None:
         if self._start_s is None:
             self._start_s = t_s
-        self._buf.append((t_s, np.array(loe_raw, dtype=float)))
-        while self._buf and self._buf[0][0] < t_s - self.window_s:
-            self._buf.popleft()
+        if len(self._medians) != len(loe_raw):
+            self._medians = [WindowMedian(self.window_s) for _ in range(len(loe_raw))]
+        for m, v in zip(self._medians, loe_raw, strict=True):
+            m.push(t_s, v)
         if t_s - self._start_s < self.window_s - 1e-9:
             self.value = None
         else:
-            self.value = np.median(np.array([v for _, v in self._buf]), axis=0)
+            self.value = np.array([m.median() for m in self._medians])
         return self.value
 
 

@@ -17,6 +17,10 @@ square, all shift the balance of a healthy airframe (``AIRFRAME_SIGMA`` of :mod:
 0.15): one flight alone tells only a clear loss, and a fleet's history tells much smaller ones by
 comparing a vehicle's flights with its own first healthy ones (:mod:`mavhealth.fleet.drift`).
 
+The balance of the last seconds (:meth:`BalanceTracker.recent_loe`, the median of each sample's own
+balance over the steady window) is the model-free witness the steady basis asks before it warns: see
+:mod:`mavhealth.judge.basis`.
+
 Its uncertainty comes from the samples: the flight's samples in ``BLOCKS`` consecutive blocks, each
 block's balance, their spread / √blocks (batch means: successive samples are far from independent).
 """
@@ -24,6 +28,7 @@ block's balance, their spread / √blocks (batch means: successive samples are f
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +40,8 @@ MIN_SAMPLES = 24  # airborne samples, 3 per block
 MIN_SPAN_S = 30.0  # airborne seconds spanned
 EDGE = 0.02  # a sample with a motor's fraction within this of 0 or 1 is saturated: the balance is not held
 SETTLE_S = 2.0  # after the gate turns airborne (lift-off transients)
+RECENT_MIN_SAMPLES = 10  # a recent balance needs this many usable frames in its window
+RECENT_MIN_SHARE = 0.5  # and this share of the window's airborne frames usable (not at an end of range)
 
 
 def null_distribution(profile: VehicleProfile) -> tuple[np.ndarray | None, str | None]:
@@ -111,11 +118,38 @@ class BalanceTracker:
         self._span_s = 0.0
         self._samples = 0
         self._intervals: list[float] = []
+        self._recent: deque = deque()  # (t_s, share or None: not usable) of the airborne frames, bounded
+        self.recent_s = 10.0  # how far back recent_loe may look
 
     def off(self) -> None:
         """Not airborne (or not fit to judge): the next airborne sample starts a new settling."""
         self._airborne_since = None
         self._last_t = None
+        self._recent.clear()
+
+    def _keep_recent(self, t_s: float, share) -> None:
+        self._recent.append((t_s, share))
+        while self._recent[0][0] < t_s - self.recent_s - 1e-9:
+            self._recent.popleft()
+
+    def recent_loe(self, window_s: float | None = None) -> np.ndarray | None:
+        """Each motor's balance over the last ``window_s`` (default: ``recent_s``) of this airborne
+        segment, relative to the strongest: the median over the window's usable frames of each frame's
+        own balance ``w / share``. None where it cannot speak: not a quad, fewer than
+        ``RECENT_MIN_SAMPLES`` usable frames, or fewer than ``RECENT_MIN_SHARE`` of the window's frames
+        usable — a weak motor near the top of its range makes its frames unusable, and the few left would
+        be the ones from before the loss."""
+        if self.w is None or not self._recent:
+            return None
+        t_end = self._recent[-1][0]
+        span = self.recent_s if window_s is None else window_s
+        frames = [s for t, s in self._recent if t >= t_end - span - 1e-9]
+        usable = [s for s in frames if s is not None]
+        if len(usable) < RECENT_MIN_SAMPLES or len(usable) < RECENT_MIN_SHARE * len(frames):
+            return None
+        eff = np.median(self.w / np.array(usable), axis=0)
+        top = eff.max()
+        return 1.0 - eff / top if top > 0 else None
 
     def add(self, t_s: float, frac) -> None:
         if self._airborne_since is None:
@@ -125,6 +159,7 @@ class BalanceTracker:
             return
         f = np.asarray(frac, dtype=float)
         if f.shape != (self.n,) or not np.isfinite(f).all() or (f <= EDGE).any() or (f >= 1.0 - EDGE).any():
+            self._keep_recent(t_s, None)
             return
         if self._last_t is not None and 0.0 < t_s - self._last_t <= 5.0:
             dt = t_s - self._last_t
@@ -133,6 +168,7 @@ class BalanceTracker:
                 self._intervals.append(dt)
         self._last_t = t_s
         share = f / f.mean()
+        self._keep_recent(t_s, share)
         if not self._chunks or self._span_s - self._chunks[-1][0] >= self.CHUNK_S:
             self._chunks.append((self._span_s, 0, np.zeros(self.n)))
         start, count, total = self._chunks[-1]

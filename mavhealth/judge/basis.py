@@ -1,6 +1,8 @@
 """The basis health is judged on: *fast*, the filter's LOE and σ each step (a vehicle mavhealth knows),
 or *steady*, the median raw LOE over the last 10 s of flight (a vehicle built from its log, or measured
 against a baseline flight), relative to the baseline and the strongest motor (:mod:`mavhealth.steady`).
+On the steady basis the steady LOE raises a warning at most (a critical needs the output at its top),
+and on a quad without a baseline only where the balance of the same window agrees the motor is weak.
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ import numpy as np
 
 from ..errors import MismatchError
 from ..identity import check_baseline
-from ..steady import AIRFRAME_SIGMA, SteadyWindow, relative_loe, steady_judgement
+from ..steady import AIRFRAME_SIGMA, SteadyWindow, confirmed_critical, relative_loe, steady_judgement
 from ..vehicle import VehicleProfile
 
 
@@ -17,9 +19,13 @@ class HealthBasis:
     """Chosen once the vehicle's profile is known (``identity``: the vehicle's
     :class:`~mavhealth.identity.VehicleIdentity`, for checking a baseline against it)."""
 
-    def __init__(self, cfg, profile: VehicleProfile, notes: list[str], identity):
+    def __init__(self, cfg, profile: VehicleProfile, notes: list[str], identity, balance=None):
         self.cfg = cfg
         self.profile = profile
+        self.balance = balance  # the flight's BalanceTracker (None: no model-free witness)
+        n = profile.n_motors
+        self.rise_to: np.ndarray | None = None  # the highest level each motor may rise to this step
+        self.vetoed = np.zeros(n, dtype=bool)  # not judged this step: the balance disagrees
         self.steady = SteadyWindow(cfg.steady_window_s)
         self.steady_raw: np.ndarray | None = None  # the steady window's median raw LOE (None: not yet)
         basis = cfg.health_basis
@@ -93,13 +99,45 @@ class HealthBasis:
         judged, judged_std, self.hold_until = steady_judgement(
             t_s, None if med is None else loe, self.sigma, fast_loe, fast_std, at_top, self.hold_until,
             h.critical, h.sigma_k, self.cfg.steady_window_s)
+        confirmed = confirmed_critical(fast_loe, fast_std, at_top, h.critical, h.sigma_k)
+        self.rise_to = np.where(confirmed, 2, 1)  # the steady LOE alone warns at most
+        self.vetoed = self._balance_disagrees(judged, judged_std, confirmed)
+        if self.vetoed.any():
+            judged, judged_std = judged.copy(), judged_std.copy()
+            judged[self.vetoed] = judged_std[self.vetoed] = np.nan
         return loe, std, med is not None, judged, judged_std
+
+    def _balance_disagrees(self, judged, judged_std, confirmed) -> np.ndarray:
+        """Motors the steady LOE would warn on (LOE − k·σ ≥ warning, not confirmed at the top) that the
+        balance of the same window does not see weak (its LOE below the warning level). Only on a quad
+        and without a baseline: a baseline compares the vehicle with itself, the balance with the
+        strongest motor of an airframe whose own pattern it does not know, so a baseline's smaller
+        losses would be vetoed by the airframe's pattern."""
+        none = np.zeros(len(judged), dtype=bool)
+        if self.balance is None or self.cfg.baseline is not None:
+            return none
+        h = self.cfg.health
+        with np.errstate(invalid="ignore"):
+            warn = ~confirmed & np.isfinite(judged) & (judged - h.sigma_k * judged_std >= h.warning)
+        if not warn.any():
+            return none
+        recent = self.balance.recent_loe(self.cfg.steady_window_s)
+        if recent is None:
+            return none  # the balance cannot speak (a motor near an end of its range, too few frames)
+        return warn & (recent < h.warning)
 
     def held(self, t_s: float, judged: np.ndarray) -> np.ndarray:
         """Motors whose level the steady basis holds after a confirmed critical (judged: critical)."""
         if self.basis != "steady":
             return np.zeros(len(judged), dtype=bool)
-        return (t_s < self.hold_until) & ~np.isfinite(judged)
+        return (t_s < self.hold_until) & ~np.isfinite(judged) & ~self.vetoed
+
+    def step_rules(self) -> tuple[np.ndarray | None, np.ndarray]:
+        """``(rise_to, vetoed)`` of the last :meth:`judge_on`: the highest level each motor may rise to
+        (None: any) and the motors not judged because the balance disagrees."""
+        if self.basis != "steady":
+            return None, np.zeros(self.profile.n_motors, dtype=bool)
+        return self.rise_to, self.vetoed
 
     def restart(self) -> None:
         self.steady.reset()

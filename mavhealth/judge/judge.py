@@ -14,6 +14,7 @@ from collections import deque
 import numpy as np
 
 from ..events import (
+    NOT_JUDGED_BALANCE,
     NOT_JUDGED_FLOOR,
     NOT_JUDGED_LOST,
     NOT_JUDGED_LOST_SHARE,
@@ -33,12 +34,12 @@ class HealthJudge:
     """Made when the vehicle's profile is known. ``loe`` / ``loe_std``: what is reported now;
     ``fast_loe``: the filter's LOE relative to the reference (None before the first airborne step)."""
 
-    def __init__(self, cfg, profile: VehicleProfile, notes: list[str], identity):
+    def __init__(self, cfg, profile: VehicleProfile, notes: list[str], identity, balance=None):
         n = profile.n_motors
         self.cfg = cfg
         self.n = n
         self.tracker = HealthTracker(n, cfg.health)
-        self.basis = HealthBasis(cfg, profile, notes, identity)
+        self.basis = HealthBasis(cfg, profile, notes, identity, balance)
         self.outputs = OutputChecks(n)
         self.top = TopMemory()
         self.lost = LostQuad(n, notes)
@@ -69,17 +70,18 @@ class HealthJudge:
         h = self.cfg.health
         judged = self.lost.judged(t_s, observable(judged, self.outputs.at_bottom()), self._critical(),
                                   judged_std, h.sigma_k, h.critical)
-        not_judged = self._report(t_s, judged, judged_std, held, settled)
+        rise_to, vetoed = self.basis.step_rules()
+        not_judged = self._report(t_s, judged, judged_std, held, settled, vetoed)
         self._history.append((t_s, self.loe, self.loe_std, self.fast_loe, self.loe_is_steady))
         while self._history and self._history[0][0] < t_s - self.cfg.rollback_s:
             self._history.popleft()
         alerts = []
         if settled:
-            alerts = [a for a in self.tracker.update(t_s, judged, judged_std)
+            alerts = [a for a in self.tracker.update(t_s, judged, judged_std, rise_to)
                       if a.level == "critical" or not self.outputs.active(a.motor)]
         return alerts, not_judged
 
-    def _report(self, t_s: float, judged, judged_std, held, settled: bool) -> tuple[str, ...]:
+    def _report(self, t_s: float, judged, judged_std, held, settled: bool, vetoed) -> tuple[str, ...]:
         """Sets the reported LOE and σ to what the health levels judge — the fast estimate of a motor
         held critical — and NaN with a reason for every motor not judged at this step (a 0.00 there
         would read as healthy). Returns the reasons ("" where judged; empty when all are)."""
@@ -92,6 +94,8 @@ class HealthJudge:
                 reasons[i] = NOT_JUDGED_FLOOR
             elif not settled:
                 reasons[i] = NOT_JUDGED_SETTLING
+            elif vetoed[i]:
+                reasons[i] = NOT_JUDGED_BALANCE
             elif not held[i] and not math.isfinite(float(judged[i])):
                 reasons[i] = NOT_JUDGED_WINDOW if self.basis.basis == "steady" else NOT_JUDGED_SETTLING
         ok = np.array([r == "" for r in reasons])
