@@ -16,6 +16,7 @@ from ..filters.base import PAPER_Q_X
 from ..model import MAVLINK12, ModelParams
 from ..thrust import MotorLag
 from ..vehicle import VehicleProfile
+from .running import WindowMedian
 
 log = logging.getLogger(__name__)
 NIS_WINDOW_S = 5.0
@@ -35,7 +36,8 @@ class Estimator:
         self.segment_start_s = -math.inf
         self._need_reset = True
         self._lag: MotorLag | None = None
-        self._nis_hist: deque = deque()
+        self._nis_hist: deque = deque()  # (t_s, NIS per output) of the last NIS_WINDOW_S
+        self._nis_median = WindowMedian(NIS_WINDOW_S)  # the same values, kept sorted
         self.segments = 0  # filter (re)starts: the segment a step belongs to
         self.model: VehicleProfile | None = None  # identified from the flight: used instead of the profile
         self._q_rates: tuple[float, float, float] | None = None
@@ -49,6 +51,7 @@ class Estimator:
         self._q_rates = tuple(float(q) for q in q_rates_per_s)
         self._swap = True
         self._nis_hist.clear()
+        self._nis_median.clear()
 
     def restart(self) -> None:
         """The input restarted (a gap, a reboot): the next step starts a new segment."""
@@ -86,6 +89,7 @@ class Estimator:
         self.model, self._q_rates = None, None
         self._swap = True
         self._nis_hist.clear()
+        self._nis_median.clear()
 
     def median_nis(self, t_s: float, converge_s: float = 1.5, min_s: float = 1.5) -> float | None:
         """The median NIS per output over the last NIS_WINDOW_S, leaving out the first ``converge_s``
@@ -101,10 +105,12 @@ class Estimator:
         its error when the model does not fit (a real vehicle at 10 Hz gives NIS of hundreds). The
         health test uses σ times this, so an inconsistent filter cannot alert on confident-looking
         noise."""
-        self._nis_hist.append((t_s, self.filter.nis / max(n_measured, 1)))
-        while self._nis_hist and self._nis_hist[0][0] < t_s - NIS_WINDOW_S:
+        v = self.filter.nis / max(n_measured, 1)
+        self._nis_hist.append((t_s, v))
+        while self._nis_hist[0][0] < t_s - NIS_WINDOW_S:
             self._nis_hist.popleft()
-        return max(1.0, float(np.median([v for _, v in self._nis_hist])) ** 0.5)
+        self._nis_median.push(t_s, v)
+        return max(1.0, self._nis_median.median() ** 0.5)
 
     def _start(self, profile: VehicleProfile, t_s: float, frac, y0, carry=None) -> None:
         """A filter from the measurement ``y0``, or (``carry``: (x, diag P_x)) from another filter's state."""
