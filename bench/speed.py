@@ -1,7 +1,12 @@
-"""Median time of one filter step, every filter side by side with filterpy's UKF, on the same data.
+"""Median time of one filter step, every filter compiled and numpy, beside filterpy's UKF, on the same data.
 
     python -m bench.speed            # writes bench/results/speed.json and speed.md
     python -m bench.speed --quick    # fewer steps
+
+Every filter runs twice: with its compiled core (``mavhealth/filters/_core.c``) and with the numpy
+reference (``MAVHEALTH_CORE=numpy``), and the two final estimates are printed side by side. The bench
+also measures the import time of ``mavhealth.filters`` (``python -X importtime``, median of 7 fresh
+interpreters): its total and the extension module's own share.
 
 The data: a 20 s ``sitl_stub`` hover with a step fault on motor 1 at 10 s (100 Hz), observed through the
 twelve MAVLink outputs and, for the ``outputs = 6`` rows, through the paper's six. ``filterpy-aukf`` is
@@ -15,6 +20,9 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
+import subprocess
+import sys
 import time
 from dataclasses import replace
 
@@ -24,7 +32,7 @@ from threadpoolctl import threadpool_limits
 from bench._common import add_out, parser, start
 from bench.harness import run_filter
 from bench.stub_truth import run_stub_truth
-from mavhealth.filters import FILTERS, FilterConfig
+from mavhealth.filters import FILTERS, FilterConfig, compiled
 from mavhealth.model import MAVLINK12, PAPER6, ModelParams, f_d
 from mavhealth.vehicle import load_profile
 
@@ -58,6 +66,20 @@ def filterpy_aukf(model: ModelParams, meas, cfg: FilterConfig, t_s, u, y):
     return float(np.median(times) * 1e6), ukf.x[12:]
 
 
+def import_times_ms(runs: int = 7) -> dict[str, float]:
+    """Median cumulative import time (ms) of mavhealth.filters, of its extension, and of numpy alone
+    (which it needs anyway), from ``-X importtime`` of fresh interpreters."""
+    totals: dict[str, list[float]] = {"mavhealth.filters": [], "mavhealth.filters._core": [], "numpy": []}
+    for _ in range(runs):
+        err = subprocess.run([sys.executable, "-X", "importtime", "-c", "import mavhealth.filters"],
+                             capture_output=True, text=True, check=True).stderr
+        for line in err.splitlines():
+            m = re.match(r"import time:\s*(\d+) \|\s*(\d+) \|(\s*)(\S+)", line)
+            if m and m.group(4) in totals:
+                totals[m.group(4)].append(int(m.group(2)) / 1000.0)
+    return {k: round(float(np.median(v)), 2) if v else float("nan") for k, v in totals.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = parser(__doc__)
     add_out(ap)
@@ -71,31 +93,64 @@ def main(argv: list[str] | None = None) -> int:
     run = run_stub_truth([f"1:step:0.4@{t_fault:g}"], duration, seed=0)
     u = run.commands(profile, 0.01)
     base = FilterConfig(r=run.r_diag(), q_loe=1e-7)
+    if not compiled.available():
+        raise SystemExit("bench.speed: mavhealth.filters._core is not built (pip install -e .)")
+    load = os.getloadavg()[0]
+    imports = import_times_ms()
+    ext_ms = imports["mavhealth.filters._core"]
+    print(f"import mavhealth.filters: {imports['mavhealth.filters']:.1f} ms "
+          f"(of which the extension {ext_ms:.2f} ms, numpy {imports['numpy']:.1f} ms)")
     rows = []
     for meas in (MAVLINK12, PAPER6):
         y = run.y[:, :meas.dim]
         cfg = replace(base, r=base.r[:meas.dim])
         for name in FILTERS:
-            fr = run_filter(name, model, meas, cfg, run.t_s, u, y)
-            rows.append({"filter": name, "outputs": meas.dim, "us_per_step": round(fr.us_per_step, 1)})
-            print(f"{name:14s} outputs={meas.dim:2d} {fr.us_per_step:8.1f} µs  "
-                  f"final LOE {fr.loe[-1].round(3)}", flush=True)
+            finals = {}
+            for core in ("compiled", "numpy"):
+                os.environ[compiled.ENV] = core  # run_filter builds the filter with make_filter's default
+                fr = run_filter(name, model, meas, cfg, run.t_s, u, y)
+                finals[core] = fr.loe[-1]
+                rows.append({"filter": name, "core": core, "outputs": meas.dim,
+                             "us_per_step": round(fr.us_per_step, 1)})
+                print(f"{name:14s} {core:8s} outputs={meas.dim:2d} {fr.us_per_step:8.1f} µs  "
+                      f"final LOE {fr.loe[-1].round(3)}", flush=True)
+            diff = np.abs(finals["compiled"] - finals["numpy"]).max()
+            print(f"{'':14s} compiled − numpy final LOE: {diff:.1e}")
+        os.environ.pop(compiled.ENV, None)
         us, loe = filterpy_aukf(model, meas, cfg, run.t_s, u, y)
-        rows.append({"filter": "filterpy-aukf", "outputs": meas.dim, "us_per_step": round(us, 1)})
-        print(f"{'filterpy-aukf':14s} outputs={meas.dim:2d} {us:8.1f} µs  final LOE {loe.round(3)}",
-              flush=True)
+        rows.append({"filter": "filterpy-aukf", "core": "filterpy", "outputs": meas.dim,
+                     "us_per_step": round(us, 1)})
+        print(f"{'filterpy-aukf':14s} {'filterpy':8s} outputs={meas.dim:2d} {us:8.1f} µs  "
+              f"final LOE {loe.round(3)}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     stem = "speed_quick" if args.quick else "speed"
-    (args.out / f"{stem}.json").write_text(json.dumps(rows, indent=1) + "\n")
+    steps = len(run.t_s) - 1
+    (args.out / f"{stem}.json").write_text(json.dumps(
+        {"steps": steps, "import_ms": imports, "rows": rows}, indent=1) + "\n")
     import filterpy
 
+    by = {(r["filter"], r["core"], r["outputs"]): r["us_per_step"] for r in rows}
     lines = [f"# Filter step time ({'quick' if args.quick else 'full'})", "",
              f"Produced by `python -m bench.speed{' --quick' if args.quick else ''}` on "
              f"{platform.machine()} ({os.cpu_count()} cores), "
              f"Python {platform.python_version()}, numpy {np.__version__}, filterpy {filterpy.__version__}; "
-             f"{len(run.t_s) - 1} steps of a sitl_stub hover with a step fault; median µs per step.", "",
-             "| filter | outputs | µs/step |", "|---|---|---|"]
-    lines += [f"| {r['filter']} | {r['outputs']} | {r['us_per_step']:.1f} |" for r in rows]
+             f"{steps} steps of a sitl_stub hover with a step fault; median µs per step. "
+             "`compiled`: the filter's step in the C extension `mavhealth.filters._core`; `numpy`: the "
+             "reference implementation (`MAVHEALTH_CORE=numpy`). Load average when it started: "
+             f"{load:.1f} (a shared machine: other processes slow both columns alike).", "",
+             "| filter | outputs | compiled µs/step | numpy µs/step | numpy / compiled |",
+             "|---|---|---|---|---|"]
+    for meas in (MAVLINK12, PAPER6):
+        for name in FILTERS:
+            c, n = by[(name, "compiled", meas.dim)], by[(name, "numpy", meas.dim)]
+            lines.append(f"| {name} | {meas.dim} | {c:.1f} | {n:.1f} | {n / c:.1f}× |")
+        fp = by[("filterpy-aukf", "filterpy", meas.dim)]
+        lines.append(f"| filterpy-aukf | {meas.dim} | — | {fp:.1f} | |")
+    lines += ["", "Import of `mavhealth.filters` (`python -X importtime`, cumulative, median of 7 fresh "
+              f"interpreters): {imports['mavhealth.filters']:.1f} ms, of which numpy "
+              f"{imports['numpy']:.1f} ms and the extension module {ext_ms:.2f} ms; "
+              "no scipy module is imported (scipy.linalg loads when a filter steps in numpy, scipy.optimize "
+              "at the robust filter's first divergence)."]
     (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out / stem}.json/.md")
     return 0

@@ -6,6 +6,11 @@ Timing interpretation (both variants). Eq. (50) makes δ_k depend on H_{k+1|k} a
 themselves depend on P^γ_{k+1|k} and so on δ_k. We resolve the circle with a one-step lag: δ is
 computed at the end of each update from that step's residual window, H and P̄^yy, and scales Q^γ in the
 next prediction. At 100 Hz the lag is 10 ms.
+
+The adaptation stays in Python for both implementations of the step (numpy reference and compiled core,
+:mod:`mavhealth.filters.compiled`). It imports no scipy on its hot path: the χ² gate comes from
+:func:`mavhealth.filters.chi2.chi2_isf` and ``scipy.optimize.nnls`` is imported when the divergence
+test first fires (~0.7 s, once per process).
 """
 
 from __future__ import annotations
@@ -13,11 +18,10 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
-from scipy.optimize import nnls
-from scipy.stats import chi2
 
 from ..model import Measurement, ModelParams
 from .base import FilterConfig
+from .chi2 import chi2_isf
 from .linalg import tri_solve_lower
 from .tsukf import TwoStageUKF
 
@@ -36,22 +40,25 @@ class PaperATSUKF(TwoStageUKF):
 
     name = "atsukf-paper"
 
-    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0):
-        super().__init__(model, meas, config, x0)
+    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0,
+                 core: str | None = None):
+        super().__init__(model, meas, config, x0, core)
         self._sq = deque(maxlen=config.window)  # εᵀε of the window; only traces are needed
         self.diverging = False
+        self._ones = np.ones(self.n_motors)  # δ = 1, returned as one object so that it reads as unchanged
+        self._ones.setflags(write=False)
 
     def _adapt(self, e, nu, Ls, S, Pyy, H, P_loe_prev, q_scale):
         ee = float(e @ e)
         self._sq.append(ee)
-        self.diverging = ee > self.cfg.div_k * float(np.trace(S))
+        self.diverging = ee > self.cfg.div_k * float(S.trace())
         if not self.diverging or len(self._sq) < 2:
-            return np.ones(self.n_motors)
+            return self._ones
         trace_c = sum(self._sq) / (len(self._sq) - 1)
         num = trace_c - float(np.trace(Pyy)) - float(np.trace(H @ P_loe_prev @ H.T))
         den = float(np.trace(H @ (self._q_loe * q_scale) @ H.T))
         if den <= 0.0:
-            return np.ones(self.n_motors)
+            return self._ones
         return np.full(self.n_motors, max(num / den, 1.0))
 
 
@@ -100,14 +107,15 @@ class RobustATSUKF(TwoStageUKF):
 
     name = "atsukf"
 
-    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0):
-        super().__init__(model, meas, config, x0)
+    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0,
+                 core: str | None = None):
+        super().__init__(model, meas, config, x0, core)
         W = config.gate_window
         self._nu = deque(maxlen=W)  # whitened innovations (their length varies with the mask)
         self._nis = deque(maxlen=W)
         self._dims = deque(maxlen=W)
-        # χ² quantile for every total number of outputs the window can hold
-        self._gate = chi2.ppf(1.0 - config.p_false, np.arange(W * meas.dim + 1))
+        # χ² quantile of each total number of outputs the window holds, computed when first needed
+        self._gate: dict[int, float] = {}
         self.diverging = False
         self._nis_sum = 0.0
         self._dim_sum = 0
@@ -117,6 +125,13 @@ class RobustATSUKF(TwoStageUKF):
         self.r_scale = 1.0
         self._r_window: list[float] = []
         self.constrain_loe = config.constrain_loe
+
+    def _gate_at(self, dims: int) -> float:
+        """The 1 − ``p_false`` quantile of χ²(dims)."""
+        gate = self._gate.get(dims)
+        if gate is None:
+            gate = self._gate[dims] = chi2_isf(self.cfg.p_false, dims)
+        return gate
 
     def _adapt_r(self, nis_per_dim: float) -> None:
         """Change 7 of the class docstring: R ← R · median(NIS/m) every ``r_window`` steps."""
@@ -140,7 +155,7 @@ class RobustATSUKF(TwoStageUKF):
         if len(self._nu) == W:
             self._nis_sum -= self._nis[0]
             self._dim_sum -= self._dims[0]
-        self._nu.append(nu)
+        self._nu.append(nu.copy())  # nu is this step's only (a view, with the compiled core)
         self._nis.append(self.nis)
         self._dims.append(len(nu))
         self._nis_sum += self.nis
@@ -149,7 +164,7 @@ class RobustATSUKF(TwoStageUKF):
             decayed = np.maximum(1.0, self._delta * self.cfg.adapt_decay)
         else:
             decayed = self._delta
-        self.diverging = len(self._nis) == W and self._nis_sum / self.scale > self._gate[self._dim_sum]
+        self.diverging = len(self._nis) == W and self._nis_sum / self.scale > self._gate_at(self._dim_sum)
         if not self.diverging:
             return decayed
         G = tri_solve_lower(Ls, H)  # m×n, for this step's outputs
@@ -162,6 +177,8 @@ class RobustATSUKF(TwoStageUKF):
         ok = np.diag(gram) > 1e-9 * max(np.diag(gram).max(), 1e-300)
         delta = np.ones(self.n_motors)
         if ok.any():
+            from scipy.optimize import nnls  # here only: its import costs ~0.7 s
+
             sol, _ = nnls(gram[np.ix_(ok, ok)], b[ok])
             delta[ok] = 1.0 + sol
         delta = np.minimum(delta, self.cfg.adapt_max)

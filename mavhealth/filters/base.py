@@ -8,6 +8,11 @@ once, and is driven by one call per sample::
 after which ``filt.x`` (12 states), ``filt.P_x``, ``filt.loe``, ``filt.P_loe``, ``filt.adapt`` (the
 adaptive factor δ, 1 for non-adaptive filters), ``filt.nis`` (normalised innovation squared) and
 ``filt.steps`` describe the estimate. Tests and benches are parametrised over :data:`FILTERS`.
+
+Each filter runs its step either in the compiled core or in the numpy reference (``core=`` of the
+constructor, ``MAVHEALTH_CORE``; :mod:`mavhealth.filters.compiled`); ``filt.core`` says which. The
+compiled core updates the state arrays (``x``, ``loe``, ``P_loe``, …) in place where the reference
+rebinds them: copy an array to keep its value past the next step.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..model import Measurement, ModelParams
+from .compiled import resolve as resolve_core
 
 # Table 2 of the paper (per step of t_s = 0.01 s)
 PAPER_Q_X = (1e-5,) * 6 + (1e-8,) * 6
@@ -93,7 +99,8 @@ class LoeFilter:
 
     name = "base"
 
-    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0: np.ndarray):
+    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0: np.ndarray,
+                 core: str | None = None):
         config.check_dims(meas)
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (12,) or not np.all(np.isfinite(x0)):
@@ -102,6 +109,7 @@ class LoeFilter:
         self.meas = meas
         self.cfg = config
         self.n_motors = model.n_motors
+        self.core = resolve_core(core, meas, self.n_motors)  # "compiled" or "numpy"
         self.steps = 0
         self.adapt = 1.0
         self.nis = 0.0

@@ -22,15 +22,21 @@ deliberate choice:
 * The measurement update redraws sigma points from (x̂_{k+1|k}, P̄_{k+1|k}), as the augmented UKF does.
 * Sigma points are propagated and measured without wrapping yaw, so their spread stays continuous;
   the innovation and the stored state are wrapped.
+
+:meth:`TwoStageUKF._step_numpy` is the reference implementation of one step; by default the step runs in
+the compiled core (``_core.c``, :mod:`mavhealth.filters.compiled`), which computes the same and leaves
+to Python only the adaptation (:meth:`TwoStageUKF._adapt` of the subclasses).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..model import Measurement, ModelParams, f_d, loe_jacobian
 from ..model import S as SI
 from .base import FilterConfig, LoeFilter
+from .compiled import KIND_TWO_STAGE, Outputs, make_core
 from .linalg import chol_lower, chol_solve, symmetrise, tri_solve_lower
 from .sigma import SigmaPoints, unscented_transform, wrap
 
@@ -41,8 +47,9 @@ class TwoStageUKF(LoeFilter):
     name = "tsukf"
     constrain_loe = False  # project γ̂ onto [0, 1] after each update (the robust filter does)
 
-    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0):
-        super().__init__(model, meas, config, x0)
+    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0,
+                 core: str | None = None):
+        super().__init__(model, meas, config, x0, core)
         n = self.n_motors
         self.x = np.asarray(x0, dtype=float).copy()
         self.P_bar = np.diag(np.asarray(config.p0_x, dtype=float))
@@ -56,6 +63,11 @@ class TwoStageUKF(LoeFilter):
         self.innovation = np.zeros(meas.dim)
         self.S = np.eye(meas.dim)
         self.H = np.zeros((meas.dim, n))
+        self._core = None
+        if self.core == "compiled":
+            self._core = make_core(KIND_TWO_STAGE, model, meas, self.sp, np.diag(self._q_x),
+                                   config.q_loe, config.dt_ref_s)
+            self._out = Outputs(n)
 
     @property
     def P_x(self) -> np.ndarray:
@@ -69,6 +81,38 @@ class TwoStageUKF(LoeFilter):
         self.beta = np.zeros_like(self.beta)
 
     def step(self, u, dt_s, y, mask=None) -> None:
+        if self._core is None:
+            self._step_numpy(u, dt_s, y, mask)
+        else:
+            self._step_compiled(u, dt_s, y, mask)
+
+    def _step_compiled(self, u, dt_s, y, mask) -> None:
+        """The step of :meth:`_step_numpy` in the compiled core, which checks the inputs, updates x, P̄,
+        β, γ̂ and P^γ in place and leaves e, ν, L_S, S, P̄^yy, H (the measured outputs only) and the
+        previous P^γ in ``self._out`` for :meth:`_adapt`."""
+        core = self._core
+        res = core.tsukf_step(u, dt_s, y, mask, self.x, self.P_bar, self.beta, self.loe, self.P_loe,
+                              self._delta, self._r, self._out.buf, self.constrain_loe, self.cfg.loe_lower)
+        if res is None:  # inputs refused: the reference check raises its error, or converts them (a list)
+            u, y, _ = self._check_inputs(u, dt_s, y, mask)
+            u, y = np.ascontiguousarray(u), np.ascontiguousarray(y)  # a strided view is refused too
+            mask = None if mask is None else np.ascontiguousarray(mask)
+            res = core.tsukf_step(u, float(dt_s), y, mask, self.x, self.P_bar, self.beta, self.loe,
+                                  self.P_loe, self._delta, self._r, self._out.buf, self.constrain_loe,
+                                  self.cfg.loe_lower)
+            if res is None:
+                raise ConfigError("u/y", "inputs whose sums are finite", (u, y))
+        m, self.nis = res
+        e, nu, Ls, S, Pyy, H, P_loe_prev = self._out.views(m)
+        self.innovation, self.S, self.H = e, S, H
+        self.steps += 1
+        delta = self._adapt(e, nu, Ls, S, Pyy, H, P_loe_prev, dt_s / self.cfg.dt_ref_s)
+        if delta is not self._delta:  # an unchanged δ keeps its maximum
+            self._delta = delta
+            self.adapt = float(delta.max())
+
+    def _step_numpy(self, u, dt_s, y, mask) -> None:
+        """One step, the reference implementation."""
         u, y, q_scale = self._check_inputs(u, dt_s, y, mask)
         sp, model = self.sp, self.model
         P_loe_prev = self.P_loe
@@ -151,5 +195,9 @@ class TwoStageUKF(LoeFilter):
         self.loe = np.clip(g, lo, hi)
 
     def _adapt(self, e, nu, Ls, S, Pyy, H, P_loe_prev, q_scale) -> np.ndarray:
-        """Adaptive factor for the next prediction; TSUKF keeps Q^γ fixed."""
+        """Adaptive factor for the next prediction; TSUKF keeps Q^γ fixed.
+
+        The arrays are this step's (for its measured outputs); with the compiled core they are views
+        that the next step overwrites: an override copies what it keeps. It returns a new array when δ
+        changes (the compiled step recomputes ``adapt`` only then)."""
         return self._delta

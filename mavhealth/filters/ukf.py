@@ -7,6 +7,10 @@ linear model it reproduces the linear Kalman filter exactly, which the tests che
 
 Both redraw the sigma points from the predicted mean and covariance before the update (the predicted
 covariance includes Q, which the propagated points do not carry).
+
+:class:`UnscentedKF` is the reference implementation of the augmented filter's step; by default
+:class:`AugmentedUKF` runs the same predict and update fused in the compiled core (``_core.c``,
+:mod:`mavhealth.filters.compiled`), keeping its state in the same ``UnscentedKF`` object.
 """
 
 from __future__ import annotations
@@ -15,9 +19,11 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..model import Measurement, ModelParams, f_d
 from ..model import S as SI
 from .base import FilterConfig, LoeFilter
+from .compiled import KIND_AUGMENTED, Outputs, make_core
 from .linalg import chol_lower, chol_solve, symmetrise
 from .sigma import SigmaPoints, unscented_transform, wrap
 
@@ -76,8 +82,9 @@ class AugmentedUKF(LoeFilter):
 
     name = "aukf"
 
-    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0):
-        super().__init__(model, meas, config, x0)
+    def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0,
+                 core: str | None = None):
+        super().__init__(model, meas, config, x0, core)
         n = 12 + self.n_motors
         z0 = np.concatenate([np.asarray(x0, float), np.full(self.n_motors, config.loe0)])
         P0 = np.diag(np.concatenate([config.p0_x, np.full(self.n_motors, config.p0_loe)]))
@@ -95,6 +102,11 @@ class AugmentedUKF(LoeFilter):
             return meas.h(pts[:, :12])
 
         self._ukf = UnscentedKF(z0, P0, Q, self._r, fx, hx, sp, SI.ANGLES, meas.angles)
+        self._core = None
+        if self.core == "compiled":
+            self._core = make_core(KIND_AUGMENTED, model, meas, sp, np.diag(Q), config.q_loe,
+                                   config.dt_ref_s)
+            self._out = Outputs(self.n_motors)
 
     def reset_state(self, x0) -> None:
         """Restart the state estimate keeping the LOE block and its covariance."""
@@ -105,10 +117,26 @@ class AugmentedUKF(LoeFilter):
         ukf.P[:12, :12] = np.diag(np.asarray(self.cfg.p0_x, dtype=float))
 
     def step(self, u, dt_s, y, mask=None) -> None:
-        u, y, q_scale = self._check_inputs(u, dt_s, y, mask)
-        self._ukf.predict(q_scale, u=u, dt_s=dt_s)
-        self._ukf.update(y, mask)
-        self.nis = self._ukf.nis
+        if self._core is None:  # the reference
+            u, y, q_scale = self._check_inputs(u, dt_s, y, mask)
+            self._ukf.predict(q_scale, u=u, dt_s=dt_s)
+            self._ukf.update(y, mask)
+            self.nis = self._ukf.nis
+            self.steps += 1
+            return
+        ukf = self._ukf  # the compiled core updates ukf.x and ukf.P in place
+        res = self._core.aukf_step(u, dt_s, y, mask, ukf.x, ukf.P, ukf.R, self._out.buf)
+        if res is None:  # inputs refused: the reference check raises its error, or converts them (a list)
+            u, y, _ = self._check_inputs(u, dt_s, y, mask)
+            u, y = np.ascontiguousarray(u), np.ascontiguousarray(y)  # a strided view is refused too
+            mask = None if mask is None else np.ascontiguousarray(mask)
+            res = self._core.aukf_step(u, float(dt_s), y, mask, ukf.x, ukf.P, ukf.R, self._out.buf)
+            if res is None:
+                raise ConfigError("u/y", "inputs whose sums are finite", (u, y))
+        m, nis = res
+        views = self._out.views(m)
+        ukf.innovation, ukf.S, ukf.nis = views[0], views[3], nis
+        self.nis = nis
         self.steps += 1
 
     @property
