@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import logging
 import mmap
-from collections.abc import Iterator
+import struct
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from ..dialect import mavlink
 from ..errors import InputError
 from ..events import InputStats
+from .fastdecode import USED_IDS, FastDecoder
 from .loss import decode_stream
 from .magic import checked_log
 from .records import Raw, Record
@@ -20,6 +22,8 @@ log = logging.getLogger("mavhealth.ingest.sources")  # the name it had before th
 
 # bytes we are willing to read from one file: a day of telemetry is ~300 MB
 MAX_LOG_BYTES = 4 << 30
+# TlogSource(reader=...): fastdecode's decoder, or pymavlink's (the reference)
+READERS = ("fast", "pymavlink")
 
 
 def _messages(conn) -> Iterator:
@@ -35,15 +39,23 @@ class TlogSource:
     corrupt byte (``mavmmaplog``'s index parses a packet at every offset where a marker byte appears
     and crashes on ``None`` — ``AttributeError: '_instance_field'`` — and ``mavlogfile`` after a bad
     packet scans for a timestamp within 3 days of the last one, which a corrupt stamp of a good record
-    makes it never find). Each packet is decoded (CRC checked) by pymavlink's ``MAVLink.decode``; where a
-    record is not a valid packet, the next position followed by a packet marker is tried, so reading
-    recovers past corrupt bytes. Each corrupt region (garbage, bad CRC, unknown message id) counts once
-    in ``stats.bad``; a truncated last record is not counted. Should reading fail all the same, what was
-    read is kept and ``stats.stopped`` says why. ``progress()`` is the fraction of the file read;
-    ``stamp_s`` the tlog stamp (host time, s) of the record just yielded (None before the first).
+    makes it never find). Each packet is decoded (CRC checked) by ``reader``: ``"fast"`` (default),
+    :class:`~mavhealth.ingest.fastdecode.FastDecoder`, which gives the same messages 3–4× faster and, for
+    the records, decodes only the message types mavhealth uses; ``"pymavlink"``, pymavlink's
+    ``MAVLink.decode``, the reference the fast one is tested against. Where a record is not a valid
+    packet (garbage, a bad CRC, flags MAVLink does not define), the next position followed by a packet
+    marker is tried, so reading recovers past corrupt bytes; each such corrupt region counts once in
+    ``stats.bad`` (a message id the dialect does not know is not corrupt: pymavlink gives it as
+    ``UNKNOWN_<id>``, of system 0, component 0); a truncated last record is not counted. Should reading
+    fail all the same, what was read is kept and ``stats.stopped`` says why. ``progress()`` is the
+    fraction of the file read; ``stamp_s`` the tlog stamp (host time, s) of the record just yielded (None
+    before the first).
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, reader: str = "fast"):
+        if reader not in READERS:
+            raise ValueError(f"reader {reader!r}: expected one of {', '.join(READERS)}")
+        self.reader = reader
         self.path, self.size = checked_log(path, MAX_LOG_BYTES)
         self.stats = InputStats()
         self.skipped_bytes = 0  # in corrupt regions
@@ -66,7 +78,7 @@ class TlogSource:
             except (OSError, ValueError) as exc:
                 raise InputError(f"{self.path}: cannot read: {exc}") from None
             try:
-                yield from decode_stream(self._packets(data), self.stats)
+                yield from decode_stream(self._packets(data, self._decoder(USED_IDS)), self.stats)
             finally:
                 data.close()
                 if self.skipped_bytes:
@@ -76,7 +88,8 @@ class TlogSource:
     def messages(self) -> Iterator:
         """Every pymavlink message of the tlog, of any sender, in order (``_timestamp``: its tlog stamp),
         past corrupt bytes as the records are — for a reader that needs what the records leave out
-        (:mod:`mavhealth.fleet.logmeta`). No stats are kept."""
+        (:mod:`mavhealth.fleet.logmeta`): every message is decoded (the fast reader's
+        :class:`~mavhealth.ingest.fastdecode.FastMessage` stands in for pymavlink's). No stats are kept."""
         if not self.size:
             return
         try:
@@ -84,24 +97,40 @@ class TlogSource:
         except OSError as exc:
             raise InputError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
         with fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
-            yield from self._packets(data)
+            yield from self._packets(data, self._decoder(None))
 
-    def _packets(self, data) -> Iterator:
-        """pymavlink messages of the records of ``data``, resynchronising after corrupt bytes."""
+    def _decoder(self, ids: frozenset | None) -> Callable:
+        """``decode(data, start, end)``: the message of the packet ``data[start:end]``, or None where it is
+        not a valid one. The fast reader decodes only ``ids`` fully (None: all), the others by their
+        header; pymavlink decodes every packet."""
+        if self.reader == "fast":
+            return FastDecoder(ids).decode
         mav = mavlink.MAVLink(None)
         mav.robust_parsing = True
+
+        def decode(data, start: int, end: int):
+            try:
+                return mav.decode(bytearray(data[start:end]))
+            except Exception:  # noqa: BLE001 - MAVError, or whatever a garbage packet raises
+                return None
+
+        return decode
+
+    def _packets(self, data, decode: Callable) -> Iterator:
+        """The messages of the records of ``data``, resynchronising after corrupt bytes: the framing
+        both readers share, so that they recover the same way."""
         n = len(data)
         pos = 0
         bad_from: int | None = None  # start of the corrupt region we are in
+        head = _RECORD_HEAD.unpack_from
         while pos + 8 + 8 <= n:  # stamp + the smallest packet (MAVLink 1, no payload)
-            marker = data[pos + 8]
+            stamp, marker, length, flags = head(data, pos)
             msg = None
             if marker == MARKER_V2:
-                flags = data[pos + 10] if pos + 10 < n else 0
-                total = 12 + data[pos + 9] + (13 if flags & mavlink.MAVLINK_IFLAG_SIGNED else 0)
-                ok_flags = not flags & ~mavlink.MAVLINK_IFLAG_SIGNED
+                total = 12 + length + (13 if flags & SIGNED else 0)
+                ok_flags = not flags & ~SIGNED
             elif marker == MARKER_V1:
-                total = 8 + data[pos + 9]
+                total = 8 + length
                 ok_flags = True
             else:
                 total, ok_flags = 0, False
@@ -109,10 +138,7 @@ class TlogSource:
             if ok_flags and end > n and bad_from is None:
                 break  # a truncated last record
             if ok_flags and end <= n:
-                try:
-                    msg = mav.decode(bytearray(data[pos + 8:end]))
-                except Exception:  # noqa: BLE001 - MAVError, or whatever a garbage packet raises
-                    msg = None
+                msg = decode(data, pos + 8, end)
             if msg is None:
                 if bad_from is None:
                     bad_from = pos
@@ -122,7 +148,7 @@ class TlogSource:
             if bad_from is not None:
                 self.skipped_bytes += pos - bad_from
                 bad_from = None
-            msg._timestamp = self.stamp_s = int.from_bytes(data[pos:pos + 8], "big") * 1e-6
+            msg._timestamp = self.stamp_s = stamp * 1e-6
             pos = end
             self._pos = pos
             yield msg
@@ -135,6 +161,10 @@ class TlogSource:
 
 
 MARKER_V1, MARKER_V2 = 0xFE, 0xFD
+SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+# a record's first bytes: its stamp (µs, big-endian), then the packet's marker, length and (MAVLink 2)
+# incompat flags (for MAVLink 1, its sequence number: not read)
+_RECORD_HEAD = struct.Struct(">QBBB")
 
 
 def _next_marker(data, start: int, n: int) -> int:
