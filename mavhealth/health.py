@@ -78,8 +78,10 @@ class HealthTracker:
         a motor already above it is not lowered by that, only by its LOE falling."""
         cfg = self.cfg
         out = []
+        loe = loe.tolist() if isinstance(loe, np.ndarray) else [float(g) for g in loe]
+        loe_std = loe_std.tolist() if isinstance(loe_std, np.ndarray) else [float(s) for s in loe_std]
         for i, (m, g, s) in enumerate(zip(self.motors, loe, loe_std, strict=True)):
-            target = self._target(m.level, float(g), float(s), 2 if rise_to is None else int(rise_to[i]))
+            target = self._target(m.level, g, s, 2 if rise_to is None else int(rise_to[i]))
             if target != m.candidate:
                 m.candidate, m.since_s = target, t_s
             if m.candidate != m.level and t_s - m.since_s >= cfg.persistence_s - 1e-9:
@@ -88,7 +90,7 @@ class HealthTracker:
                                            t_s - m.last_sent_s >= cfg.min_interval_s - 1e-9):
                 m.announced, m.last_sent_s = m.level, t_s
                 name = LEVELS[m.level]
-                out.append(Alert(t_s, i + 1, name, float(g), alert_text(i + 1, float(g), name)))
+                out.append(Alert(t_s, i + 1, name, g, alert_text(i + 1, g, name)))
         return out
 
     def _target(self, level: int, loe: float, std: float, rise_to: int = 2) -> int:
@@ -154,10 +156,16 @@ class OutputAnomalies:
         self.frozen_samples = frozen_samples
         self.reset()
 
+    KINDS = ("floor", "bottom", "top", "frozen")  # the order each frame's conditions are handled in
+
     def reset(self) -> None:
-        self._since = [dict.fromkeys(self.WORDS) for _ in range(self.n)]
+        n = self.n
+        self._since: list[list[float | None]] = [[None] * 4 for _ in range(n)]  # per motor, per KINDS
+        # the last frozen_s of outputs: (t_s, PWM per motor, changed since the previous frame per motor);
+        # _changes[i] counts the frames after the first whose motor-i PWM differs from the one before
         self._window: deque = deque()
-        self.active: list[set[str]] = [set() for _ in range(self.n)]
+        self._changes = [0] * n
+        self.active: list[set[str]] = [set() for _ in range(n)]
         self._ceiling_us = -math.inf  # the highest PWM any output has reached since the reset
 
     def at_top(self, fraction) -> np.ndarray:
@@ -169,46 +177,68 @@ class OutputAnomalies:
         return np.asarray(fraction, dtype=float) <= self.bottom_fraction
 
     def update(self, t_s: float, pwm_us, fraction, explained=None) -> list[Alert]:
-        pwm = np.asarray(pwm_us, dtype=float)
-        explained = np.zeros(self.n, dtype=bool) if explained is None else np.asarray(explained, dtype=bool)
-        frac = np.asarray(fraction, dtype=float)
-        self._window.append((t_s, pwm))
-        while self._window and self._window[0][0] < t_s - self.hold["frozen"] - 1e-6:
-            self._window.popleft()  # keeps the samples of the last frozen_s, both ends included
-        span_s = t_s - self._window[0][0]
-        stack = np.array([p for _, p in self._window])
-        ranges = stack.max(axis=0) - stack.min(axis=0)
-        top, bottom = self.at_top(frac), self.at_bottom(frac)
-        self._ceiling_us = max(self._ceiling_us, float(pwm.max()))
-        inside = ~top & ~bottom & (pwm < self._ceiling_us)
-        # the share of sample intervals in which each motor's PWM changed: how busy its command is
-        busy = (np.diff(stack, axis=0) != 0).mean(axis=0) if len(stack) > 1 else np.zeros(self.n)
-        long_enough = span_s >= self.hold["frozen"] - 1e-6 and len(stack) >= self.frozen_samples
+        # plain floats: a frame is 4-8 motors, where numpy's per-call cost is most of the work
+        n = self.n
+        pwm = [float(p) for p in pwm_us]
+        frac = [float(f) for f in fraction]
+        expl = [False] * n if explained is None else [bool(e) for e in explained]
+        win, changes = self._window, self._changes
+        if win:
+            prev = win[-1][1]
+            changed = [a != b for a, b in zip(pwm, prev, strict=True)]
+            for i in range(n):
+                changes[i] += changed[i]
+        else:
+            changed = [False] * n
+        win.append((t_s, pwm, changed))
+        hold_frozen = self.hold["frozen"]
+        while win[0][0] < t_s - hold_frozen - 1e-6:  # keeps the samples of the last frozen_s, both ends
+            win.popleft()
+            head_changed = win[0][2]  # the pair (popped, new head) leaves the window
+            for i in range(n):
+                changes[i] -= head_changed[i]
+        span_s = t_s - win[0][0]
+        top_f, bottom_f = self.top_fraction, self.bottom_fraction
+        top = [f >= top_f for f in frac]
+        bottom = [f <= bottom_f for f in frac]
+        self._ceiling_us = max(self._ceiling_us, max(pwm))
+        ceiling = self._ceiling_us
+        inside = [not top[i] and not bottom[i] and pwm[i] < ceiling for i in range(n)]
+        pairs = len(win) - 1
+        long_enough = span_s >= hold_frozen - 1e-6 and len(win) >= self.frozen_samples
+        n_top, n_bottom = sum(top), sum(bottom)
+        floor_us = self.floor_us
+        ranges = None  # each motor's PWM span over the window: only asked of a frozen candidate
         out = []
-        for i in range(self.n):
-            others = np.arange(self.n) != i
-            conds = {
-                "floor": not explained[i] and self.floor_us is not None and pwm[i] <= self.floor_us + 10.0,
-                "bottom": not explained[i] and bottom[i] and not bottom[others].any()
-                and "floor" not in self.active[i],  # one OUTPUT AT MIN for a motor at its floor
-                "top": top[i] and not top[others].any(),
-                "frozen": long_enough and ranges[i] == 0 and inside[i]  # else: bottom / top
-                and ranges[others].max() > self.moving_us
-                and bool((busy[others & inside] >= 0.5).all()) and (others & inside).any(),
-            }
-            for kind, on in conds.items():
-                since = self._since[i]
+        for i in range(n):
+            c_floor = not expl[i] and floor_us is not None and pwm[i] <= floor_us + 10.0
+            c_bottom = not expl[i] and bottom[i] and n_bottom == 1 and "floor" not in self.active[i]
+            c_top = top[i] and n_top == 1
+            c_frozen = False
+            if long_enough and changes[i] == 0 and inside[i]:  # no change in the window: its span is 0
+                if ranges is None:
+                    ranges = [max(p[j] for _, p, _ in win) - min(p[j] for _, p, _ in win) for j in range(n)]
+                others_inside = [j for j in range(n) if j != i and inside[j]]
+                c_frozen = (max(ranges[j] for j in range(n) if j != i) > self.moving_us
+                            and all(changes[j] / pairs >= 0.5 for j in others_inside)
+                            and bool(others_inside))  # else: bottom / top
+            since = self._since[i]
+            if not (c_floor or c_bottom or c_top or c_frozen) and not self.active[i] \
+                    and since[0] is None and since[1] is None and since[2] is None and since[3] is None:
+                continue  # nothing holds, nothing pending: the common frame
+            conds = (c_floor, c_bottom, c_top, c_frozen)
+            for k, (kind, on) in enumerate(zip(self.KINDS, conds, strict=True)):
                 if kind == "frozen":  # the window already spans the hold time
-                    since[kind] = t_s - self.hold[kind] if on else None
+                    since[k] = t_s - self.hold[kind] if on else None
                 else:
-                    since[kind] = (since[kind] if since[kind] is not None else t_s) if on else None
-                due = since[kind] is not None and t_s - since[kind] >= self.hold[kind] - 1e-9
+                    since[k] = (since[k] if since[k] is not None else t_s) if on else None
+                due = since[k] is not None and t_s - since[k] >= self.hold[kind] - 1e-9
                 if due and kind not in self.active[i]:
                     self.active[i].add(kind)
                     if t_s - self._last_sent[i][kind] >= self.min_interval_s - 1e-9:  # else: said just now
                         self._last_sent[i][kind] = t_s
                         text = f"Motor {i + 1} {self.WORDS[kind]}"
                         out.append(Alert(t_s, i + 1, "critical", math.nan, text))
-                elif since[kind] is None:
+                elif since[k] is None:
                     self.active[i].discard(kind)
         return out

@@ -267,7 +267,7 @@ class HealthMonitor:
         frac = v.thrust_curve().fraction(step.pwm_us, v.battery_v)
         if step.mask[2]:
             self._d_m = float(step.y[2])
-        gate = self.gate.update(step.t_s, v.armed, v.landed_state, float(np.mean(frac)), self._d_m)
+        gate = self.gate.update(step.t_s, v.armed, v.landed_state, float(frac.sum()) / len(frac), self._d_m)
         j, est = self.judge, self.estimator
         if step.restart:
             est.restart()
@@ -285,7 +285,7 @@ class HealthMonitor:
             if self.calibration is not None and settled and not degraded \
                     and not (j.outputs.at_bottom().any() or j.top_recently(step.t_s).any()):
                 self._calibrate(step, frac)  # not where an output is at an end of its range
-            state = tuple(float(x) for x in est.filter.x)
+            state = tuple(est.filter.x.tolist())
         else:
             j.landed()
             est.stop()

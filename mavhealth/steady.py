@@ -74,6 +74,9 @@ def relative_loe(loe_raw, base_loe=None, to_strongest: bool = True) -> np.ndarra
     from an error in mass, K or battery (the collective is not identifiable), so this reports the
     differential health only, under the assumption that at least one motor is healthy.
     """
+    if base_loe is None and not to_strongest and isinstance(loe_raw, np.ndarray) and loe_raw.ndim == 1:
+        # the fast basis on a known vehicle, every step: the same two operations in plain floats
+        return np.array([min(max(1.0 - (1.0 - g), 0.0), 1.0) for g in loe_raw.tolist()])
     eff = 1.0 - np.asarray(loe_raw, dtype=float)
     if base_loe is not None:
         eff = eff / (1.0 - np.asarray(base_loe, dtype=float))
@@ -87,7 +90,8 @@ def confirmed_critical(fast_loe, fast_std, at_top, critical: float, sigma_k: flo
     """Per motor: the fast estimate is confidently critical (LOE − k·σ ≥ ``critical``) while the output
     is at its top — the controller asks all it has of a motor that does not deliver."""
     fast_loe = np.asarray(fast_loe, dtype=float)
-    return (fast_loe - sigma_k * np.asarray(fast_std, dtype=float) >= critical) & np.asarray(at_top, dtype=bool)
+    low = fast_loe - sigma_k * np.asarray(fast_std, dtype=float)
+    return (low >= critical) & np.asarray(at_top, dtype=bool)
 
 
 def steady_judgement(t_s: float, steady_loe, steady_std, fast_loe, fast_std, at_top, hold_until,

@@ -94,8 +94,24 @@ class ThrustCurve:
 
     def fraction(self, pwm_us, batt_volts: float | None = None):
         """PWM → thrust as a fraction of the motor's maximum thrust K."""
+        if isinstance(pwm_us, np.ndarray) and pwm_us.ndim == 1 and len(pwm_us) <= 16:
+            return np.array(self._fraction_floats(pwm_us.tolist(), batt_volts))
         y = self.command(pwm_us)
         return ((1.0 - self.expo) * y + self.expo * y * y) * self.lift_max(batt_volts)
+
+    def _fraction_floats(self, pwm_us: list, batt_volts: float | None) -> list[float]:
+        """:meth:`fraction` of one output frame in plain floats (the same operations in the same order,
+        so the same values): numpy's per-call cost is most of the work on four to eight motors."""
+        lo, span = self.pwm_min_us, self.pwm_max_us - self.pwm_min_us
+        s_lo, s_span = self.spin_min, self.spin_max - self.spin_min
+        e = self.expo
+        lin, lift = 1.0 - e, self.lift_max(batt_volts)
+        out = []
+        for p in pwm_us:
+            y = ((p - lo) / span - s_lo) / s_span
+            y = 0.0 if y < 0.0 else 1.0 if y > 1.0 else y  # NaN passes through, as np.clip
+            out.append((lin * y + e * y * y) * lift)
+        return out
 
     def thrust_n(self, pwm_us, max_thrust_n: float, batt_volts: float | None = None):
         return max_thrust_n * self.fraction(pwm_us, batt_volts)
@@ -137,6 +153,11 @@ class MotorLag:
             return command
         decay = math.exp(-dt_s / self.tau_s)
         mean_gain = 1.0 - self.tau_s / dt_s * (1.0 - decay)  # ∫ of (1 − e^{−t/τ}) over the step / dt
+        if command.ndim == 1 and self.state.shape == command.shape:  # one frame: plain floats, same values
+            c, s = command.tolist(), self.state.tolist()
+            mean = np.array([si + (ci - si) * mean_gain for ci, si in zip(c, s, strict=True)])
+            self.state = np.array([ci + (si - ci) * decay for ci, si in zip(c, s, strict=True)])
+            return mean
         mean = self.state + (command - self.state) * mean_gain
         self.state = command + (self.state - command) * decay
         return mean

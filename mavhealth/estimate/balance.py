@@ -157,8 +157,10 @@ class BalanceTracker:
         if t_s - self._airborne_since < SETTLE_S:
             self._last_t = None
             return
-        f = np.asarray(frac, dtype=float)
-        if f.shape != (self.n,) or not np.isfinite(f).all() or (f <= EDGE).any() or (f >= 1.0 - EDGE).any():
+        # plain floats: this runs on every output frame, where numpy's per-call cost was most of the work
+        f = np.asarray(frac, dtype=float).tolist() if not isinstance(frac, list) else [float(v) for v in frac]
+        hi = 1.0 - EDGE
+        if len(f) != self.n or not all(EDGE < v < hi for v in f):  # NaN fails both comparisons
             self._keep_recent(t_s, None)
             return
         if self._last_t is not None and 0.0 < t_s - self._last_t <= 5.0:
@@ -167,12 +169,14 @@ class BalanceTracker:
             if len(self._intervals) < 1000:
                 self._intervals.append(dt)
         self._last_t = t_s
-        share = f / f.mean()
+        mean = sum(f) / len(f)
+        share = [v / mean for v in f]
         self._keep_recent(t_s, share)
         if not self._chunks or self._span_s - self._chunks[-1][0] >= self.CHUNK_S:
-            self._chunks.append((self._span_s, 0, np.zeros(self.n)))
+            self._chunks.append((self._span_s, 0, [0.0] * self.n))
         start, count, total = self._chunks[-1]
-        total += share
+        for i, v in enumerate(share):
+            total[i] += v
         self._chunks[-1] = (start, count + 1, total)
         self._samples += 1
 
@@ -190,7 +194,7 @@ class BalanceTracker:
         per = self._samples / BLOCKS
         acc, cnt = np.zeros(self.n), 0
         for _, count, total in self._chunks:
-            acc, cnt = acc + total, cnt + count
+            acc, cnt = acc + np.asarray(total), cnt + count
             if cnt >= per * 0.999 and len(blocks) < BLOCKS - 1:
                 blocks.append(acc / cnt)
                 acc, cnt = np.zeros(self.n), 0

@@ -84,36 +84,43 @@ class HealthJudge:
     def _report(self, t_s: float, judged, judged_std, held, settled: bool, vetoed) -> tuple[str, ...]:
         """Sets the reported LOE and σ to what the health levels judge — the fast estimate of a motor
         held critical — and NaN with a reason for every motor not judged at this step (a 0.00 there
-        would read as healthy). Returns the reasons ("" where judged; empty when all are)."""
-        reasons = [""] * self.n
-        low = self.outputs.at_bottom()
-        for i in range(self.n):
-            if self.lost.motor is not None and i != self.lost.motor:
-                reasons[i] = NOT_JUDGED_LOST if self.n == 4 else NOT_JUDGED_LOST_SHARE
+        would read as healthy). Returns the reasons ("" where judged; empty when all are).
+        (Plain floats: on four to eight motors numpy's per-call cost was most of the work.)"""
+        n = self.n
+        reasons = [""] * n
+        low = self.outputs.at_bottom().tolist()
+        held_l, vetoed_l = np.asarray(held).tolist(), np.asarray(vetoed).tolist()
+        judged_l = np.asarray(judged, dtype=float).tolist()
+        std_l = np.asarray(judged_std, dtype=float).tolist()
+        fast_l, fast_std_l = self.fast_loe.tolist(), np.asarray(self.fast_std, dtype=float).tolist()
+        lost, steady = self.lost.motor, self.basis.basis == "steady"
+        loe, std = [math.nan] * n, [math.nan] * n
+        for i in range(n):
+            if lost is not None and i != lost:
+                reasons[i] = NOT_JUDGED_LOST if n == 4 else NOT_JUDGED_LOST_SHARE
             elif low[i]:
                 reasons[i] = NOT_JUDGED_FLOOR
             elif not settled:
                 reasons[i] = NOT_JUDGED_SETTLING
-            elif vetoed[i]:
+            elif vetoed_l[i]:
                 reasons[i] = NOT_JUDGED_BALANCE
-            elif not held[i] and not math.isfinite(float(judged[i])):
-                reasons[i] = NOT_JUDGED_WINDOW if self.basis.basis == "steady" else NOT_JUDGED_SETTLING
-        ok = np.array([r == "" for r in reasons])
-        loe = np.where(held, self.fast_loe, judged)
-        std = np.where(held, self.fast_std, judged_std)
-        self.loe = np.where(ok, loe, np.nan)
-        self.loe_std = np.where(ok, std, np.nan)
-        return () if ok.all() else tuple(reasons)
+            elif not held_l[i] and not math.isfinite(judged_l[i]):
+                reasons[i] = NOT_JUDGED_WINDOW if steady else NOT_JUDGED_SETTLING
+            else:
+                loe[i], std[i] = (fast_l[i], fast_std_l[i]) if held_l[i] else (judged_l[i], std_l[i])
+        self.loe = np.array(loe)
+        self.loe_std = np.array(std)
+        return () if not any(reasons) else tuple(reasons)
 
     def estimate(self, t_s: float, gate: str, state: tuple, filt, degraded: bool,
                  not_judged: tuple[str, ...]) -> Estimate:
         """The step's :class:`Estimate`: what is reported, and the filter's own per-step LOE."""
         step_loe = self.loe if self.fast_loe is None else self.fast_loe
-        return Estimate(t_s, tuple(float(x) for x in self.loe), tuple(float(x) for x in self.loe_std),
+        return Estimate(t_s, tuple(self.loe.tolist()), tuple(self.loe_std.tolist()),
                         float(filt.adapt) if filt is not None else 1.0, gate, state,
                         float(filt.nis) if filt is not None else 0.0, degraded,
-                        "steady" if self.loe_is_steady else "fast", tuple(float(x) for x in step_loe),
-                        not_judged)
+                        "steady" if self.loe_is_steady else "fast",
+                        tuple(np.asarray(step_loe, dtype=float).tolist()), not_judged)
 
     def landed(self) -> None:
         """The gate closed: the reported LOE rolls back ``rollback_s`` (the last of it may have touched

@@ -88,9 +88,13 @@ class LostQuad:
             if not crit:
                 if std is None:
                     return loe
-                low = np.asarray(loe, dtype=float) - sigma_k * np.asarray(std, dtype=float)
-                over = np.flatnonzero(np.nan_to_num(low, nan=-np.inf) >= critical)
+                # in plain floats (NaN compares False: not over): numpy's per-call cost on four values
+                # was most of the work
+                over = [i for i, (g, s) in enumerate(zip(np.asarray(loe, dtype=float).tolist(),
+                                                         np.asarray(std, dtype=float).tolist(), strict=True))
+                        if g - sigma_k * s >= critical]
                 if len(over) > 1:
+                    low = np.asarray(loe, dtype=float) - sigma_k * np.asarray(std, dtype=float)
                     loe = np.array(loe, dtype=float)
                     keep = over[np.argmax(low[over])]
                     loe[np.setdiff1d(over, [keep])] = np.nan
