@@ -32,3 +32,15 @@ def test_an_empty_window_has_no_median():
     m.push(0.0, 2.0)
     m.clear()
     assert math.isnan(m.median()) and len(m) == 0
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=300), st.integers(1, 50))
+def test_the_count_median_is_numpys_median_of_the_last_values(values, maxlen):
+    from mavhealth.estimate.running import CountMedian
+
+    m = CountMedian(maxlen)
+    for k, v in enumerate(values):
+        m.append(v)
+        assert m.median() == float(np.median(values[max(0, k + 1 - maxlen):k + 1]))
+    assert len(m) == min(len(values), maxlen)

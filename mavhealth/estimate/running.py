@@ -1,5 +1,6 @@
-"""The median of a sliding time window, kept sorted as values come and go, instead of a list rebuilt and
-``np.median`` taken at every step (44 µs a step over the NIS window of 5 s at 50 Hz; this is ~2 µs).
+"""The median of a sliding window (of time, or of the last N values), kept sorted as values come and go,
+instead of a list rebuilt and ``np.median`` taken at every step (44 µs a step over the NIS window of 5 s
+at 50 Hz; this is ~2 µs).
 
 The value is exactly ``np.median`` of the window's values: the middle one, or the mean of the two middle
 ones, ``(a + b) / 2``, which is what numpy computes for two values; NaN while any value in the window is
@@ -55,6 +56,34 @@ class WindowMedian:
         s = self._sorted
         n = len(s)
         if self._nan or n == 0:
+            return math.nan
+        mid = n // 2
+        return s[mid] if n % 2 else (s[mid - 1] + s[mid]) / 2.0
+
+
+class CountMedian:
+    """The median of the last ``maxlen`` values (:meth:`append`), exactly ``np.median`` of them; the
+    values must not be NaN."""
+
+    def __init__(self, maxlen: int):
+        self._q: deque = deque()
+        self._sorted: list[float] = []
+        self.maxlen = maxlen
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+    def append(self, value: float) -> None:
+        value = float(value)
+        if len(self._q) == self.maxlen:
+            del self._sorted[bisect_left(self._sorted, self._q.popleft())]
+        self._q.append(value)
+        insort(self._sorted, value)
+
+    def median(self) -> float:
+        s = self._sorted
+        n = len(s)
+        if n == 0:
             return math.nan
         mid = n // 2
         return s[mid] if n % 2 else (s[mid - 1] + s[mid]) / 2.0

@@ -19,10 +19,11 @@ from collections import deque
 
 import numpy as np
 
+from ..estimate.running import CountMedian
 from ..model import Measurement, ModelParams
 from .base import FilterConfig
 from .chi2 import chi2_isf
-from .linalg import tri_solve_lower
+from .nnls import forward_substitution, nnls
 from .tsukf import TwoStageUKF
 
 
@@ -119,7 +120,7 @@ class RobustATSUKF(TwoStageUKF):
         self.diverging = False
         self._nis_sum = 0.0
         self._dim_sum = 0
-        self._nis_per_dim: deque = deque(maxlen=config.scale_window)
+        self._nis_per_dim = CountMedian(config.scale_window)  # the last scale_window NIS/m, kept sorted
         self.scale = 1.0
         self._r_base = self._r.copy()
         self.r_scale = 1.0
@@ -148,7 +149,7 @@ class RobustATSUKF(TwoStageUKF):
     def _adapt(self, e, nu, Ls, S, Pyy, H, P_loe_prev, q_scale):
         self._nis_per_dim.append(self.nis / len(nu))
         if self.steps % 10 == 0 and len(self._nis_per_dim) >= 20:
-            self.scale = max(1.0, float(np.median(self._nis_per_dim)))
+            self.scale = max(1.0, self._nis_per_dim.median())
         if self.cfg.r_window:
             self._adapt_r(self.nis / len(nu))
         W = self._nu.maxlen
@@ -167,7 +168,7 @@ class RobustATSUKF(TwoStageUKF):
         self.diverging = len(self._nis) == W and self._nis_sum / self.scale > self._gate_at(self._dim_sum)
         if not self.diverging:
             return decayed
-        G = tri_solve_lower(Ls, H)  # m×n, for this step's outputs
+        G = forward_substitution(Ls, H)  # m×n, for this step's outputs (no scipy import mid-flight)
         m = len(nu)
         V = np.asarray([v for v in self._nu if len(v) == m])  # the window's steps with the same outputs
         C_excess = V.T @ V / (len(V) * self.scale) - np.eye(m)  # C_ν / s − I
@@ -177,8 +178,6 @@ class RobustATSUKF(TwoStageUKF):
         ok = np.diag(gram) > 1e-9 * max(np.diag(gram).max(), 1e-300)
         delta = np.ones(self.n_motors)
         if ok.any():
-            from scipy.optimize import nnls  # here only: its import costs ~0.7 s
-
             sol, _ = nnls(gram[np.ix_(ok, ok)], b[ok])
             delta[ok] = 1.0 + sol
         delta = np.minimum(delta, self.cfg.adapt_max)
