@@ -143,13 +143,15 @@ def main(argv: list[str] | None = None) -> int:
         subprocess.run([sys.executable, "-m", "sitl_stub", "--fast", "--tlog", str(tlog), "--duration", "60",
                         "--seed", "5", "-q"], cwd=REPO, env=ENV, check=True, timeout=120)
         ref_mcap = tmp / "ref.mcap"
-        subprocess.run([sys.executable, "-m", "mavhealth", "replay", str(tlog), "--mcap", str(ref_mcap)],
+        subprocess.run([sys.executable, "-m", "mavhealth", "replay", str(tlog), "--mcap", str(ref_mcap),
+                        "--record", "used"],
                        cwd=REPO, env=ENV, capture_output=True, timeout=120)
         reference = _messages(ref_mcap)
         for k in range(n):  # replay
             kill_at = float(rng.uniform(5.0, 55.0))
             mcap = tmp / f"replay{k}.mcap"
-            t_kill = _kill([sys.executable, "-c", PACED, "0.001", "replay", str(tlog), "--mcap", str(mcap)],
+            t_kill = _kill([sys.executable, "-c", PACED, "0.001", "replay", str(tlog), "--mcap", str(mcap),
+                            "--record", "used"],
                            kill_at)
             rows.append(_judge("replay", k, kill_at, t_kill, mcap, reference, None))
             print(rows[-1], flush=True)
@@ -163,13 +165,15 @@ def main(argv: list[str] | None = None) -> int:
             mcap = tmp / f"listen{k}.mcap"
             try:
                 t_kill = _kill([sys.executable, "-c", PACED, "0", "listen", f"udpin:127.0.0.1:{port}",
-                                "--mcap", str(mcap), "--duration", "40", "--no-send"], kill_at)
+                                "--mcap", str(mcap), "--duration", "40", "--no-send", "--record", "used"],
+                               kill_at)
             finally:
                 sim.terminate()
                 sim.wait(timeout=10)
             ref_live = tmp / f"listen{k}_ref.mcap"
             subprocess.run([sys.executable, "-m", "mavhealth", "replay", str(sim_tlog), "--mcap",
-                            str(ref_live)], cwd=REPO, env=ENV, capture_output=True, timeout=120)
+                            str(ref_live), "--record", "used"], cwd=REPO, env=ENV, capture_output=True,
+                           timeout=120)
             # the streams that carry their own vehicle time: HEARTBEAT, SYS_STATUS, PARAM_VALUE … are
             # stamped with the time of the step they arrive after, which differs between a live run and
             # a replay of the same messages (and parameters arrive live only when asked for)

@@ -147,6 +147,7 @@ class Session:
         self._estimates_since_checkpoint = 0
         self.output_errors: list[dict] = []
         self._output_notes: list[str] = []
+        self._want_messages = True  # some sink takes input messages (known once the sinks are open)
 
     def push(self, rec, raw) -> list:
         """Feed one record; returns the events it caused (already handed to the sinks)."""
@@ -157,14 +158,13 @@ class Session:
         self._pushed += 1
         if self.on_record is not None:
             self.on_record(rec, monitor)
-        m = InputMessage(_t_of(rec, monitor), raw.type, raw.fields)
         if self.sinks is None:
             if len(self._pending) < self.buffer_limit:
-                self._pending.append(m)
+                self._pending.append(InputMessage(_t_of(rec, monitor), raw.type, raw.fields))
             else:
                 self._dropped += 1
-        else:
-            self._each("message", m)
+        elif self._want_messages:  # an input message only for sinks that record them (its fields cost)
+            self._each("message", InputMessage(_t_of(rec, monitor), raw.type, raw.fields))
         for ev in events:
             if self.sinks is None and monitor.profile is None:  # a notice before the vehicle is modelled
                 if self.on_event is not None:
@@ -226,6 +226,10 @@ class Session:
                                       monitor.profile.n_motors)
         for s in [s for s in self.sinks if isinstance(s, FailedOutput)]:
             self._drop(s, s.error)
+        # a sink says it has no use for input messages with wants_messages = False (the MCAP with
+        # record="none", the GCS); then no InputMessage is made for it at all
+        self._want_messages = any(hasattr(s, "message") and getattr(s, "wants_messages", True)
+                                  for s in self.sinks)
         for p in self._pending:
             self._each("message", p)
         self._pending.clear()

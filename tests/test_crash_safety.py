@@ -143,7 +143,7 @@ def test_recover_says_when_nothing_is_readable(tmp_path, capsys):
 def test_a_kill_loses_at_most_the_last_second_of_a_live_sink(tmp_path):
     """The sink on its own: after ~1 s of log time (or 0.5 s of wall time) the chunk is on the disk."""
     path = tmp_path / "live.mcap"
-    sink = McapSink(path, 4)
+    sink = McapSink(path, 4, record="all")
     from mavhealth.events import InputMessage
 
     for i in range(300):  # 3 s of log time at 100 Hz
@@ -203,7 +203,7 @@ def test_sigterm_during_a_chunk_flush_lets_the_flush_finish(sim_tlog, tmp_path, 
         if state["flushes"] == 5:
             os.kill(os.getpid(), signal.SIGTERM)  # delivered in the middle of this flush
         flush(self)
-        state["written"] = self._writer._Writer__statistics.message_count
+        state["written"] = self._writer.message_count
 
     monkeypatch.setattr(McapSink, "_flush", flush_with_a_signal)
     mcap = tmp_path / "t.mcap"
@@ -246,17 +246,19 @@ def test_an_unwritable_summary_is_said_and_exits_2(sim_tlog, tmp_path, capsys):
 def test_a_full_disk_mid_flight_stops_only_the_recording_on_listen(tmp_path, monkeypatch, caplog):
     from loopback import GcsReceiver, free_port
 
-    add = McapSink._add
+    from mavhealth.sinks.mcap._file import McapFile
+
+    add = McapFile.add_message  # every message the sink writes goes through it (the sink wraps OSError)
     calls = {"n": 0, "failed_at": None}
 
     def add_until_the_disk_is_full(self, channel_id, ns, data):
         calls["n"] += 1
         if calls["n"] > 400:
             calls["failed_at"] = calls["failed_at"] or time.monotonic()
-            raise OutputError(self.name, str(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))))
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         add(self, channel_id, ns, data)
 
-    monkeypatch.setattr(McapSink, "_add", add_until_the_disk_is_full)
+    monkeypatch.setattr(McapFile, "add_message", add_until_the_disk_is_full)
     sim_port = free_port()
     mcap = tmp_path / "live.mcap"
     with GcsReceiver(["NAMED_VALUE_FLOAT"]) as gcs:

@@ -79,10 +79,10 @@ def test_mcap_has_every_channel_with_schemas(fault_tlog, tmp_path):
         topics = {c.topic: summ.schemas[c.schema_id] for c in summ.channels.values()}
         counts = summ.statistics.channel_message_counts
         by_topic = {c.topic: counts.get(cid, 0) for cid, c in summ.channels.items()}
-    for t in ("/mavhealth/loe", "/mavhealth/alert", "/mavhealth/state", "/mavlink/ATTITUDE",
-              "/mavlink/LOCAL_POSITION_NED", "/mavlink/SERVO_OUTPUT_RAW", "/mavlink/HEARTBEAT"):
+    for t in ("/mavhealth/loe", "/mavhealth/alert", "/mavhealth/state"):
         assert t in topics, t
         assert topics[t].encoding == "jsonschema" and json.loads(topics[t].data)
+    assert not [t for t in topics if t.startswith("/mavlink/")]  # inputs are recorded only when asked
     assert topics["/mavhealth/alert"].name == "foxglove.Log"
     assert by_topic["/mavhealth/loe"] > 1000 and by_topic["/mavhealth/alert"] == 1
     loe = _loe_messages(mcap)

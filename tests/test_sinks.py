@@ -186,7 +186,8 @@ def written(tmp_path_factory):
               Alert(15.5, 1, "critical", 0.52, "M1 LOE 52% CRITICAL")]
     msgs = input_messages()
     summary = summary_for(estimates, alerts)
-    with McapSink(path, N_MOTORS, source="flight.tlog", vehicle="sitl-quad", filter_name="atsukf") as sink:
+    with McapSink(path, N_MOTORS, source="flight.tlog", vehicle="sitl-quad", filter_name="atsukf",
+                  record="all") as sink:
         for e in estimates:
             sink.estimate(e)
         for a in alerts:
@@ -242,11 +243,12 @@ def test_loe_values_times_and_nan(written):
         assert msg["timestamp"] == {"sec": log_time // 10**9, "nsec": log_time % 10**9}
         # on the ground before the first flight the LOE is the filter's initial value: not judged
         judged = [] if k < 50 else [i for i in range(1, 5) if math.isfinite(e.loe[i - 1])]
-        assert [msg[f"loe{i}"] for i in judged] == [e.loe[i - 1] for i in judged]
-        assert [msg[f"loe{i}_std"] for i in judged] == [e.loe_std[i - 1] for i in judged]
+        # display values: rounded to 6 decimals (schemas.DISPLAY_DECIMALS)
+        assert [msg[f"loe{i}"] for i in judged] == [round(e.loe[i - 1], 6) for i in judged]
+        assert [msg[f"loe{i}_std"] for i in judged] == [round(e.loe_std[i - 1], 6) for i in judged]
         assert all(f"loe{i}" not in msg for i in range(1, 5) if i not in judged)
         assert [msg[f"loe{i}_judged"] for i in range(1, 5)] == [i in judged for i in range(1, 5)]
-        assert msg["adapt"] == e.adapt and msg["nis"] == e.nis
+        assert msg["adapt"] == round(e.adapt, 6) and msg["nis"] == round(e.nis, 6)
         assert msg["gate"] == e.gate
         assert msg["gate_code"] == {"disarmed": 0, "ground": 1, "airborne": 2}[e.gate]
         assert msg["degraded"] is e.degraded
@@ -255,7 +257,7 @@ def test_loe_values_times_and_nan(written):
     assert "loe3_std" not in msgs[100][2] and msgs[100][2]["loe3_not_judged"] == "no finite estimate"
     assert not any(k.endswith("_not_judged") for k in msgs[101][2])
     assert msgs[0][2]["loe1_not_judged"] == "not judged in flight yet" and msgs[299][2]["loe1_judged"]
-    assert msgs[101][2]["loe3"] == estimates[101].loe[2]
+    assert msgs[101][2]["loe3"] == round(estimates[101].loe[2], 6)
     times = [t for t, _, _ in msgs]
     assert times == sorted(times)
 
@@ -263,7 +265,7 @@ def test_loe_values_times_and_nan(written):
 def test_state_and_alerts(written):
     state = written["read"]["messages"]["/mavhealth/state"]
     for (_, _, msg), e in zip(state, written["estimates"], strict=True):
-        assert [msg[name] for name in STATE_FIELDS] == list(e.state)
+        assert [msg[name] for name in STATE_FIELDS] == [round(v, 6) for v in e.state]
     assert list(state[0][2]) == ["timestamp", *STATE_FIELDS]
     alerts = [m for _, _, m in written["read"]["messages"]["/mavhealth/alert"]]
     assert [(a["level"], a["name"], a["message"]) for a in alerts] == [
@@ -300,7 +302,7 @@ def test_mavlink_values_truncation_and_nan(written):
 def test_metadata_and_summary_round_trip(written):
     r = written["read"]
     assert r["metadata"]["mavhealth"] == {"source": "flight.tlog", "vehicle": "sitl-quad", "filter": "atsukf",
-                                          "n_motors": "4", "version": __version__}
+                                          "n_motors": "4", "version": __version__, "record": "all"}
     summary = written["summary"]
     assert {k: json.loads(v) for k, v in r["metadata"]["mavhealth.summary"].items()} == summary
     assert [(name, media) for name, media, _ in r["attachments"]] == [("summary.json", "application/json")]
@@ -312,7 +314,7 @@ def test_metadata_and_summary_round_trip(written):
 def test_exception_inside_with_finishes_the_file_and_propagates(tmp_path, exc_type):
     path = tmp_path / "crash.mcap"
     with pytest.raises(exc_type, match="boom"):
-        with McapSink(path, N_MOTORS) as sink:
+        with McapSink(path, N_MOTORS, record="all") as sink:
             for i in range(60):
                 sink.estimate(make_estimate(i))
             sink.message(InputMessage(10.0, "ATTITUDE", {"roll": 0.1}))
@@ -381,7 +383,7 @@ def test_arguments_are_checked():
 def test_more_than_64_message_types_are_dropped_and_counted(caplog):
     buf = io.BytesIO()
     with caplog.at_level(logging.WARNING, logger="mavhealth.sinks.mcap_log"):
-        with McapSink(buf, N_MOTORS) as sink:
+        with McapSink(buf, N_MOTORS, record="all") as sink:
             for rep in range(2):
                 for k in range(70):
                     sink.message(InputMessage(1.0 + rep, f"TYPE_{k:02d}", {"value": float(k)}))
@@ -403,7 +405,7 @@ def test_changed_field_types_missing_and_extra_fields_do_not_crash():
         {"roll": 2, "count": 4.5, "flag": "yes", "label": None, "arr": "nope", "extra": 1},
         {"count": 5},
     ]
-    with McapSink(buf, N_MOTORS) as sink:
+    with McapSink(buf, N_MOTORS, record="all") as sink:
         sink.message(InputMessage(1.0, "MIXED", first))
         for i, fields in enumerate(later):
             sink.message(InputMessage(2.0 + i, "MIXED", fields))
@@ -426,7 +428,7 @@ def test_changed_field_types_missing_and_extra_fields_do_not_crash():
 
 def test_bad_names_bad_times_and_renamed_fields():
     buf = io.BytesIO()
-    with McapSink(buf, 1) as sink:
+    with McapSink(buf, 1, record="all") as sink:
         sink.message(InputMessage(1.0, "bad name!", {"x": 1.0}))
         sink.message(InputMessage(1.0, "", {"x": 1.0}))
         sink.message(InputMessage(math.nan, "GOOD", {"x": 1.0}))
@@ -444,7 +446,7 @@ def test_bad_names_bad_times_and_renamed_fields():
 def test_awkward_keys_survive_the_fast_path():
     fields = {"a%d": 1.5, '"q"': 2, "\u00e9\\": 3.25, "%(x)s": -4}
     buf = io.BytesIO()
-    with McapSink(buf, 1) as sink:
+    with McapSink(buf, 1, record="all") as sink:
         for t_s in (1.0, 2.0):  # the second one takes the printf path
             sink.message(InputMessage(t_s, "KEYS", fields))
     out = read_mcap(buf)["messages"]["/mavlink/KEYS"]
@@ -486,7 +488,7 @@ def _message_fields(draw) -> list[dict]:
 @given(messages=_message_fields())
 def test_untrusted_fields_always_give_valid_messages(messages):
     buf = io.BytesIO()
-    with McapSink(buf, 1) as sink:
+    with McapSink(buf, 1, record="all") as sink:
         for i, fields in enumerate(messages):
             sink.message(InputMessage(1.0 + i, "FUZZ", fields))
     r = read_mcap(buf)
@@ -510,7 +512,7 @@ def test_speed_smoke():
     estimates = [make_estimate(i % 300) for i in range(5000)]
     msgs = (input_messages() * 40)[:15000]
     t0 = time.perf_counter()
-    with McapSink(io.BytesIO(), N_MOTORS) as sink:
+    with McapSink(io.BytesIO(), N_MOTORS, record="all") as sink:
         for e in estimates:
             sink.estimate(e)
         for m in msgs:

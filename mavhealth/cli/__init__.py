@@ -61,6 +61,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--filter", choices=sorted(FILTERS), default=DEFAULT_FILTER)
     p.add_argument("--mcap", help="MCAP output (default logs/<name>.mcap)")
     p.add_argument("--summary", help="summary JSON (default next to the MCAP)")
+    p.add_argument("--record", choices=["none", "used"], default="none",
+                   help="input messages copied into the MCAP as /mavlink/<NAME> (or the log's own topic "
+                   "names): none (default; the log or the link's tlog has them) or used (the messages "
+                   "mavhealth read: attitude, position, outputs, heartbeats, parameters, ...)")
     p.add_argument("--logs", default="logs", help="folder for the default outputs (default logs/)")
     p.add_argument("--gcs", action="append", default=[], metavar="CONNECTION",
                    help="also send health to this MAVLink connection (repeatable)")

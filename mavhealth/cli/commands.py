@@ -37,7 +37,8 @@ def _monitor(args, baseline=None, basis: str | None = None, param_wait_s: float 
 def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, gcs_links):
     from ..sinks import run_sinks
 
-    return run_sinks(mcap_path, summary_path, source_name, gcs_links, rate_hz=args.rate)
+    return run_sinks(mcap_path, summary_path, source_name, gcs_links, rate_hz=args.rate,
+                     record=getattr(args, "record", "none"))
 
 
 def baseline_of(args):

@@ -37,8 +37,10 @@ class FailedOutput:
         pass
 
 
-def run_sinks(mcap_path, summary_path, source_name: str, gcs_links=(), rate_hz: float = 5.0):
-    """The ``make_sinks(monitor)`` of a run (:class:`mavhealth.runner.Session`): the MCAP log, the
+def run_sinks(mcap_path, summary_path, source_name: str, gcs_links=(), rate_hz: float = 5.0,
+              record: str = "none"):
+    """The ``make_sinks(monitor)`` of a run (:class:`mavhealth.runner.Session`): the MCAP log (its
+    inputs recorded as ``record`` says: :data:`mavhealth.sinks.mcap.RECORD_MODES`), the
     summary JSON (written from the summary the session builds and hands to its close) and, if there
     are links to a ground station, the GCS sink, sent as the vehicle. An MCAP that cannot be created is
     a :class:`FailedOutput`: the summary is still written.
@@ -55,7 +57,7 @@ def run_sinks(mcap_path, summary_path, source_name: str, gcs_links=(), rate_hz: 
             try:
                 mcap = opened.enter_context(McapSink(mcap_path, n, source=source_name,
                                                      vehicle=monitor.profile.name,
-                                                     filter_name=monitor.filter_name))
+                                                     filter_name=monitor.filter_name, record=record))
             except OSError as exc:
                 mcap = FailedOutput("mcap", mcap_path, exc)
             summary = SummarySink(summary_path, source_name, monitor.profile.name, monitor.filter_name, n,

@@ -85,6 +85,8 @@ class GcsSink:
         """A state of the link the user must see now (events.Notice), as a WARNING STATUSTEXT."""
         self._send("statustext_send", mavlink.MAV_SEVERITY_WARNING, n.text[:50].encode("ascii", "replace"))
 
+    wants_messages = False  # the inputs are the vehicle's own: nothing to send back
+
     def message(self, m: InputMessage) -> None:
         pass
 

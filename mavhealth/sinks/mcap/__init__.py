@@ -1,10 +1,13 @@
-"""The MCAP log sink: estimates, alerts, state and the raw input messages, in a file Foxglove opens.
+"""The MCAP log sink: estimates, alerts, state and, when asked (``record``), the raw input messages, in a
+file Foxglove opens.
 
 - :mod:`~mavhealth.sinks.mcap.writer`: :class:`McapSink`, the sink's life cycle (open, write, close);
-- :mod:`~mavhealth.sinks.mcap.schemas`: the topics and their JSON schemas (the file's layout);
+- :mod:`~mavhealth.sinks.mcap.schemas`: the topics and their JSON schemas (the file's layout), the
+  ``record`` settings (:data:`RECORD_MODES`, :data:`USED_INPUTS`);
 - :mod:`~mavhealth.sinks.mcap.sanitise`: untrusted values made JSON-safe, :class:`McapLimits`;
 - :mod:`~mavhealth.sinks.mcap.channels`: the ``/mavlink/<NAME>`` channels;
-- :mod:`~mavhealth.sinks.mcap._chunks`: when chunks are flushed and fsync'd (crash safety).
+- :mod:`~mavhealth.sinks.mcap._chunks`: when chunks are flushed and fsync'd (crash safety);
+- :mod:`~mavhealth.sinks.mcap._file`: the MCAP records themselves (a lean writer: why, there).
 """
 
 from mavhealth.sinks.mcap._chunks import FLUSH_EVERY_LOG_S, FLUSH_EVERY_S, FSYNC_EVERY_S
@@ -17,11 +20,13 @@ from mavhealth.sinks.mcap.schemas import (
     GATE_CODES,
     LOE_TOPIC,
     MAVLINK_TOPIC_PREFIX,
+    RECORD_MODES,
     STATE_FIELDS,
     STATE_TOPIC,
+    USED_INPUTS,
 )
 from mavhealth.sinks.mcap.writer import McapSink
 
 __all__ = ["ALERT_TOPIC", "BASES", "FLUSH_EVERY_LOG_S", "FLUSH_EVERY_S", "FOXGLOVE_LOG_LEVELS",
            "FOXGLOVE_LOG_SCHEMA", "FSYNC_EVERY_S", "GATE_CODES", "LOE_TOPIC", "MAVLINK_TOPIC_PREFIX",
-           "STATE_FIELDS", "STATE_TOPIC", "McapLimits", "McapSink", "time_ns"]
+           "RECORD_MODES", "STATE_FIELDS", "STATE_TOPIC", "USED_INPUTS", "McapLimits", "McapSink", "time_ns"]

@@ -1,5 +1,11 @@
-"""What the MCAP holds: its topics, their JSON schemas (``jsonschema`` encoding, JSON messages) and the
-constants other modules read them by.
+"""What the MCAP holds: its topics, their JSON schemas (``jsonschema`` encoding, compact JSON messages)
+and the constants other modules read them by.
+
+Which topics a file has depends on the sink's ``record`` setting (:data:`RECORD_MODES`): ``none``
+(the default) writes only mavhealth's own ``/mavhealth/*`` channels — the inputs are in the source log
+already and were a third of the file; ``used`` adds a ``/mavlink/<NAME>`` channel for each input type
+mavhealth makes its records from (:data:`USED_INPUTS`); ``all`` one for every input message type the
+sink is handed. The setting is in the ``mavhealth`` metadata as ``record``.
 
 ``/mavhealth/loe`` (schema ``mavhealth.Loe``)
     Flat numeric fields so Foxglove's Plot panel finds them by path (``/mavhealth/loe.loe1``):
@@ -8,12 +14,16 @@ constants other modules read them by.
     steady one), ``adapt``, ``gate`` (string), ``gate_code`` (0 disarmed, 1 ground, 2 airborne: the
     plottable form of ``gate``), ``nis``, ``degraded``, ``basis`` (``fast`` / ``steady``),
     ``loe1_judged … loeN_judged`` (booleans), ``loe1_not_judged … loeN_not_judged`` (the reason, only
-    where that motor is not judged) and ``timestamp``. Where a motor is not judged
+    where that motor is not judged) and ``timestamp``. The numbers are display values rounded to
+    :data:`DISPLAY_DECIMALS` (6) decimals: 1e-6 of LOE, σ, adaptive factor and NIS, far below what the
+    filter resolves. Where a motor is not judged
     (:attr:`Estimate.not_judged`, its LOE is not finite, or on the ground before it was ever judged in
     flight: :class:`~mavhealth.sinks.summary.JudgedTracker`) its ``loeN`` and ``loeN_std`` are left out
     — the null of the summary, see "Non-finite numbers" below — and ``loeN_judged`` is false.
 ``/mavhealth/state`` (schema ``mavhealth.State``)
-    The 12 values of :attr:`Estimate.state` by name (``n_m`` … ``yaw_rate_rad_s``) + ``timestamp``.
+    The 12 values of :attr:`Estimate.state` by name (``n_m`` … ``yaw_rate_rad_s``) + ``timestamp``,
+    rounded to 6 decimals as on ``/mavhealth/loe`` (1 µm, 1 µrad, 1 µm/s, 1 µrad/s: the filter's
+    estimate of the state, for display).
 ``/mavhealth/alert`` (schema ``foxglove.Log``, so Foxglove's Log panel shows it)
     Our levels map to foxglove's: ``ok`` → 2 INFO, ``warning`` → 3 WARNING, ``critical`` → 4 ERROR.
     foxglove.Log has no CRITICAL; ERROR is the closest. FATAL would suggest that the logger itself
@@ -21,7 +31,9 @@ constants other modules read them by.
     is empty and ``line`` 0 (they name source code in foxglove's sense; we have none to name).
 ``/mavlink/<MESSAGE>`` (schema ``mavlink.<MESSAGE>``)
     One channel per MAVLink message type, created on first sight, its schema typed from that first
-    message's fields (:mod:`~mavhealth.sinks.mcap.channels`).
+    message's fields (:mod:`~mavhealth.sinks.mcap.channels`); only with ``record`` ``used`` or ``all``.
+    The values are the input's, never rounded. (For a DataFlash or ULog source the name is its message
+    type or topic: ``/mavlink/ATT``, ``/mavlink/vehicle_attitude``.)
 
 Times: ``log_time`` = ``publish_time`` = the event's vehicle boot time in ns,
 ``int(round(t_s * 1e9))`` clipped to ``[0, 2**64 - 1]``; ``timestamp`` is the same instant as
@@ -53,6 +65,22 @@ STATE_FIELDS = (
 GATE_CODES = {gate: code for code, gate in enumerate(GATE_STATES)}  # disarmed 0, ground 1, airborne 2
 BASES = ("fast", "steady")
 FOXGLOVE_LOG_LEVELS = {"ok": 2, "warning": 3, "critical": 4}  # INFO, WARNING, ERROR (see module doc)
+DISPLAY_DECIMALS = 6  # /mavhealth/loe and /mavhealth/state numbers are rounded to this (see module doc)
+
+RECORD_MODES = ("none", "used", "all")  # which input messages get a /mavlink channel (see module doc)
+# The input types mavhealth makes records from, by the name the sources give them (events.InputMessage
+# .name): MAVLink (mavhealth.ingest.decode.USED; tests/test_mcap_record.py checks this covers it),
+# DataFlash (mavhealth.ingest.dataflash: ATT with RATE or IMU, RCOU, XKF1/NKF1/EKF1, BAT/CURR, PARM,
+# ARM, EV, and the HEARTBEAT it makes) and ULog (mavhealth.ingest.ulog topics). The session hands the
+# sink only messages the monitor made a record of, so with today's sources ``used`` and ``all`` record
+# the same types; ``all`` also keeps a type that is not listed here.
+USED_INPUTS = frozenset({
+    "ATTITUDE", "LOCAL_POSITION_NED", "SERVO_OUTPUT_RAW", "HEARTBEAT", "PARAM_VALUE", "EXTENDED_SYS_STATE",
+    "SYS_STATUS",
+    "ATT", "RATE", "IMU", "RCOU", "XKF1", "NKF1", "EKF1", "BAT", "CURR", "PARM", "ARM", "EV",
+    "vehicle_attitude", "vehicle_local_position", "actuator_outputs", "actuator_motors",
+    "vehicle_land_detected", "battery_status", "parameter", "vehicle_status", "actuator_armed",
+})
 
 TIME_SCHEMA = {
     "type": "object",
@@ -130,7 +158,8 @@ def loe_schema(keys: LoeKeys, max_string_chars: int) -> dict:
         props[key] = {"type": "string", "maxLength": max_string_chars,
                       "description": f"why motor {i} is not judged (only where loe{i}_judged is false)"}
     return {"title": "mavhealth.Loe", "description": "Per-motor loss of effectiveness estimate; "
-            "a number that is not finite, or the LOE of a motor not judged, is left out of its message",
+            "numbers rounded to 6 decimals; a number that is not finite, or the LOE of a motor not judged, "
+            "is left out of its message",
             "type": "object", "properties": props,
             "required": ["timestamp", "gate", "gate_code", "degraded", "basis", *keys.judged]}
 
@@ -140,7 +169,7 @@ def state_schema() -> dict:
     props: dict = {"timestamp": TIME_SCHEMA}
     props.update((name, NUMBER) for name in STATE_FIELDS)
     return {"title": "mavhealth.State", "description": "Estimated vehicle state (NED, Euler, rates); "
-            "a number that is not finite is left out of its message",
+            "numbers rounded to 6 decimals; a number that is not finite is left out of its message",
             "type": "object", "properties": props, "required": ["timestamp"]}
 
 

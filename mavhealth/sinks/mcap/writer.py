@@ -3,8 +3,17 @@ notices and input messages as they come, and finish it with the run's summary an
 
 What goes on which topic is in :mod:`~mavhealth.sinks.mcap.schemas`, how input is made safe in
 :mod:`~mavhealth.sinks.mcap.sanitise`, the ``/mavlink`` channels in :mod:`~mavhealth.sinks.mcap.channels`
-and when chunks reach the disk in :mod:`~mavhealth.sinks.mcap._chunks`. Chunks are zstd, 256 KiB, indexed,
-with a summary section.
+and when chunks reach the disk in :mod:`~mavhealth.sinks.mcap._chunks`; the file itself is written by
+:class:`~mavhealth.sinks.mcap._file.McapFile`. Chunks are zstd (level 1), at most 256 KiB, indexed, with
+a summary section.
+
+Which input messages are recorded is the ``record`` setting (``none``, the default, ``used`` or
+``all``: see :mod:`~mavhealth.sinks.mcap.schemas`). Why a step is cheap (issue 13; a 10-minute
+simulator flight, 29,951 steps, went from 81 µs and 14 MB to about 15 µs and 4.3 MB): the ``/mavhealth``
+numbers are printf'd rounded to 6 decimals (``%.6f`` is a quarter of the time of ``%r``'s shortest
+round-trip repr, and on that flight a quarter fewer bytes raw and 60 % fewer compressed), the messages
+are packed by ``McapFile`` (``mcap.writer.Writer`` took about 9 µs a message), and zstd level 1 is as
+small as level 3 and faster (lz4: twice the size; none: seven times).
 
 The counts of what was sanitised (:attr:`McapSink.counts`) are logged at close and written as metadata
 ``mavhealth.counts``. On close the run's summary goes in as metadata ``mavhealth.summary`` (values
@@ -22,8 +31,6 @@ import os
 from pathlib import Path
 from typing import BinaryIO
 
-from mcap.writer import CompressionType, Writer
-
 from mavhealth import __version__
 from mavhealth.errors import ConfigError, OutputError, UsageError
 from mavhealth.events import GATE_STATES, Alert, Estimate, InputMessage
@@ -36,6 +43,7 @@ from mavhealth.sinks.mcap._chunks import (
     FlushClock,
     check_periods,
 )
+from mavhealth.sinks.mcap._file import COMPRESSIONS, McapFile
 from mavhealth.sinks.mcap.channels import MavlinkChannels
 from mavhealth.sinks.mcap.sanitise import (
     Counts,
@@ -51,12 +59,15 @@ from mavhealth.sinks.mcap.sanitise import (
 from mavhealth.sinks.mcap.schemas import (
     ALERT_TOPIC,
     BASES,
+    DISPLAY_DECIMALS,
     FOXGLOVE_LOG_LEVELS,
     FOXGLOVE_LOG_SCHEMA,
     GATE_CODES,
     LOE_TOPIC,
+    RECORD_MODES,
     STATE_FIELDS,
     STATE_TOPIC,
+    USED_INPUTS,
     LoeKeys,
     loe_schema,
     state_schema,
@@ -73,6 +84,11 @@ class McapSink(ClosedOnExit):
     opened for writing (the sink finishes the MCAP in it and flushes, but does not close it). The
     file is opened and the header written here, so that a bad path fails before the run starts; enter
     the sink in a ``with`` block (or an ``ExitStack``) right away so it is finished whatever happens.
+
+    ``record``: which input messages (:meth:`message`) get a ``/mavlink/<NAME>`` channel: ``"none"``
+    (the default: the source log has them), ``"used"`` (the types in
+    :data:`~mavhealth.sinks.mcap.schemas.USED_INPUTS`) or ``"all"``. ``compression``: ``"zstd"``
+    (the default), ``"lz4"`` or ``""`` (none).
 
     ``close(summary)`` is idempotent. ``__exit__`` on an exception (KeyboardInterrupt included)
     finishes the file and lets the exception propagate. Writing after close raises ``ValueError``, as
@@ -92,8 +108,14 @@ class McapSink(ClosedOnExit):
         flush_every_s: float | None = FLUSH_EVERY_S,
         flush_every_log_s: float | None = FLUSH_EVERY_LOG_S,
         fsync_every_s: float | None = FSYNC_EVERY_S,
+        record: str = "none",
+        compression: str = "zstd",
     ):
         limits = McapLimits() if limits is None else limits
+        if record not in RECORD_MODES:
+            raise ConfigError("record", " / ".join(RECORD_MODES), record)
+        if compression not in COMPRESSIONS:
+            raise ConfigError("compression", "zstd, lz4 or '' (none)", compression)
         check_periods(flush_every_s=flush_every_s, flush_every_log_s=flush_every_log_s,
                       fsync_every_s=fsync_every_s)
         if type(n_motors) is not int or not 1 <= n_motors <= MAX_MOTORS:
@@ -104,6 +126,10 @@ class McapSink(ClosedOnExit):
         if not isinstance(limits, McapLimits):
             raise ConfigError("limits", "McapLimits", limits)
         self.n_motors = n_motors
+        self.record = record
+        self.wants_messages = record != "none"  # the session makes no input message for this sink then
+        # the message types recorded: None all of them, else this set (empty: none)
+        self._recorded = None if record == "all" else (USED_INPUTS if record == "used" else frozenset())
         self._limits = limits
         self._counts = Counts()
         self._mavlink = MavlinkChannels(self, limits, self._counts, self._register)
@@ -111,14 +137,16 @@ class McapSink(ClosedOnExit):
         self._closed = False
         self._clock = FlushClock(flush_every_s, flush_every_log_s, fsync_every_s)  # see _chunks
         self._keys = keys = LoeKeys(n_motors)
-        # Fixed-layout messages are printf'd: '%r' of a finite float is exactly what json writes.
-        # Non-finite values take the json path (left out).
+        # Fixed-layout messages are printf'd, their display values rounded: '%.6f' of a finite float is
+        # the JSON number of round(value, 6). Non-finite values take the json path (left out).
         self._loe_value_keys = (*keys.loe, *keys.std, *keys.step, "adapt", "nis")
         self._judged = JudgedTracker(n_motors)
+        self._all_flown = False  # every motor judged in flight once: see estimate()
+        display = f"%.{DISPLAY_DECIMALS}f"
         self._loe_template = printf_template(self._loe_value_keys,
                                              '"gate":"%s","gate_code":%d,"degraded":%s,"basis":"%s",'
-                                             + ",".join(f'"{k}":true' for k in keys.judged))
-        self._state_template = printf_template(STATE_FIELDS)
+                                             + ",".join(f'"{k}":true' for k in keys.judged), display)
+        self._state_template = printf_template(STATE_FIELDS, float_format=display)
 
         if hasattr(output, "write"):
             self._stream = output
@@ -137,13 +165,12 @@ class McapSink(ClosedOnExit):
                 raise OutputError(path, f"cannot create file: {exc}") from exc
             self._owns_stream = True
         try:
-            self._writer = Writer(
-                self._stream, chunk_size=limits.chunk_size_bytes, compression=CompressionType.ZSTD
-            )
+            self._writer = McapFile(self._stream, chunk_size=limits.chunk_size_bytes, compression=compression)
             self._writer.start(profile="", library=f"mavhealth {__version__}")
             self._writer.add_metadata("mavhealth", {
                 "source": utf8_safe(source), "vehicle": utf8_safe(vehicle),
                 "filter": utf8_safe(filter_name), "n_motors": str(n_motors), "version": __version__,
+                "record": record,
             })
             self._loe_channel = self._register(LOE_TOPIC, self._loe_schema())
             self._state_channel = self._register(STATE_TOPIC, self._state_schema())
@@ -191,28 +218,43 @@ class McapSink(ClosedOnExit):
         gate_code = GATE_CODES.get(e.gate)
         if gate_code is None:
             raise UsageError(f"Estimate.gate: expected one of {GATE_STATES}, got {e.gate!r}")
-        try:  # float() also turns numpy scalars into what '%r' prints as JSON
-            loe_values = (*map(float, e.loe), *map(float, e.loe_std), *map(float, step), float(e.adapt),
-                          float(e.nis))
-            state_values = tuple(map(float, e.state))
-        except (TypeError, ValueError) as exc:
-            raise UsageError(f"Estimate: loe, loe_std, adapt, nis, state: expected numbers ({exc})") from None
-        reasons = self._judged.reasons(e)
+        # Not converted to float here (that was a sixth of the step): '%.6f' takes any real number
+        # (numpy scalars, ints) as float() does, sum() refuses what is not a number, and the json path
+        # converts what it keeps.
+        loe_values = (*e.loe, *e.loe_std, *step, e.adapt, e.nis)
+        state_values = e.state
+        try:
+            total = sum(loe_values)
+            finite = total - total == 0.0  # all finite (an overflow to inf only costs the slow path)
+            total = sum(state_values)
+            state_finite = total - total == 0.0
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise self._not_numbers(exc) from None
+        # Once every motor has been judged in flight, the tracker's state no longer changes and a finite
+        # estimate without reasons of its own has every motor judged: the common step skips it.
+        if finite and self._all_flown and not e.not_judged:
+            reasons = None
+        else:
+            reasons = self._judged.reasons(e)
+            if e.gate == "airborne" and not any(reasons):
+                self._all_flown = True
         ns = self._ns(e.t_s)
         if ns is None:
             return
         sec, nsec = divmod(ns, 1_000_000_000)
         degraded = "true" if e.degraded else "false"
-        total = sum(loe_values)
-        if total - total == 0.0 and not any(reasons):  # all finite and judged (an overflow to inf only
-            # costs the slow path)
-            loe = self._loe_template % (sec, nsec, *loe_values, e.gate, gate_code, degraded, e.basis)
+        if reasons is None or (finite and not any(reasons)):
+            try:
+                loe = self._loe_template % (sec, nsec, *loe_values, e.gate, gate_code, degraded, e.basis)
+            except (TypeError, ValueError, OverflowError) as exc:  # a complex number, an int too large
+                raise self._not_numbers(exc) from None
         else:
+            loe_values = self._floats(loe_values)
             # a motor not judged: its loeN and loeN_std are left out (null), loeN_judged is false and
             # loeN_not_judged says why; its loeN_step (the filter's own estimate) stays
             keep = [not reasons[i % n] if i < 2 * n else True for i in range(len(loe_values))]
             values = {k: v for k, v, kept in zip(self._loe_value_keys, loe_values, keep, strict=True) if kept}
-            finite = {k: v for k, v in values.items() if math.isfinite(v)}
+            finite = {k: round(v, DISPLAY_DECIMALS) for k, v in values.items() if math.isfinite(v)}
             self._counts.add("non_finite_omitted", len(values) - len(finite))
             loe = encode_strict({
                 "timestamp": {"sec": sec, "nsec": nsec}, **finite,
@@ -221,15 +263,15 @@ class McapSink(ClosedOnExit):
                 **{k: utf8_safe(r[: self._limits.max_string_chars])
                    for k, r in zip(self._keys.reason, reasons, strict=True) if r},
             })
-        total = sum(state_values)
-        if total - total == 0.0:
-            state = self._state_template % (sec, nsec, *state_values)
+        if state_finite:
+            try:
+                state = self._state_template % (sec, nsec, *state_values)
+            except (TypeError, ValueError, OverflowError) as exc:
+                raise self._not_numbers(exc) from None
         else:
-            state = encode_strict({
-                "timestamp": {"sec": sec, "nsec": nsec}, **self._finite_only(STATE_FIELDS, state_values),
-            })
-        self._add(self._loe_channel, ns, loe.encode())
-        self._add(self._state_channel, ns, state.encode())
+            state = encode_strict({"timestamp": {"sec": sec, "nsec": nsec},
+                                   **self._finite_only(STATE_FIELDS, self._floats(state_values))})
+        self._add_step(ns, loe.encode(), state.encode())
 
     def alert(self, a: Alert) -> None:
         """Writes one foxglove.Log message on /mavhealth/alert."""
@@ -263,9 +305,13 @@ class McapSink(ClosedOnExit):
         self._add(self._alert_channel, ns, encode(msg, self._limits))
 
     def message(self, m: InputMessage) -> None:
-        """Writes an input message on /mavlink/<name>, creating the channel on first sight."""
+        """Writes an input message on /mavlink/<name>, creating the channel on first sight, if the
+        ``record`` setting records its type (others are left out, not counted: they are in the source)."""
         if self._closed:
             self._raise_closed("message")
+        recorded = self._recorded
+        if recorded is not None and (type(m.name) is not str or m.name not in recorded):
+            return
         ns = self._ns(m.t_s)  # first: a message we drop must not define its channel's schema
         if ns is None:
             return
@@ -321,8 +367,20 @@ class McapSink(ClosedOnExit):
     def _raise_closed(self, what: str) -> None:
         raise UsageError(f"{self!r}: {what}() after close()")
 
+    @staticmethod
+    def _not_numbers(exc: Exception) -> UsageError:
+        return UsageError(f"Estimate: loe, loe_std, adapt, nis, state: expected numbers ({exc})")
+
+    def _floats(self, values) -> tuple[float, ...]:
+        """``values`` as Python floats (numpy scalars too), for the json path."""
+        try:
+            return tuple(map(float, values))
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise self._not_numbers(exc) from None
+
     def _finite_only(self, keys: tuple[str, ...], values: tuple[float, ...]) -> dict:
-        out = {k: v for k, v in zip(keys, values, strict=True) if math.isfinite(v)}
+        """The finite ones of ``values`` by key, rounded to display decimals; the others counted."""
+        out = {k: round(v, DISPLAY_DECIMALS) for k, v in zip(keys, values, strict=True) if math.isfinite(v)}
         self._counts.add("non_finite_omitted", len(values) - len(out))
         return out
 
@@ -338,8 +396,20 @@ class McapSink(ClosedOnExit):
 
     def _add(self, channel_id: int, ns: int, data: bytes) -> None:
         try:
-            self._writer.add_message(channel_id, ns, data, ns)
+            self._writer.add_message(channel_id, ns, data)
             if self._clock.added(ns):  # the chunk spans enough log or wall time (see _chunks)
+                self._flush()
+        except OSError as exc:
+            raise OutputError(self.name, str(exc)) from exc
+        if ns > self._last_ns:
+            self._last_ns = ns
+
+    def _add_step(self, ns: int, loe: bytes, state: bytes) -> None:
+        """A step's two messages (as :meth:`_add`, the flush clock asked once)."""
+        try:
+            self._writer.add_message(self._loe_channel, ns, loe)
+            self._writer.add_message(self._state_channel, ns, state)
+            if self._clock.added(ns):
                 self._flush()
         except OSError as exc:
             raise OutputError(self.name, str(exc)) from exc

@@ -54,6 +54,7 @@ class SummarySink(ClosedOnExit):
                  own_builder: bool = True):
         self.path = Path(os.fspath(path))
         self.builder = SummaryBuilder(source, vehicle, filter_name, n_motors) if own_builder else None
+        self.wants_messages = own_builder  # counted for its own summary only
         self._messages = 0
         self._closed = False
         self._checkpoint_failed = False
