@@ -10,8 +10,6 @@ from __future__ import annotations
 import logging
 from dataclasses import replace
 
-import numpy as np
-
 from .records import ServoOutput
 
 log = logging.getLogger(__name__)
@@ -74,7 +72,7 @@ class OutputConditioner:
             lo, hi = curve.pwm_min_us - PWM_MARGIN_US, curve.pwm_max_us + PWM_MARGIN_US
         else:
             lo, hi = 800.0, 2200.0
-        if all(lo <= x <= hi and x not in (0, 65535) for x in pwm):
+        if all(lo <= x <= hi and x not in (0, 65535) for x in pwm.tolist()):
             return True
         self.bad_pwm += 1
         if self.bad_pwm == 1:
@@ -101,26 +99,30 @@ class OutputConditioner:
         if pwm is None:
             return s
         t_s = s.t_boot_us / 1e6
+        pwm = pwm.tolist()  # plain floats: numpy's per-call cost on a frame of four was most of the work
         g = self._glitch
         if g is None or len(g["pwm"]) != len(pwm):
             self._glitch = {"pwm": pwm, "since": None}
             return s
-        held = g["pwm"].copy()
-        out = pwm.copy()
-        jump = np.abs(pwm - held)  # each output's change against its last accepted value
+        held = g["pwm"]
+        out = list(pwm)
+        jump = [abs(a - b) for a, b in zip(pwm, held, strict=True)]  # the change against the last accepted
+        # the largest change of the others: the largest of all, or the second largest for the largest
+        order = sorted(range(len(jump)), key=jump.__getitem__, reverse=True)
+        first, second = jump[order[0]], (jump[order[1]] if len(jump) > 1 else 0.0)
         floor_us = v.thrust_curve().pwm_min_us if v.profile is not None else None
         for i in range(len(pwm)):
             if floor_us is not None and pwm[i] <= floor_us + 10.0:
                 continue  # to the output's floor: how an autopilot switches a motor off, taken at once
-            others = np.delete(jump, i)
-            alone = jump[i] > max(GLITCH_US, GLITCH_RATIO * float(others.max(initial=0.0)))
+            others_max = max(second if i == order[0] else first, 0.0)
+            alone = jump[i] > max(GLITCH_US, GLITCH_RATIO * others_max)
             if alone and (g["since"] is None or t_s - g["since"] <= GLITCH_HOLD_S):
                 if g["since"] is None:
                     g["since"] = t_s
                     self.glitches += 1
                 out[i] = held[i]
         g["pwm"] = out
-        if np.array_equal(out, pwm):
+        if out == pwm:
             g["since"] = None
             return s
         values = list(s.pwm_us)

@@ -47,9 +47,13 @@ def explained_low(fast_loe: np.ndarray, critical_levels: np.ndarray, floor: np.n
     at the top within TOP_MEMORY_S), or whose level is critical. A motor at its floor cannot explain
     another one: its own LOE is unobservable there (the filter often reads 1.0 on it), and a motor
     switched off drives its opposite to the floor too."""
-    loss = (fast_loe >= critical) | ((fast_loe >= warning) & top)
-    weak = (loss & ~floor) | critical_levels
-    return weak.sum() - weak > 0  # another motor than this one is weak
+    # plain floats: every output frame, four to eight motors
+    cols = (np.asarray(fast_loe, dtype=float).tolist(), np.asarray(critical_levels).tolist(),
+            np.asarray(floor).tolist(), np.asarray(top).tolist())
+    weak = [bool(c) or ((g >= critical or (g >= warning and t)) and not f)
+            for g, c, f, t in zip(*cols, strict=True)]
+    n_weak = sum(weak)
+    return np.array([n_weak - w > 0 for w in weak])  # another motor than this one is weak
 
 
 def observable(loe: np.ndarray, floor: np.ndarray) -> np.ndarray:
