@@ -1,13 +1,22 @@
-"""Replay throughput: a 10-minute simulator tlog through the whole pipeline, against pymavlink
-decoding the same file alone, in the same run.
+"""Replay throughput: simulator tlogs through `mavhealth replay`, against pymavlink decoding the same file
+alone, measured in the same run, with the time of each stage.
 
-    python -m bench.replay_speed            # 10-minute box flight: bench/results/replay_speed.{json,md}
-    python -m bench.replay_speed --quick    # 2 minutes
+    python -m bench.replay_speed            # 1-, 5- and 10-minute box flights: bench/results/replay_speed.*
+    python -m bench.replay_speed --quick    # a 2-minute flight only
 
-Rows: ``pymavlink decode`` (mavutil reading every message, nothing else), ``replay, no output``
-(decode + align + gate + filter + health), ``replay`` (the same plus the MCAP and summary, as
-``mavhealth replay`` runs). Throughput in estimator steps per second and in vehicle seconds per wall
-second; ``ratio`` is the wall time relative to decoding alone.
+Rows per flight:
+- ``pymavlink decode``: mavutil reading every message of the file, nothing else (the reference);
+- ``mavhealth replay``: the command as a user runs it (a new process: imports, the default outputs —
+  MCAP and summary), wall time;
+- ``in-process replay``: the same pipeline in this process (no imports), MCAP and summary.
+``ratio`` is the wall time over pymavlink's. The stage table splits the in-process replay by timers
+around the stages' entry points (decode: the source's iteration; align; filter: the estimator's step;
+health: the rest of the monitor's work per record; recording: the MCAP sink; summary: the summary
+builder and sink; session: what is left of the run loop). Timers cost ~0.2 µs a call.
+
+Imports: the wall time of ``python -c "import mavhealth.cli"`` plus what a replay imports on its way,
+minus that of a bare ``python -c pass``, best of 5. Numpy reference: the 10-minute replay with
+``MAVHEALTH_CORE=numpy`` (the filters' numpy implementation) must give the same summary.
 """
 
 from __future__ import annotations
@@ -15,25 +24,24 @@ from __future__ import annotations
 import json
 import os
 import platform
+import subprocess
+import sys
 import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
-
-from threadpoolctl import threadpool_limits
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from bench._common import add_out, parser, start  # noqa: E402
-from mavhealth.events import Estimate  # noqa: E402
-from mavhealth.ingest.sources import TlogSource, mavutil  # noqa: E402
-from mavhealth.pipeline import HealthMonitor  # noqa: E402
-from mavhealth.runner import run  # noqa: E402
-from mavhealth.sinks.mcap import McapSink  # noqa: E402
-from mavhealth.sinks.summary import SummarySink  # noqa: E402
-from sitl_stub.__main__ import main as sim_main  # noqa: E402
+
+IMPORTS = ("import mavhealth.cli, mavhealth.cli.commands, mavhealth.runner, mavhealth.monitor, "
+           "mavhealth.ingest.sources, mavhealth.sinks.mcap, mavhealth.sinks.summary, mavhealth.filters")
 
 
 def decode_only(path: Path) -> tuple[float, int]:
+    from pymavlink import mavutil
+
     t0 = time.perf_counter()
     conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
     n = 0
@@ -43,8 +51,61 @@ def decode_only(path: Path) -> tuple[float, int]:
     return time.perf_counter() - t0, n
 
 
-def replay(path: Path, out_dir: Path | None) -> tuple[float, int, float]:
-    src = TlogSource(path)
+class Stages:
+    """Timers around the stages' entry points, patched in for one run and removed after."""
+
+    def __init__(self):
+        self.s = defaultdict(float)
+        self.calls = defaultdict(int)
+        self._undo = []
+
+    def wrap(self, owner, name: str, stage: str) -> None:
+        fn = getattr(owner, name)
+        acc, calls = self.s, self.calls
+        clock = time.perf_counter
+
+        def timed(*a, **k):
+            t0 = clock()
+            try:
+                return fn(*a, **k)
+            finally:
+                acc[stage] += clock() - t0
+                calls[stage] += 1
+
+        setattr(owner, name, timed)
+        self._undo.append((owner, name, fn))
+
+    def undo(self) -> None:
+        for owner, name, fn in reversed(self._undo):
+            setattr(owner, name, fn)
+        self._undo.clear()
+
+
+def _timed_source(src, stages: Stages):
+    it = iter(src)
+    clock = time.perf_counter
+    while True:
+        t0 = clock()
+        try:
+            item = next(it)
+        except StopIteration:
+            stages.s["decode"] += clock() - t0
+            return
+        stages.s["decode"] += clock() - t0
+        yield item
+
+
+def in_process(path: Path, out_dir: Path, stages: Stages | None = None) -> tuple[float, int, float, dict]:
+    """The replay pipeline in this process with the CLI's default outputs: (wall s, steps, vehicle s,
+    summary)."""
+    from mavhealth.events import Estimate
+    from mavhealth.ingest.sources import open_log
+    from mavhealth.monitor import HealthMonitor
+    from mavhealth.runner import run
+    from mavhealth.sinks.mcap import McapSink
+    from mavhealth.sinks.summary import SummarySink
+
+    src = open_log(str(path))
     monitor = HealthMonitor()
     steps = 0
     t_end = 0.0
@@ -56,59 +117,158 @@ def replay(path: Path, out_dir: Path | None) -> tuple[float, int, float]:
             t_end = ev.t_s
 
     def sinks(mon):
-        if out_dir is None:
-            return []
         n = mon.profile.n_motors
-        return [McapSink(out_dir / "r.mcap", n), SummarySink(out_dir / "r.json", str(path), mon.profile.name,
-                                                             mon.filter_name, n)]
+        return [McapSink(out_dir / f"{path.stem}.mcap", n),
+                SummarySink(out_dir / f"{path.stem}.json", str(path), mon.profile.name, mon.filter_name, n)]
 
+    source = src if stages is None else _timed_source(src, stages)
     t0 = time.perf_counter()
-    run(src, monitor, sinks, str(path), on_event=count)
-    return time.perf_counter() - t0, steps, t_end
+    summary = run(source, monitor, sinks, str(path), on_event=count)
+    return time.perf_counter() - t0, steps, t_end, summary
+
+
+def stage_table(path: Path, out_dir: Path) -> tuple[dict, float, int]:
+    """µs per filter step of each stage, from one timed in-process replay."""
+    from mavhealth.estimate.estimator import Estimator
+    from mavhealth.ingest.align import Aligner
+    from mavhealth.monitor import HealthMonitor
+    from mavhealth.runner import Session
+    from mavhealth.sinks.mcap import McapSink
+    from mavhealth.sinks.summary import SummarySink
+    from mavhealth.sinks.summary.builder import SummaryBuilder
+
+    st = Stages()
+    st.wrap(Estimator, "step", "filter")
+    st.wrap(Aligner, "push", "align")
+    st.wrap(HealthMonitor, "feed", "monitor")
+    st.wrap(Session, "push", "session")
+    for name in ("message", "estimate", "alert", "notice", "close"):
+        if hasattr(McapSink, name):
+            st.wrap(McapSink, name, "recording")
+        if hasattr(SummarySink, name):
+            st.wrap(SummarySink, name, "summary")
+    for name in ("estimate", "alert"):
+        st.wrap(SummaryBuilder, name, "summary")
+    try:
+        wall, steps, _, _ = in_process(path, out_dir, st)
+    finally:
+        st.undo()
+    s = dict(st.s)
+    health = s["monitor"] - s.get("align", 0.0) - s.get("filter", 0.0)
+    session = s["session"] - s["monitor"] - s.get("recording", 0.0) - s.get("summary", 0.0)
+    rows = {"decode": s.get("decode", 0.0), "align": s.get("align", 0.0), "filter": s.get("filter", 0.0),
+            "health": health, "recording": s.get("recording", 0.0), "summary": s.get("summary", 0.0),
+            "session": session}
+    rows["other"] = wall - sum(rows.values())
+    return {k: v / steps * 1e6 for k, v in rows.items()}, wall, steps
+
+
+def cli_replay(path: Path, out_dir: Path, env: dict | None = None) -> tuple[float, dict]:
+    """`mavhealth replay PATH --logs OUT` in a new process: (wall s, summary)."""
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "mavhealth", "replay", str(path), "--logs", str(out_dir)],
+                          capture_output=True, text=True, env={**os.environ, **(env or {})})
+    wall = time.perf_counter() - t0
+    if proc.returncode not in (0, 1):
+        raise RuntimeError(f"mavhealth replay {path.name} exited {proc.returncode}: {proc.stderr[-500:]}")
+    return wall, json.loads((out_dir / f"{path.stem}.summary.json").read_text())
+
+
+def import_s(repeat: int = 5) -> float:
+    def best(code: str) -> float:
+        times = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-c", code], check=True)
+            times.append(time.perf_counter() - t0)
+        return min(times)
+
+    return best(IMPORTS) - best("pass")
+
+
+def _comparable(summary: dict) -> dict:
+    """A summary without what differs between two runs of the same input (times, paths)."""
+    drop = {"wall_s", "written", "generated", "mcap", "summary", "outputs", "elapsed_s", "created"}
+
+    def clean(v):
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items() if k not in drop}
+        if isinstance(v, list):
+            return [clean(x) for x in v]
+        return v
+
+    return clean(summary)
 
 
 def main(argv: list[str] | None = None) -> int:
+    from threadpoolctl import threadpool_limits
+
+    from sitl_stub.__main__ import main as sim_main
+
+    threadpool_limits(1)  # as the CLI does: tiny matrices, BLAS threads only contend
+
     ap = parser(__doc__)
     add_out(ap)
     args = ap.parse_args(argv)
-    threadpool_limits(1)
-    minutes = 2 if args.quick else 10
+    minutes_list = (2,) if args.quick else (1, 5, 10)
+    rows, stages = [], {}
+    same = None
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        tlog = tmp / "flight.tlog"
-        t0 = time.perf_counter()
-        sim_main(["--fast", "--tlog", str(tlog), "--mission", "box", "--duration", str(60 * minutes),
-                  "--fault", f"1:step:0.3@{30 * minutes}", "-q"])
-        gen_s = time.perf_counter() - t0
-        size = tlog.stat().st_size
-        dec_s, n_msgs = decode_only(tlog)
-        bare_s, steps, t_end = replay(tlog, None)
-        full_s, steps_full, _ = replay(tlog, tmp)
-    rows = [
-        {"what": "pymavlink decode", "wall_s": round(dec_s, 2), "messages": n_msgs, "steps": None,
-         "steps_per_s": None, "vehicle_s_per_wall_s": round(t_end / dec_s, 1), "ratio": 1.0},
-        {"what": "replay, no output", "wall_s": round(bare_s, 2), "messages": n_msgs, "steps": steps,
-         "steps_per_s": round(steps / bare_s), "vehicle_s_per_wall_s": round(t_end / bare_s, 1),
-         "ratio": round(bare_s / dec_s, 2)},
-        {"what": "replay", "wall_s": round(full_s, 2), "messages": n_msgs, "steps": steps_full,
-         "steps_per_s": round(steps_full / full_s), "vehicle_s_per_wall_s": round(t_end / full_s, 1),
-         "ratio": round(full_s / dec_s, 2)},
-    ]
-    for r in rows:
-        print(r)
+        for minutes in minutes_list:
+            tlog = tmp / f"box{minutes}.tlog"
+            t0 = time.perf_counter()
+            sim_main(["--fast", "--tlog", str(tlog), "--mission", "box", "--duration", str(60 * minutes),
+                      "--fault", f"1:step:0.3@{30 * minutes}", "-q"])
+            gen_s = time.perf_counter() - t0
+            dec_s, n_msgs = decode_only(tlog)
+            cli_s, cli_summary = cli_replay(tlog, tmp / f"cli{minutes}")
+            wall, steps, t_end, _ = in_process(tlog, tmp)
+            row = {"minutes": minutes, "tlog_mb": round(tlog.stat().st_size / 1e6, 2), "messages": n_msgs,
+                   "steps": steps, "generated_s": round(gen_s, 1), "pymavlink_decode_s": round(dec_s, 3),
+                   "mavhealth_replay_s": round(cli_s, 3), "in_process_s": round(wall, 3),
+                   "ratio_cli": round(cli_s / dec_s, 2), "ratio_in_process": round(wall / dec_s, 2),
+                   "us_per_step": round(wall / steps * 1e6, 1),
+                   "vehicle_s_per_wall_s": round(t_end / wall, 1),
+                   "mcap_mb": round((tmp / f"cli{minutes}" / f"{tlog.stem}.mcap").stat().st_size / 1e6, 2)}
+            rows.append(row)
+            print(row, flush=True)
+            if minutes == minutes_list[-1]:
+                stages, st_wall, _ = stage_table(tlog, tmp)
+                stages = {k: round(v, 1) for k, v in stages.items()}
+                print("stages µs/step:", stages, flush=True)
+                np_s, np_summary = cli_replay(tlog, tmp / "numpy", {"MAVHEALTH_CORE": "numpy"})
+                same = _comparable(np_summary) == _comparable(cli_summary)
+                rows[-1]["numpy_reference_replay_s"] = round(np_s, 3)
+    imp = import_s()
+    print(f"imports {imp:.3f} s; numpy reference gives the same summary: {same}")
+    result = {"rows": rows, "stages_us_per_step": stages, "imports_s": round(imp, 3),
+              "numpy_reference_same_summary": same, "machine": platform.machine(), "cores": os.cpu_count(),
+              "python": platform.python_version()}
     stem = "replay_speed_quick" if args.quick else "replay_speed"
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"{stem}.json").write_text(json.dumps(rows, indent=1) + "\n")
-    lines = [f"# Replay throughput ({minutes}-minute simulator box flight)", "",
+    (args.out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
+    flights = ", ".join(f"{m} min" for m in minutes_list)
+    lines = [f"# Replay throughput (simulator box flights, {flights})", "",
              f"Produced by `python -m bench.replay_speed{' --quick' if args.quick else ''}` on "
-             f"{platform.machine()} ({os.cpu_count()} cores), Python {platform.python_version()}: a "
-             f"{size / 1e6:.1f} MB tlog of {n_msgs} messages (generated in {gen_s:.1f} s), "
-             f"{t_end:.0f} s of vehicle time.", "",
-             "| what | wall (s) | steps | steps/s | vehicle s per wall s | ratio to decoding |",
-             "|---|---|---|---|---|---|"]
+             f"{platform.machine()} ({os.cpu_count()} cores), Python {platform.python_version()}. Each "
+             "flight: a step fault of 0.3 on motor 1 half-way. Wall times of one run each, measured side "
+             "by side; ratio = wall / pymavlink decode of the same file.", "",
+             "| flight | tlog MB | messages | steps | pymavlink decode s | `mavhealth replay` s | ratio | "
+             "in-process s | ratio | µs/step | vehicle s per wall s | MCAP MB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['what']} | {r['wall_s']} | {r['steps'] or '—'} | {r['steps_per_s'] or '—'} | "
-                     f"{r['vehicle_s_per_wall_s']} | {r['ratio']} |")
+        lines.append(f"| {r['minutes']} min | {r['tlog_mb']} | {r['messages']} | {r['steps']} | "
+                     f"{r['pymavlink_decode_s']} | {r['mavhealth_replay_s']} | {r['ratio_cli']} | "
+                     f"{r['in_process_s']} | {r['ratio_in_process']} | {r['us_per_step']} | "
+                     f"{r['vehicle_s_per_wall_s']} | {r['mcap_mb']} |")
+    lines += ["", f"Stages of the {minutes_list[-1]}-minute in-process replay, µs per filter step "
+              "(timers around each stage's entry points):", "",
+              "| " + " | ".join(stages) + " |", "|" + "---|" * len(stages),
+              "| " + " | ".join(str(v) for v in stages.values()) + " |", "",
+              f"Imports (`{IMPORTS}` minus a bare interpreter, best of 5): **{imp:.3f} s**.", "",
+              f"Numpy reference (`MAVHEALTH_CORE=numpy`, {rows[-1].get('numpy_reference_replay_s')} s): "
+              f"same summary as the compiled core: **{same}**."]
     (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     return 0
 
