@@ -79,8 +79,11 @@ class StreamWatch:
             return []
         # the median of the last SLOW_N intervals first: a fast stream stops here (no window walk)
         last = [times[i] for i in range(n - SLOW_N - 1, n)]
-        median_s = median(b - a for a, b in zip(last, last[1:], strict=False)) / 1000
-        if self.min_hz <= 0 or median_s <= 1.0 / self.min_hz:
+        gaps = [b - a for a, b in zip(last, last[1:], strict=False)]
+        if self.min_hz <= 0 or max(gaps) / 1000 <= 1.0 / self.min_hz:
+            return []  # no interval long: nor is their median (the common case, without sorting)
+        median_s = median(gaps) / 1000
+        if median_s <= 1.0 / self.min_hz:
             return []
         first = next(t for t in times if t >= t_ms - WINDOW_S * 1000)  # the oldest in the window
         in_window = sum(1 for t in times if t >= first)

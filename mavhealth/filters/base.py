@@ -139,4 +139,6 @@ class LoeFilter:
 
     @property
     def loe_std(self) -> np.ndarray:
-        return np.sqrt(np.clip(np.diag(self.P_loe), 0.0, None))
+        # plain floats (every step, four to eight values): the same as np.sqrt(np.clip(diag, 0, None))
+        return np.array([math.sqrt(v) if v > 0.0 else (v if v != v else 0.0)
+                         for v in np.diag(self.P_loe).tolist()])

@@ -17,6 +17,7 @@ next step carries ``restart=True`` and its predecessors' timing is forgotten.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -24,6 +25,8 @@ import numpy as np
 from .records import Attitude, LocalPosition, ServoOutput
 
 POS_MASK = np.array([True] * 3 + [False] * 3 + [True] * 3 + [False] * 3)
+_ATTITUDE_ONLY = ~POS_MASK  # the outputs an ATTITUDE alone measures
+_ALL_MEASURED = np.ones(12, dtype=bool)
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,17 +101,19 @@ class Aligner:
         if pwm is None:
             self._restart = True
             return None
-        y = np.full(12, np.nan)
-        y[3:6] = (a.roll_rad, a.pitch_rad, a.yaw_rad)
-        y[9:12] = (a.rollspeed_rad_s, a.pitchspeed_rad_s, a.yawspeed_rad_s)
-        mask = ~POS_MASK
+        nan = math.nan
         p = self._pos
         if p is not None and self._pos_new and abs(t_ms - p.t_boot_ms) <= self.gap_s * 1000:
             lead_s = (t_ms - p.t_boot_ms) / 1000.0
-            y[0:3] = (p.n_m + p.vn_m_s * lead_s, p.e_m + p.ve_m_s * lead_s, p.d_m + p.vd_m_s * lead_s)
-            y[6:9] = (p.vn_m_s, p.ve_m_s, p.vd_m_s)
-            mask = np.ones(12, dtype=bool)
+            y = np.array((p.n_m + p.vn_m_s * lead_s, p.e_m + p.ve_m_s * lead_s, p.d_m + p.vd_m_s * lead_s,
+                          a.roll_rad, a.pitch_rad, a.yaw_rad, p.vn_m_s, p.ve_m_s, p.vd_m_s,
+                          a.rollspeed_rad_s, a.pitchspeed_rad_s, a.yawspeed_rad_s), dtype=float)
+            mask = _ALL_MEASURED.copy()
             self._pos_new = False
+        else:
+            y = np.array((nan, nan, nan, a.roll_rad, a.pitch_rad, a.yaw_rad, nan, nan, nan,
+                          a.rollspeed_rad_s, a.pitchspeed_rad_s, a.yawspeed_rad_s), dtype=float)
+            mask = _ATTITUDE_ONLY.copy()
         self._restart = False
         return Step(t_ms / 1000.0, dt_s, y, mask, pwm, restart)
 

@@ -17,6 +17,7 @@ from .records import (
     Heartbeat,
     LandedState,
     LocalPosition,
+    MessageRaw,
     ParamValue,
     Raw,
     Record,
@@ -36,10 +37,8 @@ def _finite(msg_type: str, **fields: float) -> None:
 
 def raw_of(msg) -> Raw:
     """A pymavlink message (MAVLink, or DataFlash from ``DFReader``) as plain values: its type name and
-    its fields (``to_dict()`` less ``mavpackettype``)."""
-    fields = msg.to_dict()
-    fields.pop("mavpackettype", None)
-    return Raw(msg.get_type(), fields)
+    its fields (``to_dict()`` less ``mavpackettype``, taken when first asked for)."""
+    return MessageRaw(msg)
 
 
 def decode(msg) -> Record | None:

@@ -99,3 +99,27 @@ class Raw:
 
     type: str
     fields: dict
+
+
+class MessageRaw(Raw):
+    """A :class:`Raw` of a decoded message whose fields are taken (``to_dict()`` less ``mavpackettype``)
+    only when asked for: a run that records no inputs never asks, and that was a dict per message."""
+
+    __slots__ = ("_msg", "_fields")
+
+    def __init__(self, msg):  # noqa: D107 — Raw is frozen: its attributes are set through object
+        object.__setattr__(self, "type", msg.get_type())
+        object.__setattr__(self, "_msg", msg)
+        object.__setattr__(self, "_fields", None)
+
+    @property
+    def fields(self) -> dict:
+        fields = self._fields
+        if fields is None:
+            fields = self._msg.to_dict()
+            fields.pop("mavpackettype", None)
+            object.__setattr__(self, "_fields", fields)
+        return fields
+
+    def __repr__(self) -> str:
+        return f"Raw(type={self.type!r}, fields={self.fields!r})"
