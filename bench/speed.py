@@ -149,8 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     lines += ["", "Import of `mavhealth.filters` (`python -X importtime`, cumulative, median of 7 fresh "
               f"interpreters): {imports['mavhealth.filters']:.1f} ms, of which numpy "
               f"{imports['numpy']:.1f} ms and the extension module {ext_ms:.2f} ms; "
-              "no scipy module is imported (scipy.linalg loads when a filter steps in numpy, scipy.optimize "
-              "at the robust filter's first divergence)."]
+              "no scipy module is imported (scipy.linalg loads only when a filter steps in numpy; the "
+              "robust filter's divergence uses mavhealth.filters.nnls)."]
     (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out / stem}.json/.md")
     return 0

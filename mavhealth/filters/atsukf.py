@@ -9,8 +9,8 @@ next prediction. At 100 Hz the lag is 10 ms.
 
 The adaptation stays in Python for both implementations of the step (numpy reference and compiled core,
 :mod:`mavhealth.filters.compiled`). It imports no scipy on its hot path: the χ² gate comes from
-:func:`mavhealth.filters.chi2.chi2_isf` and ``scipy.optimize.nnls`` is imported when the divergence
-test first fires (~0.7 s, once per process).
+:func:`mavhealth.filters.chi2.chi2_isf`, and the covariance matching at a divergence uses
+:mod:`mavhealth.filters.nnls` (no scipy.optimize, whose import cost ~0.7 s mid-flight).
 """
 
 from __future__ import annotations
