@@ -533,16 +533,24 @@ static void project_loe(int n, const double *P, const double *beta, double *g, d
     for (int i = 0; i < n; i++) g[i] = g[i] < lo ? lo : (g[i] > hi ? hi : g[i]);
 }
 
+/* What every step method checks first: that the core is of its kind and the argument count. */
+static int step_call_ok(const Core *s, int kind, Py_ssize_t nargs, Py_ssize_t want, const char *name)
+{
+    if (s->kind != kind) {
+        PyErr_Format(PyExc_TypeError, "%s on a%s core", name,
+                     kind == KIND_TSUKF ? "n augmented-UKF" : " two-stage");
+        return 0;
+    }
+    if (nargs != want) {
+        PyErr_Format(PyExc_TypeError, "%s takes %zd arguments", name, want);
+        return 0;
+    }
+    return 1;
+}
+
 static PyObject *Core_tsukf_step(Core *s, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (s->kind != KIND_TSUKF) {
-        PyErr_SetString(PyExc_TypeError, "tsukf_step on an augmented-UKF core");
-        return NULL;
-    }
-    if (nargs != 14) {
-        PyErr_SetString(PyExc_TypeError, "tsukf_step takes 14 arguments");
-        return NULL;
-    }
+    if (!step_call_ok(s, KIND_TSUKF, nargs, 14, "tsukf_step")) return NULL;
     Bufs b = {.n = 0};
     PyObject *ret = NULL;
     const int n = s->n, m = s->m, N = NX, NP = 2 * NX + 1;
@@ -698,14 +706,7 @@ done:
 
 static PyObject *Core_aukf_step(Core *s, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (s->kind != KIND_AUKF) {
-        PyErr_SetString(PyExc_TypeError, "aukf_step on a two-stage core");
-        return NULL;
-    }
-    if (nargs != 8) {
-        PyErr_SetString(PyExc_TypeError, "aukf_step takes 8 arguments");
-        return NULL;
-    }
+    if (!step_call_ok(s, KIND_AUKF, nargs, 8, "aukf_step")) return NULL;
     Bufs b = {.n = 0};
     PyObject *ret = NULL;
     const int n = s->n, m = s->m, d = s->nz, NP = 2 * s->nz + 1;
