@@ -103,3 +103,25 @@ def test_replay_with_a_gcs_that_cannot_open_leaves_a_finished_mcap(tmp_path, cap
     assert main(["replay", str(tlog), "--mcap", str(mcap), "--gcs", f"udpout:127.0.0.1:{port}"]) == 2
     assert "mavhealth: [Errno 101] Network is unreachable" in capsys.readouterr().err
     assert _finished(mcap)["mavhealth.counts"]["aborted_by"] == "OSError"
+
+
+def test_named_values_carry_the_steps_own_millisecond():
+    """The GCS sink's time_boot_ms is the ATTITUDE's: t_s = ms / 1000 times 1000, rounded (int() gave the
+    millisecond before for 18 of 2,951 steps of a live flight)."""
+    from mavhealth.events import Estimate
+    from mavhealth.sinks.gcs import GcsSink
+
+    class Recording(_Mav):
+        def __init__(self):
+            self.sent = []
+
+        def named_value_float_send(self, t_ms, name, value):
+            self.sent.append(t_ms)
+
+    mav = Recording()
+    sink = GcsSink([SimpleNamespace(mav=mav)], 1, rate_hz=1000.0)
+    stamps = list(range(980, 60_000, 20))
+    for ms in stamps:
+        sink.estimate(Estimate(ms / 1000.0, (0.0,), (0.01,), 1.0, "airborne", (0.0,) * 12, 1.0, False, "fast",
+                               (0.0,), ()))
+    assert mav.sent == stamps

@@ -72,7 +72,9 @@ class GcsSink:
             if e.t_s >= self._next_s - 10 * self.period_s:  # not a reboot: wait for the next slot
                 return
         self._next_s = e.t_s + self.period_s
-        t_ms = int(max(e.t_s, 0.0) * 1000) & 0xFFFFFFFF
+        # rounded, not truncated: t_s is the ATTITUDE's time_boot_ms / 1000, and int() of it times 1000
+        # gave the millisecond before for 18 of 2,951 steps (bench/live_latency.py)
+        t_ms = round(max(e.t_s, 0.0) * 1000) & 0xFFFFFFFF
         for name, value, reason in zip(self.names, e.loe, reasons, strict=True):
             # a motor not judged is sent as NaN (a MAVLink float carries it), never as a number
             value = math.nan if reason else float(value)
