@@ -89,10 +89,20 @@ def _accept_outlier(p: argparse.ArgumentParser) -> None:
                    help="keep a baseline flight in which one motor stands out (a fault there is then hidden)")
 
 
+def _version() -> str:
+    from .. import __version__
+    from ..filters.compiled import available
+
+    core = "compiled filter core" if available() else "numpy filter core (the extension is not built)"
+    return f"mavhealth {__version__} ({core})"
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mavhealth", description="Per-motor health of multirotors.",
                                  epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("-v", "--verbose", action="store_true")
+    ap.add_argument("--version", action="version", version=_version(),
+                    help="the version, and which filter core runs (compiled, or the numpy reference)")
     sub = ap.add_subparsers(dest="command", required=True)
     listen = sub.add_parser("listen", help="a live MAVLink link",
                             epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
