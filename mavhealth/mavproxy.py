@@ -1,11 +1,12 @@
 """mavhealth as a MAVProxy module.
 
     mavproxy.py --master=udpin:0.0.0.0:14550 --out=udpout:127.0.0.1:14551 \\
-                --cmd="module load mavhealth.mavproxy"
+                --cmd="module load mavhealth"
 
-(or ``module load mavhealth.mavproxy`` in the MAVProxy console; MAVProxy must run on the Python that
-has mavhealth installed). A thin shell over :class:`~mavhealth.pipeline.HealthMonitor`, like the live
-and replay loops: every packet MAVProxy receives from the vehicle is decoded and fed to the monitor
+(or ``module load mavhealth`` in the MAVProxy console, or ``--load-module mavhealth``; the longer
+``mavhealth.mavproxy`` works too. MAVProxy must run on the Python that has mavhealth installed). A thin
+shell over :class:`~mavhealth.pipeline.HealthMonitor`, like the live and replay loops: every packet
+MAVProxy receives from the vehicle is decoded and fed to the monitor
 through a :class:`~mavhealth.runner.Session`. Health goes
 
 - to every MAVProxy output (``--out``: QGroundControl, Mission Planner) as NAMED_VALUE_FLOAT
@@ -241,6 +242,7 @@ class HealthModule(mp_module.MPModule):
             print(text)
 
 
-def init(mpstate):
-    """MAVProxy's entry point (``module load mavhealth.mavproxy``)."""
+def init(mpstate, **kwargs):
+    """MAVProxy's entry point (``module load mavhealth``, through :func:`mavhealth.init`, or ``module load
+    mavhealth.mavproxy``); MAVProxy passes no keywords to a module loaded by name."""
     return HealthModule(mpstate)

@@ -120,7 +120,7 @@ def test_in_a_real_mavproxy_between_the_simulator_and_a_gcs(tmp_path):
                                   f"--master=udpin:127.0.0.1:{sim_port}",
                                   f"--out=udpout:127.0.0.1:{gcs.port}",
                                   "--daemon", "--non-interactive", "--default-modules=",
-                                  "--cmd=module load mavhealth.mavproxy"], cwd=tmp_path,
+                                  "--cmd=module load mavhealth"], cwd=tmp_path,  # as users type it
                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         time.sleep(1.0)  # MAVProxy up and listening before the vehicle talks
         sim = subprocess.run([sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{sim_port}",
