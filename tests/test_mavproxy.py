@@ -115,7 +115,7 @@ def test_a_bad_baseline_is_refused_on_the_console(tmp_path):
                     reason="mavproxy.py is not installed beside this Python")
 def test_in_a_real_mavproxy_between_the_simulator_and_a_gcs(tmp_path):
     sim_port = free_port()
-    with GcsReceiver(["NAMED_VALUE_FLOAT", "STATUSTEXT"]) as gcs:
+    with GcsReceiver(["NAMED_VALUE_FLOAT", "STATUSTEXT", "HEARTBEAT"]) as gcs:
         proxy = subprocess.Popen([str(Path(sys.executable).parent / "mavproxy.py"),
                                   f"--master=udpin:127.0.0.1:{sim_port}",
                                   f"--out=udpout:127.0.0.1:{gcs.port}",
@@ -131,6 +131,13 @@ def test_in_a_real_mavproxy_between_the_simulator_and_a_gcs(tmp_path):
     assert sim.returncode == 0
     ours = [m for m in gcs.messages if m.get_srcComponent() == 191]
     names = {m.name for m in ours if m.get_type() == "NAMED_VALUE_FLOAT"}
+    beats = [m for m in ours if m.get_type() == "HEARTBEAT"]
+    nvf_t = [m.time_boot_ms for m in ours if m.get_type() == "NAMED_VALUE_FLOAT"]
+    span_s = (max(nvf_t) - min(nvf_t)) / 1000.0
+    ml = mavutil.mavlink
+    assert beats and all(m.type == ml.MAV_TYPE_ONBOARD_CONTROLLER and m.autopilot == ml.MAV_AUTOPILOT_INVALID
+                         and m.get_srcSystem() == 1 for m in beats)
+    assert abs(len(beats) - span_s) <= 2, (len(beats), span_s)  # 1 Hz of vehicle time
     texts = [m.text for m in ours if m.get_type() == "STATUSTEXT"]
     assert {"LOE1", "LOE2", "LOE3", "LOE4"} <= names, out[-2000:]
     assert texts and all(t.startswith("Motor 1 ") for t in texts) and any("WARNING" in t for t in texts)

@@ -118,6 +118,9 @@ def test_named_values_carry_the_steps_own_millisecond():
         def named_value_float_send(self, t_ms, name, value):
             self.sent.append(t_ms)
 
+        def heartbeat_send(self, *args):
+            pass
+
     mav = Recording()
     sink = GcsSink([SimpleNamespace(mav=mav)], 1, rate_hz=1000.0)
     stamps = list(range(980, 60_000, 20))
@@ -125,3 +128,33 @@ def test_named_values_carry_the_steps_own_millisecond():
         sink.estimate(Estimate(ms / 1000.0, (0.0,), (0.01,), 1.0, "airborne", (0.0,) * 12, 1.0, False, "fast",
                                (0.0,), ()))
     assert mav.sent == stamps
+
+
+def test_the_gcs_sink_sends_a_heartbeat_once_a_second_of_vehicle_time():
+    """As every MAVLink component: MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, from the vehicle's
+    system and component 191; again at once after a reboot's earlier times."""
+    from mavhealth.dialect import mavlink
+    from mavhealth.events import Estimate
+    from mavhealth.sinks.gcs import GcsSink
+
+    class Recording(_Mav):
+        def __init__(self):
+            self.beats = []
+
+        def named_value_float_send(self, *args):
+            pass
+
+        def heartbeat_send(self, *args):
+            self.beats.append((self.srcSystem, self.srcComponent, *args))
+
+    mav = Recording()
+    sink = GcsSink([SimpleNamespace(mav=mav)], 1)
+    sink.set_source_system(7)
+    times = [k / 50.0 for k in range(500)] + [k / 50.0 for k in range(100)]  # 10 s, then a reboot
+    for t_s in times:
+        sink.estimate(Estimate(t_s, (0.0,), (0.01,), 1.0, "airborne", (0.0,) * 12, 1.0, False, "fast",
+                               (0.0,), ()))
+    assert len(mav.beats) == 10 + 2
+    beat = (7, 191, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+            mavlink.MAV_STATE_ACTIVE)
+    assert set(mav.beats) == {beat}

@@ -206,9 +206,10 @@ class _Link:
         self.buf = io.BytesIO()
         self.mav = mavlink2.MAVLink(self.buf, srcSystem=1, srcComponent=191)
 
-    def received(self):
+    def received(self, kind: str = "NAMED_VALUE_FLOAT"):
+        """The messages of type ``kind`` sent (the sink's HEARTBEATs are the others)."""
         parser = mavlink2.MAVLink(None)
-        return [m for m in parser.parse_buffer(self.buf.getvalue()) or []]
+        return [m for m in parser.parse_buffer(self.buf.getvalue()) or [] if m.get_type() == kind]
 
 
 def test_the_gcs_gets_nan_for_a_motor_not_judged():

@@ -5,6 +5,11 @@ A motor not judged at a step (:attr:`Estimate.not_judged`, a LOE that is not fin
 before it was ever judged in flight: :class:`~mavhealth.sinks.summary.JudgedTracker`) is sent as
 NaN (a MAVLink float carries it), so that a ground station cannot read it as healthy (0.0).
 
+Like every MAVLink component (the microservice rules), it sends a HEARTBEAT at 1 Hz of vehicle time
+(``MAV_TYPE_ONBOARD_CONTROLLER``, ``MAV_AUTOPILOT_INVALID``, ``MAV_STATE_ACTIVE``) from the vehicle's
+system id and its own component, so that a ground station that hears only this link has a component
+to hang the values on; it comes with the estimates, so it stops when the monitor stops.
+
 Names are checked when the sink is built: MAVLink allows 10 characters and MAVProxy graphs only
 ``[A-Z0-9_]+``. STATUSTEXT is at most 50 characters (checked in :mod:`mavhealth.health`).
 """
@@ -44,6 +49,7 @@ class GcsSink:
         self.source_component = source_component
         self.source_system = source_system
         self._next_s = None
+        self._next_heartbeat_s: float | None = None
         self._judged = JudgedTracker(n_motors)
         self.send_errors = 0
         for conn in self.links:
@@ -66,7 +72,19 @@ class GcsSink:
                 if self.send_errors <= 3:
                     log.warning("sending %s failed: %s", fn_name, exc)
 
+    HEARTBEAT_PERIOD_S = 1.0
+
+    def _heartbeat(self, t_s: float) -> None:
+        """A HEARTBEAT once a second of vehicle time (at once when the time went back: a reboot)."""
+        nxt = self._next_heartbeat_s
+        if nxt is not None and nxt - self.HEARTBEAT_PERIOD_S <= t_s < nxt:
+            return
+        self._next_heartbeat_s = t_s + self.HEARTBEAT_PERIOD_S
+        self._send("heartbeat_send", mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                   mavlink.MAV_STATE_ACTIVE)
+
     def estimate(self, e: Estimate) -> None:
+        self._heartbeat(e.t_s)
         reasons = self._judged.reasons(e)  # every estimate: the tracker learns what was judged in flight
         if self._next_s is not None and e.t_s < self._next_s - 1e-6:
             if e.t_s >= self._next_s - 10 * self.period_s:  # not a reboot: wait for the next slot
