@@ -373,3 +373,32 @@ def test_a_bad_crc_and_bad_flags_read_the_same_with_both_readers(tmp_path):
     packets[30] = packets[30][:12] + bytes([packets[30][12] ^ 0x80]) + packets[30][13:]  # a payload byte
     ref = assert_same_reading(_tlog(tmp_path / "crc.tlog", packets))
     assert ref["stats"].bad == 3 and len(ref["records"]) == 37
+
+
+@pytest.mark.parametrize("reader", ["fast", "pymavlink"])
+def test_a_read_that_fails_mid_file_keeps_what_was_read_and_says_why(sim_tlogs, reader, monkeypatch):
+    """An I/O error part-way (a file on a dying disk, a share that went away): the records before it are
+    yielded, the iteration ends normally and ``stats.stopped`` names where and why."""
+    path = next(iter(sim_tlogs.values()))
+    whole = list(TlogSource(path, reader=reader))
+    src = TlogSource(path, reader=reader)
+    real = src._decoder
+    calls = 0
+
+    def failing(ids):
+        decode = real(ids)
+
+        def wrapped(data, start, end):
+            nonlocal calls
+            calls += 1
+            if calls > 500:
+                raise OSError(5, "Input/output error")
+            return decode(data, start, end)
+
+        return wrapped
+
+    monkeypatch.setattr(src, "_decoder", failing)
+    got = list(src)
+    assert 0 < len(got) < len(whole) and [r for r, _ in got] == [r for r, _ in whole[:len(got)]]
+    stopped = src.stats.stopped
+    assert stopped.startswith("reading stopped at byte ") and "Input/output error" in stopped

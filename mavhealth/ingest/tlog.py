@@ -79,6 +79,9 @@ class TlogSource:
                 raise InputError(f"{self.path}: cannot read: {exc}") from None
             try:
                 yield from decode_stream(self._packets(data, self._decoder(USED_IDS)), self.stats)
+            except (OSError, ValueError) as exc:  # reading failed mid-file: what was read is kept
+                self.stats.stopped = f"reading stopped at byte {self._pos} of {self.size}: {exc}"
+                log.warning("%s: %s", self.path.name, self.stats.stopped)
             finally:
                 data.close()
                 if self.skipped_bytes:
