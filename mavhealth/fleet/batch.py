@@ -283,8 +283,30 @@ def _as_done(client, futures: dict, worker_wait_s: float):
             for fut in list(pending):
                 pending.discard(fut)
                 fut.cancel()
-                yield fut, NoWorkerLeft(f"no Dask worker left on the cluster for {worker_wait_s:g} s: not "
-                                        "replayed (run the batch again when workers are back)")
+                yield fut, _no_worker_left(worker_wait_s)
+
+
+def _no_worker_left(worker_wait_s: float) -> NoWorkerLeft:
+    return NoWorkerLeft(f"no Dask worker left on the cluster for {worker_wait_s:g} s: not replayed (run the "
+                        "batch again when workers are back)")
+
+
+def _result(client, fut, worker_wait_s: float):
+    """A finished future's result. Its data lives on the worker that ran it: if that worker died before
+    the result was fetched, Dask runs the task again — for ever when no worker is left. So the fetch is
+    bounded too: with no worker for ``worker_wait_s`` the file is given up (:class:`NoWorkerLeft`)."""
+    alone_since: float | None = None
+    while True:
+        try:
+            return fut.result(timeout=POLL_S)
+        except TimeoutError:
+            if client.scheduler_info().get("workers"):
+                alone_since = None
+            elif alone_since is None:
+                alone_since = time.monotonic()
+            elif time.monotonic() - alone_since >= worker_wait_s:
+                fut.cancel()
+                raise _no_worker_left(worker_wait_s) from None
 
 
 def _failure(exc: Exception) -> str:
@@ -316,7 +338,7 @@ def _replay_all(todo, history: History, result: BatchResult, n_workers: int, sch
                 try:
                     if gave_up is not None:
                         raise gave_up
-                    outcome = fut.result()
+                    outcome = _result(client, fut, worker_wait_s)
                 except Exception as exc:  # noqa: BLE001 - the worker died on it (KilledWorker), cancelled …
                     reason = _failure(exc)
                     outcome = None
