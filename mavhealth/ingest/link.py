@@ -6,7 +6,9 @@ pymavlink comes from :mod:`mavhealth.dialect` (MAVLink 2, ardupilotmega), as for
 
 from __future__ import annotations
 
+import errno
 import logging
+import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -37,6 +39,7 @@ def open_link(connection: str, source_system: int = 255, source_component: int =
         signing_key if isinstance(signing_key, bytes) else read_signing_key(signing_key))
     if key is not None:
         _check_key(key, "signing_key")
+    _refuse_a_taken_udp_port(connection)
     try:
         conn = mavutil.mavlink_connection(connection, source_system=source_system,
                                           source_component=source_component, dialect="ardupilotmega",
@@ -48,6 +51,31 @@ def open_link(connection: str, source_system: int = 255, source_component: int =
     if key is not None:
         setup_signing(conn, key, require_signing)
     return conn
+
+
+def _refuse_a_taken_udp_port(connection: str) -> None:
+    """pymavlink binds ``udpin:`` (and ``udp:``) with SO_REUSEADDR, so a second listener on a port already
+    in use binds too and silently takes the stream over from the first (which then jumps in time). A
+    bind without it fails on a taken port: that is asked first, and the taken port refused."""
+    kind, _, rest = connection.partition(":")
+    if kind not in ("udpin", "udp") or ":" not in rest:
+        return
+    host, _, port = rest.rpartition(":")
+    try:
+        port_n = int(port)
+    except ValueError:
+        return  # pymavlink says what is wrong with the string
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host or "0.0.0.0", port_n))
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise InputError(f"cannot open MAVLink connection {connection!r}: UDP port {port_n} is already "
+                             "in use (another mavhealth, MAVProxy or ground station listening on it); a "
+                             "second listener would take its stream over") from None
+        return  # another problem (a bad address): pymavlink's own error says it
+    finally:
+        probe.close()
 
 
 class LinkSource:
