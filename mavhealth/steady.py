@@ -96,13 +96,15 @@ def confirmed_critical(fast_loe, fast_std, at_top, critical: float, sigma_k: flo
 
 def steady_judgement(t_s: float, steady_loe, steady_std, fast_loe, fast_std, at_top, hold_until,
                      critical: float, sigma_k: float, window_s: float):
-    """What the health levels are judged on, per motor, on the steady basis → (loe, std, hold_until).
+    """What the health levels are judged on, per motor, on the steady basis → (loe, std, hold_until,
+    confirmed).
 
     The steady LOE and σ (``steady_loe`` None: the window is not full yet → NaN, which holds a level);
     but the fast LOE and σ for a motor confirmed critical — fast LOE − k·σ ≥ ``critical`` while its
     output is at the top. The steady median cannot speak about a change until its window has covered
     it, so a motor confirmed critical is held (NaN) until ``window_s`` after its last confirmation
-    instead of being let fall on a median still made of the time before."""
+    instead of being let fall on a median still made of the time before. ``confirmed``: the motors
+    confirmed critical at this step (:func:`confirmed_critical`)."""
     fast_loe = np.asarray(fast_loe, dtype=float)
     fast_std = np.asarray(fast_std, dtype=float)
     if steady_loe is None:
@@ -115,7 +117,7 @@ def steady_judgement(t_s: float, steady_loe, steady_std, fast_loe, fast_std, at_
     hold_until = np.where(confirmed, t_s + window_s, hold_until)
     hold = ~confirmed & (t_s < hold_until)
     loe[hold], std[hold] = np.nan, np.nan
-    return loe, std, hold_until
+    return loe, std, hold_until, confirmed
 
 
 class SteadyWindow:

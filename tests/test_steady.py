@@ -55,15 +55,15 @@ def test_the_judgement_uses_the_fast_estimate_only_when_the_output_confirms_it_t
     top = np.array([True, False, True])
     hold = np.full(3, -np.inf)
     # window not full: nothing judged except motor 1 (high and at its top); motor 2 is high, not at top
-    loe, std, hold = steady_judgement(5.0, None, 0.1, fast, fast_std, top, hold, 0.5, 2.0, 10.0)
+    loe, std, hold, _ = steady_judgement(5.0, None, 0.1, fast, fast_std, top, hold, 0.5, 2.0, 10.0)
     assert loe[0] == 0.9 and std[0] == 0.05 and np.isnan(loe[1:]).all()
     assert hold[0] == 15.0 and np.isinf(hold[1:]).all()
     steady = np.array([0.05, 0.3, 0.0])
     # confirmation gone at 8 s: motor 1 held (NaN) while its window still predates the loss
-    loe, std, hold = steady_judgement(8.0, steady, 0.1, np.zeros(3), fast_std, top, hold, 0.5, 2.0, 10.0)
+    loe, std, hold, _ = steady_judgement(8.0, steady, 0.1, np.zeros(3), fast_std, top, hold, 0.5, 2.0, 10.0)
     assert np.isnan(loe[0]) and np.allclose(loe[1:], [0.3, 0.0]) and np.allclose(std[1:], 0.1)
     # once the window has covered it, the steady median decides
-    loe, _, _ = steady_judgement(15.5, steady, 0.1, np.zeros(3), fast_std, top, hold, 0.5, 2.0, 10.0)
+    loe, _, _, _ = steady_judgement(15.5, steady, 0.1, np.zeros(3), fast_std, top, hold, 0.5, 2.0, 10.0)
     assert np.allclose(loe, steady)
 
 

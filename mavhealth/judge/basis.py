@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import MismatchError
 from ..identity import check_baseline
-from ..steady import AIRFRAME_SIGMA, SteadyWindow, confirmed_critical, relative_loe, steady_judgement
+from ..steady import AIRFRAME_SIGMA, SteadyWindow, relative_loe, steady_judgement
 from ..vehicle import VehicleProfile
 
 
@@ -96,10 +96,9 @@ class HealthBasis:
             loe, std = self.relative(med), self.sigma
         at_top = top_recently()
         h = self.cfg.health
-        judged, judged_std, self.hold_until = steady_judgement(
+        judged, judged_std, self.hold_until, confirmed = steady_judgement(
             t_s, None if med is None else loe, self.sigma, fast_loe, fast_std, at_top, self.hold_until,
             h.critical, h.sigma_k, self.cfg.steady_window_s)
-        confirmed = confirmed_critical(fast_loe, fast_std, at_top, h.critical, h.sigma_k)
         self.rise_to = np.where(confirmed, 2, 1)  # the steady LOE alone warns at most
         self.vetoed = self._balance_disagrees(judged, judged_std, confirmed)
         if self.vetoed.any():
