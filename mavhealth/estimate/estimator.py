@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
 
 import numpy as np
 
@@ -36,8 +35,7 @@ class Estimator:
         self.segment_start_s = -math.inf
         self._need_reset = True
         self._lag: MotorLag | None = None
-        self._nis_hist: deque = deque()  # (t_s, NIS per output) of the last NIS_WINDOW_S
-        self._nis_median = WindowMedian(NIS_WINDOW_S)  # the same values, kept sorted
+        self._nis = WindowMedian(NIS_WINDOW_S)  # NIS per output of the last NIS_WINDOW_S
         self.segments = 0  # filter (re)starts: the segment a step belongs to
         self.model: VehicleProfile | None = None  # identified from the flight: used instead of the profile
         self._q_rates: tuple[float, float, float] | None = None
@@ -50,8 +48,7 @@ class Estimator:
         self.model = profile
         self._q_rates = tuple(float(q) for q in q_rates_per_s)
         self._swap = True
-        self._nis_hist.clear()
-        self._nis_median.clear()
+        self._nis.clear()
 
     def restart(self) -> None:
         """The input restarted (a gap, a reboot): the next step starts a new segment."""
@@ -88,8 +85,7 @@ class Estimator:
         """Back to the vehicle's profile (the identified model stopped fitting) from the next step on."""
         self.model, self._q_rates = None, None
         self._swap = True
-        self._nis_hist.clear()
-        self._nis_median.clear()
+        self._nis.clear()
 
     def median_nis(self, t_s: float, converge_s: float = 1.5, min_s: float = 1.5) -> float | None:
         """The median NIS per output over the last NIS_WINDOW_S, leaving out the first ``converge_s``
@@ -97,7 +93,7 @@ class Estimator:
         since = self.segment_start_s + converge_s
         if t_s - since < min_s - 1e-9:
             return None
-        vals = [v for t, v in self._nis_hist if t >= since]
+        vals = self._nis.values_since(since)
         return float(np.median(vals)) if vals else None
 
     def consistency(self, t_s: float, n_measured: int) -> float:
@@ -105,12 +101,8 @@ class Estimator:
         its error when the model does not fit (a real vehicle at 10 Hz gives NIS of hundreds). The
         health test uses σ times this, so an inconsistent filter cannot alert on confident-looking
         noise."""
-        v = self.filter.nis / max(n_measured, 1)
-        self._nis_hist.append((t_s, v))
-        while self._nis_hist[0][0] < t_s - NIS_WINDOW_S:
-            self._nis_hist.popleft()
-        self._nis_median.push(t_s, v)
-        return max(1.0, self._nis_median.median() ** 0.5)
+        self._nis.push(t_s, self.filter.nis / max(n_measured, 1))
+        return max(1.0, self._nis.median() ** 0.5)
 
     def _start(self, profile: VehicleProfile, t_s: float, frac, y0, carry=None) -> None:
         """A filter from the measurement ``y0``, or (``carry``: (x, diag P_x)) from another filter's state."""

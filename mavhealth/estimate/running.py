@@ -51,14 +51,13 @@ class WindowMedian:
             else:
                 del s[bisect_left(s, v)]
 
+    def values_since(self, t_s: float) -> list[float]:
+        """The window's values stamped at or after ``t_s``, oldest first."""
+        return [v for t, v in self._by_time if t >= t_s]
+
     def median(self) -> float:
         """``np.median`` of the window's values (NaN when empty or when any is NaN)."""
-        s = self._sorted
-        n = len(s)
-        if self._nan or n == 0:
-            return math.nan
-        mid = n // 2
-        return s[mid] if n % 2 else (s[mid - 1] + s[mid]) / 2.0
+        return math.nan if self._nan else _median_of_sorted(self._sorted)
 
 
 class CountMedian:
@@ -81,9 +80,13 @@ class CountMedian:
         insort(self._sorted, value)
 
     def median(self) -> float:
-        s = self._sorted
-        n = len(s)
-        if n == 0:
-            return math.nan
-        mid = n // 2
-        return s[mid] if n % 2 else (s[mid - 1] + s[mid]) / 2.0
+        return _median_of_sorted(self._sorted)
+
+
+def _median_of_sorted(s: list[float]) -> float:
+    """``np.median`` of sorted values: the middle one, or ``(a + b) / 2`` of the two middle (NaN: none)."""
+    n = len(s)
+    if n == 0:
+        return math.nan
+    mid = n // 2
+    return s[mid] if n % 2 else (s[mid - 1] + s[mid]) / 2.0
