@@ -233,7 +233,7 @@ class HealthMonitor:
             v.update_channels()
             self.gate.configure(profile.hover_fraction)
             notes = [] if self.low_rate else self.notes  # its basis notes: not this run's
-            self.balance = BalanceTracker(profile)
+            self.balance = BalanceTracker(profile, recent_s=self.cfg.steady_window_s)
             self.judge = HealthJudge(self.cfg, profile, notes, lambda: vehicle_identity(self), self.balance)
             cfg = self.cfg
             if cfg.identify == "auto" and profile.source == "log" and cfg.baseline is None \

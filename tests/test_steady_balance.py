@@ -128,3 +128,14 @@ def test_the_fleets_degrading_vehicle_is_warned_on_its_weak_motor_not_its_neighb
     assert all(levels[m] in ("healthy", "not judged") for m in (1, 3, 4)), levels
     assert levels[2] in ("healthy", "warning")  # 0.39 weak: above the warning level, not critical
     assert summary["motors"][1]["balance"]["loe"] == pytest.approx(0.39, abs=0.05)
+
+
+def test_the_recent_balance_keeps_as_long_a_window_as_the_run_asks_for():
+    """A 20 s steady window asks the balance for 20 s: the tracker must keep that much, not 10 s (a
+    loss of the last 8 s is then the minority of the window, and the median still reads healthy)."""
+    t = BalanceTracker(_quad(), recent_s=20.0)
+    for k in range(int(40 * RATE_HZ)):
+        s = k / RATE_HZ
+        t.add(s, _frac([1.0, 1.0 if s < 32.0 else 0.6, 1.0, 1.0]))
+    assert t.recent_loe(20.0) == pytest.approx([0.0] * 4, abs=1e-9)
+    assert t.recent_loe(10.0) == pytest.approx([0.0, 0.4, 0.0, 0.0], abs=1e-9)

@@ -109,7 +109,9 @@ class BalanceTracker:
 
     CHUNK_S = 2.0
 
-    def __init__(self, profile: VehicleProfile):
+    def __init__(self, profile: VehicleProfile, recent_s: float = 10.0):
+        """``recent_s``: how many seconds of frames :meth:`recent_loe` may look back over (the steady
+        window of the run: it is what the steady basis asks)."""
         self.n = profile.n_motors
         self.w, self.why_not = null_distribution(profile)
         self._chunks: list[tuple[float, int, np.ndarray]] = []  # (airborne time at start, samples, sum)
@@ -119,7 +121,7 @@ class BalanceTracker:
         self._samples = 0
         self._intervals: list[float] = []
         self._recent: deque = deque()  # (t_s, share or None: not usable) of the airborne frames, bounded
-        self.recent_s = 10.0  # how far back recent_loe may look
+        self.recent_s = recent_s
 
     def off(self) -> None:
         """Not airborne (or not fit to judge): the next airborne sample starts a new settling."""
@@ -133,9 +135,9 @@ class BalanceTracker:
             self._recent.popleft()
 
     def recent_loe(self, window_s: float | None = None) -> np.ndarray | None:
-        """Each motor's balance over the last ``window_s`` (default: ``recent_s``) of this airborne
-        segment, relative to the strongest: the median over the window's usable frames of each frame's
-        own balance ``w / share``. None where it cannot speak: not a quad, fewer than
+        """Each motor's balance over the last ``window_s`` (default, and at most: ``recent_s``) of this
+        airborne segment, relative to the strongest: the median over the window's usable frames of each
+        frame's own balance ``w / share``. None where it cannot speak: not a quad, fewer than
         ``RECENT_MIN_SAMPLES`` usable frames, or fewer than ``RECENT_MIN_SHARE`` of the window's frames
         usable — a weak motor near the top of its range makes its frames unusable, and the few left would
         be the ones from before the loss."""
