@@ -156,7 +156,7 @@ class OutputAnomalies:
         self.frozen_samples = frozen_samples
         self.reset()
 
-    KINDS = ("floor", "bottom", "top", "frozen")  # the order each frame's conditions are handled in
+    KINDS = tuple(WORDS)  # floor, bottom, top, frozen: the order each frame's conditions are handled in
 
     def reset(self) -> None:
         n = self.n
