@@ -70,3 +70,21 @@ def test_bad_curves_name_the_field(kwargs, field):
         ThrustCurve(**kwargs)
     assert err.value.field == field
     assert field in str(err.value)
+
+
+@given(expo=st.floats(0.0, 1.0), spin_min=st.floats(0.0, 0.3), spin_span=st.floats(0.3, 0.7),
+       pwm_min=st.floats(900.0, 1200.0), pwm_span=st.floats(500.0, 1100.0),
+       batt=st.one_of(st.none(), st.floats(9.0, 17.0)),
+       pwm=st.lists(st.one_of(st.floats(0.0, 2600.0), st.just(float("nan"))), min_size=1, max_size=16))
+def test_one_frame_in_plain_floats_is_the_array_formula_exactly(expo, spin_min, spin_span, pwm_min, pwm_span,
+                                                                 batt, pwm):
+    """An output frame (a 1-D array of up to 16 PWMs) takes the plain-float path of ``fraction``; any
+    other shape the array formula. Both must give the same values bit for bit, NaN and the clip to the
+    spin range included, with and without battery compensation."""
+    curve = ThrustCurve(pwm_min_us=pwm_min, pwm_max_us=pwm_min + pwm_span, spin_min=spin_min,
+                        spin_max=spin_min + spin_span, expo=expo, batt_volt_max=16.8, batt_volt_min=13.2)
+    frame = np.array(pwm)
+    fast = curve.fraction(frame, batt)
+    reference = curve.fraction(frame[None, :], batt)[0]  # 2-D: the array formula
+    np.testing.assert_array_equal(fast, reference)
+    assert fast.shape == frame.shape
