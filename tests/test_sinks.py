@@ -504,20 +504,27 @@ def test_untrusted_fields_always_give_valid_messages(messages):
                 assert msg[key] == value
 
 
-def test_speed_smoke():
-    """Not the benchmark (see the report): 5000 estimates + 15000 messages stay well under a second
-    or two even on a slow machine, so a regression to per-message encoder objects shows."""
-    import time
-
+def test_many_estimates_and_messages_all_land_in_one_file():
+    """5000 estimates and thousands of input messages through one sink: every one is in the file, on as many
+    channels as there are topics (not one channel or encoder per message). How fast: bench/replay_speed.py
+    (its recording stage), not a timing assertion here."""
     estimates = [make_estimate(i % 300) for i in range(5000)]
-    msgs = (input_messages() * 40)[:15000]
-    t0 = time.perf_counter()
-    with McapSink(io.BytesIO(), N_MOTORS, record="all") as sink:
+    msgs = input_messages() * 40
+    buf = io.BytesIO()
+    with McapSink(buf, N_MOTORS, record="all") as sink:
         for e in estimates:
             sink.estimate(e)
         for m in msgs:
             sink.message(m)
-    assert time.perf_counter() - t0 < 3.0
+    buf.seek(0)
+    summary = make_reader(buf).get_summary()
+    counts = summary.statistics.channel_message_counts
+    topics = {c.id: c.topic for c in summary.channels.values()}
+    by_topic = {topics[i]: n for i, n in counts.items()}
+    assert by_topic["/mavhealth/loe"] == 5000
+    inputs = {t: n for t, n in by_topic.items() if t.startswith("/mavlink/")}
+    assert sum(inputs.values()) == len(msgs) > 5000
+    assert len(inputs) == len({m.name for m in msgs})
 
 
 # -- summary -----------------------------------------------------------------------------------------------
