@@ -102,8 +102,7 @@ def in_process(path: Path, out_dir: Path, stages: Stages | None = None) -> tuple
     from mavhealth.ingest.sources import open_log
     from mavhealth.monitor import HealthMonitor
     from mavhealth.runner import run
-    from mavhealth.sinks.mcap import McapSink
-    from mavhealth.sinks.summary import SummarySink
+    from mavhealth.sinks import run_sinks
 
     src = open_log(str(path))
     monitor = HealthMonitor()
@@ -116,10 +115,9 @@ def in_process(path: Path, out_dir: Path, stages: Stages | None = None) -> tuple
             steps += 1
             t_end = ev.t_s
 
-    def sinks(mon):
-        n = mon.profile.n_motors
-        return [McapSink(out_dir / f"{path.stem}.mcap", n),
-                SummarySink(out_dir / f"{path.stem}.json", str(path), mon.profile.name, mon.filter_name, n)]
+    # the CLI's own sinks (mavhealth.sinks.run_sinks): the MCAP with its default record setting and
+    # the summary written from the one the session builds
+    sinks = run_sinks(out_dir / f"{path.stem}.mcap", out_dir / f"{path.stem}.json", str(path))
 
     source = src if stages is None else _timed_source(src, stages)
     t0 = time.perf_counter()
