@@ -39,7 +39,7 @@ from .errors import InputError, OutputError
 from .events import GATE_STATES, Alert, Estimate, InputStats
 from .ids import MAX_MOTORS
 from .sinks.atomic import atomic_output
-from .sinks.mcap.schemas import ALERT_TOPIC, LOE_TOPIC, MAVLINK_TOPIC_PREFIX
+from .sinks.mcap.schemas import ALERT_TOPIC, INPUT_TOPIC_PREFIXES, LOE_TOPIC
 from .sinks.summary import SummaryBuilder, empty_result, write_summary
 
 log = logging.getLogger(__name__)
@@ -169,7 +169,7 @@ class _Copier:
                 self.loe.append((record.log_time, _json(record.data)))
             elif topic == ALERT_TOPIC:
                 self.alerts.append((record.log_time, _json(record.data)))
-            elif topic.startswith(MAVLINK_TOPIC_PREFIX):
+            elif topic.startswith(tuple(INPUT_TOPIC_PREFIXES.values())):
                 self.mavlink_messages += 1
         elif isinstance(record, Metadata):
             self.meta[record.name] = dict(record.metadata)

@@ -1,7 +1,8 @@
-"""The MCAP sink's ``record`` setting (which inputs get a ``/mavlink`` channel), its compact per-step
-channels (values rounded to 6 decimals, read back against the estimates and the summary), and the file
-its own writer (``mavhealth.sinks.mcap._file``) makes: valid indexed MCAP in every compression, message
-indexes that point at their messages, and a cut file that keeps its finished chunks."""
+"""The MCAP sink's ``record`` setting (which inputs get a channel of their own: ``/mavlink/<NAME>`` here;
+DataFlash and ULog inputs, named by what they are: test_mcap_topics.py), its compact per-step channels
+(values rounded to 6 decimals, read back against the estimates and the summary), and the file its own
+writer (``mavhealth.sinks.mcap._file``) makes: valid indexed MCAP in every compression, message indexes
+that point at their messages, and a cut file that keeps its finished chunks."""
 
 from __future__ import annotations
 

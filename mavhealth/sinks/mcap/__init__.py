@@ -3,14 +3,19 @@ file Foxglove opens.
 
 - :mod:`~mavhealth.sinks.mcap.writer`: :class:`McapSink`, the sink's life cycle (open, write, close);
 - :mod:`~mavhealth.sinks.mcap.schemas`: the topics and their JSON schemas (the file's layout), the
-  ``record`` settings (:data:`RECORD_MODES`, :data:`USED_INPUTS`);
+  ``record`` settings (:data:`RECORD_MODES`, :data:`USED_INPUTS`), the input kinds
+  (:data:`INPUT_TOPIC_PREFIXES`);
+- :mod:`~mavhealth.sinks.mcap.encode`: the ``/mavhealth`` messages as JSON bytes (:class:`EventEncoder`,
+  shared with the live Foxglove server);
 - :mod:`~mavhealth.sinks.mcap.sanitise`: untrusted values made JSON-safe, :class:`McapLimits`;
-- :mod:`~mavhealth.sinks.mcap.channels`: the ``/mavlink/<NAME>`` channels;
+- :mod:`~mavhealth.sinks.mcap.channels`: the input channels (``/mavlink/<NAME>``, ``/dataflash/<TYPE>``,
+  ``/ulog/<topic>``);
 - :mod:`~mavhealth.sinks.mcap._chunks`: when chunks are flushed and fsync'd (crash safety);
 - :mod:`~mavhealth.sinks.mcap._file`: the MCAP records themselves (a lean writer: why, there).
 """
 
 from mavhealth.sinks.mcap._chunks import FLUSH_EVERY_LOG_S, FLUSH_EVERY_S, FSYNC_EVERY_S
+from mavhealth.sinks.mcap.encode import EventEncoder
 from mavhealth.sinks.mcap.sanitise import McapLimits, time_ns
 from mavhealth.sinks.mcap.schemas import (
     ALERT_TOPIC,
@@ -18,6 +23,8 @@ from mavhealth.sinks.mcap.schemas import (
     FOXGLOVE_LOG_LEVELS,
     FOXGLOVE_LOG_SCHEMA,
     GATE_CODES,
+    INPUT_KINDS,
+    INPUT_TOPIC_PREFIXES,
     LOE_TOPIC,
     MAVLINK_TOPIC_PREFIX,
     RECORD_MODES,
@@ -28,5 +35,6 @@ from mavhealth.sinks.mcap.schemas import (
 from mavhealth.sinks.mcap.writer import McapSink
 
 __all__ = ["ALERT_TOPIC", "BASES", "FLUSH_EVERY_LOG_S", "FLUSH_EVERY_S", "FOXGLOVE_LOG_LEVELS",
-           "FOXGLOVE_LOG_SCHEMA", "FSYNC_EVERY_S", "GATE_CODES", "LOE_TOPIC", "MAVLINK_TOPIC_PREFIX",
-           "RECORD_MODES", "STATE_FIELDS", "STATE_TOPIC", "USED_INPUTS", "McapLimits", "McapSink", "time_ns"]
+           "FOXGLOVE_LOG_SCHEMA", "FSYNC_EVERY_S", "GATE_CODES", "INPUT_KINDS", "INPUT_TOPIC_PREFIXES",
+           "LOE_TOPIC", "MAVLINK_TOPIC_PREFIX", "RECORD_MODES", "STATE_FIELDS", "STATE_TOPIC", "USED_INPUTS",
+           "EventEncoder", "McapLimits", "McapSink", "time_ns"]

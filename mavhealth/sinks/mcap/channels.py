@@ -1,6 +1,8 @@
-"""The ``/mavlink/<NAME>`` channels of one MCAP: created on first sight of a message type, their schema
-typed from that first message (see "Untrusted values" in :mod:`~mavhealth.sinks.mcap.sanitise`), each
-later message encoded by a fast path or the coercing one, within :class:`~.sanitise.McapLimits`.
+"""The input channels of one MCAP (``/mavlink/<NAME>``, ``/dataflash/<TYPE>`` or ``/ulog/<topic>``, by
+what the input is: :data:`~mavhealth.sinks.mcap.schemas.INPUT_TOPIC_PREFIXES`): created on first sight of
+a message type, their schema typed from that first message (see "Untrusted values" in
+:mod:`~mavhealth.sinks.mcap.sanitise`), each later message encoded by a fast path or the coercing one,
+within :class:`~.sanitise.McapLimits`.
 
 Messages shaped like their channel's first one (same keys, same float/int types, all finite: most
 telemetry) take a printf fast path that writes exactly what ``json`` would.
@@ -26,7 +28,7 @@ from mavhealth.sinks.mcap.sanitise import (
     kind,
     stamp,
 )
-from mavhealth.sinks.mcap.schemas import MAVLINK_TOPIC_PREFIX, TIME_SCHEMA, field_schema, mavlink_schema
+from mavhealth.sinks.mcap.schemas import INPUT_TOPIC_PREFIXES, TIME_SCHEMA, field_schema, input_schema
 
 log = logging.getLogger("mavhealth.sinks.mcap_log")  # its name before the split: the CLI prints it
 
@@ -35,7 +37,8 @@ _FAST_KINDS = {float: "number", int: "integer", bool: "boolean", str: "string"}
 
 
 class MavlinkChannel:
-    """A /mavlink/<NAME> channel: its id and the (input key, output key, coerce) plan from its schema.
+    """An input channel (``/mavlink/<NAME>``, ...): its id and the (input key, output key, coerce) plan
+    from its schema.
 
     The fast path: when a message has exactly the first message's keys, in order, with exactly its
     value types (float, int, bool, str only), its dict is encoded as it is (strings over the limit and
@@ -63,12 +66,16 @@ class MavlinkChannel:
 
 
 class MavlinkChannels:
-    """The MAVLink channels of the sink ``owner`` (its ``repr`` and ``name`` go into logs and errors).
+    """The input channels of the sink ``owner`` (its ``repr`` and ``name`` go into logs and errors), named
+    as ``input_kind`` says (``mavlink``, ``dataflash``, ``ulog``: the topic prefix and the schema name's).
 
     ``register(topic, schema)`` adds a channel to the file and returns its id; an ``OSError`` from it
     is raised as :class:`~mavhealth.errors.OutputError` naming ``owner.name``."""
 
-    def __init__(self, owner, limits: McapLimits, counts: Counts, register: Callable[[str, dict], int]):
+    def __init__(self, owner, limits: McapLimits, counts: Counts, register: Callable[[str, dict], int],
+                 input_kind: str = "mavlink"):
+        self._kind = input_kind
+        self._prefix = INPUT_TOPIC_PREFIXES[input_kind]
         self._owner = owner
         self._limits = limits
         self._counts = counts
@@ -139,7 +146,7 @@ class MavlinkChannels:
             return None
         if len(self._channels) >= limits.max_mavlink_channels:
             if not self._dropped_names:
-                log.warning("%r: more than %d MAVLink message types; not logging %s nor any further type",
+                log.warning("%r: more than %d input message types; not logging %s nor any further type",
                             self._owner, limits.max_mavlink_channels, name)
             if name not in self._dropped_names and len(self._dropped_names) < MAX_DROPPED_NAMES_TRACKED:
                 self._dropped_names.add(name)
@@ -166,9 +173,9 @@ class MavlinkChannels:
         if dropped:
             self._counts.add("fields_dropped", dropped)
         all_planned = len(plan) == len(fields)
-        schema = mavlink_schema(name, props)
+        schema = input_schema(name, props, self._kind)
         try:
-            channel_id = self._register(MAVLINK_TOPIC_PREFIX + name, schema)
+            channel_id = self._register(self._prefix + name, schema)
         except OSError as exc:
             raise OutputError(self._owner.name, str(exc)) from exc
         channel = MavlinkChannel(channel_id, plan, fields, all_planned)

@@ -3,9 +3,12 @@ and the constants other modules read them by.
 
 Which topics a file has depends on the sink's ``record`` setting (:data:`RECORD_MODES`): ``none``
 (the default) writes only mavhealth's own ``/mavhealth/*`` channels — the inputs are in the source log
-already and were a third of the file; ``used`` adds a ``/mavlink/<NAME>`` channel for each input type
-mavhealth makes its records from (:data:`USED_INPUTS`); ``all`` one for every input message type the
-sink is handed. The setting is in the ``mavhealth`` metadata as ``record``.
+already and were a third of the file; ``used`` adds a channel for each input type mavhealth makes its
+records from (:data:`USED_INPUTS`); ``all`` one for every input message type the sink is handed. The
+setting is in the ``mavhealth`` metadata as ``record``. An input channel is named by what the input is
+(:data:`INPUT_TOPIC_PREFIXES`; the sink's ``input_kind``): ``/mavlink/<NAME>`` for a link or a tlog,
+``/dataflash/<TYPE>`` for an ArduPilot DataFlash log, ``/ulog/<topic>`` for a PX4 ULog — a DataFlash
+record is not a MAVLink message and is not filed as one.
 
 ``/mavhealth/loe`` (schema ``mavhealth.Loe``)
     Flat numeric fields so Foxglove's Plot panel finds them by path (``/mavhealth/loe.loe1``):
@@ -32,8 +35,13 @@ sink is handed. The setting is in the ``mavhealth`` metadata as ``record``.
 ``/mavlink/<MESSAGE>`` (schema ``mavlink.<MESSAGE>``)
     One channel per MAVLink message type, created on first sight, its schema typed from that first
     message's fields (:mod:`~mavhealth.sinks.mcap.channels`); only with ``record`` ``used`` or ``all``.
-    The values are the input's, never rounded. (For a DataFlash or ULog source the name is its message
-    type or topic: ``/mavlink/ATT``, ``/mavlink/vehicle_attitude``.)
+    The values are the input's, never rounded.
+``/dataflash/<TYPE>`` (schema ``dataflash.<TYPE>``), ``/ulog/<topic>`` (schema ``ulog.<topic>``)
+    The same for a DataFlash log's message types (``/dataflash/ATT``, ``/dataflash/RCOU``) and a ULog's
+    topics (``/ulog/vehicle_attitude``, ``/ulog/actuator_outputs``, ``/ulog/parameter``: the parameters,
+    initial and changed). The heartbeats the DataFlash reader makes from the log's arming state (there
+    is no HEARTBEAT record in a DataFlash log) are ``/dataflash/HEARTBEAT``, each with
+    ``synthesised_from`` saying what it was made of.
 
 Times: ``log_time`` = ``publish_time`` = the event's vehicle boot time in ns,
 ``int(round(t_s * 1e9))`` clipped to ``[0, 2**64 - 1]``; ``timestamp`` is the same instant as
@@ -55,6 +63,12 @@ LOE_TOPIC = "/mavhealth/loe"
 STATE_TOPIC = "/mavhealth/state"
 ALERT_TOPIC = "/mavhealth/alert"
 MAVLINK_TOPIC_PREFIX = "/mavlink/"
+# what the inputs are (the sink's input_kind) → the prefix of their topics; the kind is also the schema
+# name's prefix (mavlink.ATTITUDE, dataflash.ATT, ulog.vehicle_attitude)
+INPUT_TOPIC_PREFIXES = {"mavlink": MAVLINK_TOPIC_PREFIX, "dataflash": "/dataflash/", "ulog": "/ulog/"}
+INPUT_KINDS = tuple(INPUT_TOPIC_PREFIXES)
+_INPUT_WHAT = {"mavlink": "MAVLink {} as received", "dataflash": "DataFlash {} record as read from the log",
+               "ulog": "ULog topic {} as read from the log"}
 
 STATE_FIELDS = (
     "n_m", "e_m", "d_m",
@@ -183,9 +197,13 @@ def field_schema(kind: str, max_string_chars: int, max_array_items: int) -> dict
     return {"type": kind}
 
 
-def mavlink_schema(name: str, props: dict) -> dict:
-    """``mavlink.<name>`` with the field schemas ``props`` (``timestamp`` first)."""
-    return {"title": f"mavlink.{name}",
-            "description": f"MAVLink {name} as received, typed from its first message; a value "
+def input_schema(name: str, props: dict, input_kind: str = "mavlink") -> dict:
+    """``<input_kind>.<name>`` (``mavlink.ATTITUDE``, ``dataflash.ATT``, ``ulog.vehicle_attitude``) with
+    the field schemas ``props`` (``timestamp`` first)."""
+    return {"title": f"{input_kind}.{name}",
+            "description": _INPUT_WHAT[input_kind].format(name) + ", typed from its first message; a value "
             "that is not finite or not of its field's type is left out of its message",
             "type": "object", "properties": props, "required": ["timestamp"]}
+
+
+mavlink_schema = input_schema  # its name before DataFlash and ULog inputs had channels of their own

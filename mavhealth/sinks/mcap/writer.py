@@ -1,9 +1,11 @@
 """The MCAP sink's life cycle: open the file and write its header and channels, write estimates, alerts,
 notices and input messages as they come, and finish it with the run's summary and counts.
 
-What goes on which topic is in :mod:`~mavhealth.sinks.mcap.schemas`, how input is made safe in
-:mod:`~mavhealth.sinks.mcap.sanitise`, the ``/mavlink`` channels in :mod:`~mavhealth.sinks.mcap.channels`
-and when chunks reach the disk in :mod:`~mavhealth.sinks.mcap._chunks`; the file itself is written by
+What goes on which topic is in :mod:`~mavhealth.sinks.mcap.schemas`, how mavhealth's own messages are
+encoded in :mod:`~mavhealth.sinks.mcap.encode`, how input is made safe in
+:mod:`~mavhealth.sinks.mcap.sanitise`, the input channels (``/mavlink``, ``/dataflash``, ``/ulog``) in
+:mod:`~mavhealth.sinks.mcap.channels` and when chunks reach the disk in
+:mod:`~mavhealth.sinks.mcap._chunks`; the file itself is written by
 :class:`~mavhealth.sinks.mcap._file.McapFile`. Chunks are zstd (level 1), at most 256 KiB, indexed, with
 a summary section.
 
@@ -26,15 +28,13 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 from pathlib import Path
 from typing import BinaryIO
 
 from mavhealth import __version__
 from mavhealth.errors import ConfigError, OutputError, UsageError
-from mavhealth.events import GATE_STATES, Alert, Estimate, InputMessage
-from mavhealth.ids import MAX_MOTORS
+from mavhealth.events import Alert, Estimate, InputMessage, Notice
 from mavhealth.sinks.closing import ClosedOnExit
 from mavhealth.sinks.mcap._chunks import (
     FLUSH_EVERY_LOG_S,
@@ -45,34 +45,23 @@ from mavhealth.sinks.mcap._chunks import (
 )
 from mavhealth.sinks.mcap._file import COMPRESSIONS, McapFile
 from mavhealth.sinks.mcap.channels import MavlinkChannels
+from mavhealth.sinks.mcap.encode import EventEncoder, check_n_motors
 from mavhealth.sinks.mcap.sanitise import (
     Counts,
     McapLimits,
     clean,
-    encode,
     encode_strict,
-    printf_template,
-    stamp,
-    time_ns,
     utf8_safe,
 )
 from mavhealth.sinks.mcap.schemas import (
     ALERT_TOPIC,
-    BASES,
-    DISPLAY_DECIMALS,
-    FOXGLOVE_LOG_LEVELS,
     FOXGLOVE_LOG_SCHEMA,
-    GATE_CODES,
+    INPUT_KINDS,
     LOE_TOPIC,
     RECORD_MODES,
-    STATE_FIELDS,
     STATE_TOPIC,
     USED_INPUTS,
-    LoeKeys,
-    loe_schema,
-    state_schema,
 )
-from mavhealth.sinks.summary import JudgedTracker
 
 log = logging.getLogger("mavhealth.sinks.mcap_log")  # its name before the split: the CLI prints it
 
@@ -85,9 +74,12 @@ class McapSink(ClosedOnExit):
     file is opened and the header written here, so that a bad path fails before the run starts; enter
     the sink in a ``with`` block (or an ``ExitStack``) right away so it is finished whatever happens.
 
-    ``record``: which input messages (:meth:`message`) get a ``/mavlink/<NAME>`` channel: ``"none"``
+    ``record``: which input messages (:meth:`message`) get a channel of their own: ``"none"``
     (the default: the source log has them), ``"used"`` (the types in
-    :data:`~mavhealth.sinks.mcap.schemas.USED_INPUTS`) or ``"all"``. ``compression``: ``"zstd"``
+    :data:`~mavhealth.sinks.mcap.schemas.USED_INPUTS`) or ``"all"``. ``input_kind``: what the inputs
+    are, which names their topics (:data:`~mavhealth.sinks.mcap.schemas.INPUT_KINDS`): ``"mavlink"``
+    (the default: a link or a tlog; ``/mavlink/<NAME>``), ``"dataflash"`` (an ArduPilot .bin;
+    ``/dataflash/<TYPE>``) or ``"ulog"`` (a PX4 .ulg; ``/ulog/<topic>``). ``compression``: ``"zstd"``
     (the default), ``"lz4"`` or ``""`` (none).
 
     ``close(summary)`` is idempotent. ``__exit__`` on an exception (KeyboardInterrupt included)
@@ -110,16 +102,18 @@ class McapSink(ClosedOnExit):
         fsync_every_s: float | None = FSYNC_EVERY_S,
         record: str = "none",
         compression: str = "zstd",
+        input_kind: str = "mavlink",
     ):
         limits = McapLimits() if limits is None else limits
         if record not in RECORD_MODES:
             raise ConfigError("record", " / ".join(RECORD_MODES), record)
+        if input_kind not in INPUT_KINDS:
+            raise ConfigError("input_kind", " / ".join(INPUT_KINDS), input_kind)
         if compression not in COMPRESSIONS:
             raise ConfigError("compression", "zstd, lz4 or '' (none)", compression)
         check_periods(flush_every_s=flush_every_s, flush_every_log_s=flush_every_log_s,
                       fsync_every_s=fsync_every_s)
-        if type(n_motors) is not int or not 1 <= n_motors <= MAX_MOTORS:
-            raise ConfigError("n_motors", f"an integer in 1..{MAX_MOTORS}", n_motors)
+        check_n_motors(n_motors)
         for field_name, value in (("source", source), ("vehicle", vehicle), ("filter_name", filter_name)):
             if not isinstance(value, str):
                 raise ConfigError(field_name, "a string", value)
@@ -127,26 +121,18 @@ class McapSink(ClosedOnExit):
             raise ConfigError("limits", "McapLimits", limits)
         self.n_motors = n_motors
         self.record = record
+        self.input_kind = input_kind
         self.wants_messages = record != "none"  # the session makes no input message for this sink then
         # the message types recorded: None all of them, else this set (empty: none)
         self._recorded = None if record == "all" else (USED_INPUTS if record == "used" else frozenset())
         self._limits = limits
         self._counts = Counts()
-        self._mavlink = MavlinkChannels(self, limits, self._counts, self._register)
+        self._inputs = MavlinkChannels(self, limits, self._counts, self._register, input_kind)
         self._last_ns = 0
         self._closed = False
         self._clock = FlushClock(flush_every_s, flush_every_log_s, fsync_every_s)  # see _chunks
-        self._keys = keys = LoeKeys(n_motors)
-        # Fixed-layout messages are printf'd, their display values rounded: '%.6f' of a finite float is
-        # the JSON number of round(value, 6). Non-finite values take the json path (left out).
-        self._loe_value_keys = (*keys.loe, *keys.std, *keys.step, "adapt", "nis")
-        self._judged = JudgedTracker(n_motors)
-        self._all_flown = False  # every motor judged in flight once: see estimate()
-        display = f"%.{DISPLAY_DECIMALS}f"
-        self._loe_template = printf_template(self._loe_value_keys,
-                                             '"gate":"%s","gate_code":%d,"degraded":%s,"basis":"%s",'
-                                             + ",".join(f'"{k}":true' for k in keys.judged), display)
-        self._state_template = printf_template(STATE_FIELDS, float_format=display)
+        self._encoder = EventEncoder(n_motors, limits, self._counts, self)  # the /mavhealth messages
+        self._ns = self._encoder.ns
 
         if hasattr(output, "write"):
             self._stream = output
@@ -206,106 +192,30 @@ class McapSink(ClosedOnExit):
         """Writes one message on /mavhealth/loe and one on /mavhealth/state."""
         if self._closed:
             self._raise_closed("estimate")
-        n = self.n_motors
-        step = e.loe if e.loe_step is None else e.loe_step
-        if len(e.loe) != n or len(e.loe_std) != n or len(step) != n:
-            raise UsageError(f"Estimate.loe/loe_std/loe_step: expected {n} values each, got "
-                             f"{len(e.loe)}/{len(e.loe_std)}/{len(step)}")
-        if e.basis not in BASES:
-            raise UsageError(f"Estimate.basis: expected one of {BASES}, got {e.basis!r}")
-        if len(e.state) != len(STATE_FIELDS):
-            raise UsageError(f"Estimate.state: expected {len(STATE_FIELDS)} values, got {len(e.state)}")
-        gate_code = GATE_CODES.get(e.gate)
-        if gate_code is None:
-            raise UsageError(f"Estimate.gate: expected one of {GATE_STATES}, got {e.gate!r}")
-        # Not converted to float here (that was a sixth of the step): '%.6f' takes any real number
-        # (numpy scalars, ints) as float() does, sum() refuses what is not a number, and the json path
-        # converts what it keeps.
-        loe_values = (*e.loe, *e.loe_std, *step, e.adapt, e.nis)
-        state_values = e.state
-        try:
-            total = sum(loe_values)
-            finite = total - total == 0.0  # all finite (an overflow to inf only costs the slow path)
-            total = sum(state_values)
-            state_finite = total - total == 0.0
-        except (TypeError, ValueError, OverflowError) as exc:
-            raise self._not_numbers(exc) from None
-        # Once every motor has been judged in flight, the tracker's state no longer changes and a finite
-        # estimate without reasons of its own has every motor judged: the common step skips it.
-        if finite and self._all_flown and not e.not_judged:
-            reasons = None
-        else:
-            reasons = self._judged.reasons(e)
-            if e.gate == "airborne" and not any(reasons):
-                self._all_flown = True
-        ns = self._ns(e.t_s)
-        if ns is None:
-            return
-        sec, nsec = divmod(ns, 1_000_000_000)
-        degraded = "true" if e.degraded else "false"
-        if reasons is None or (finite and not any(reasons)):
-            try:
-                loe = self._loe_template % (sec, nsec, *loe_values, e.gate, gate_code, degraded, e.basis)
-            except (TypeError, ValueError, OverflowError) as exc:  # a complex number, an int too large
-                raise self._not_numbers(exc) from None
-        else:
-            loe_values = self._floats(loe_values)
-            # a motor not judged: its loeN and loeN_std are left out (null), loeN_judged is false and
-            # loeN_not_judged says why; its loeN_step (the filter's own estimate) stays
-            keep = [not reasons[i % n] if i < 2 * n else True for i in range(len(loe_values))]
-            values = {k: v for k, v, kept in zip(self._loe_value_keys, loe_values, keep, strict=True) if kept}
-            finite = {k: round(v, DISPLAY_DECIMALS) for k, v in values.items() if math.isfinite(v)}
-            self._counts.add("non_finite_omitted", len(values) - len(finite))
-            loe = encode_strict({
-                "timestamp": {"sec": sec, "nsec": nsec}, **finite,
-                "gate": e.gate, "gate_code": gate_code, "degraded": bool(e.degraded), "basis": e.basis,
-                **{k: not r for k, r in zip(self._keys.judged, reasons, strict=True)},
-                **{k: utf8_safe(r[: self._limits.max_string_chars])
-                   for k, r in zip(self._keys.reason, reasons, strict=True) if r},
-            })
-        if state_finite:
-            try:
-                state = self._state_template % (sec, nsec, *state_values)
-            except (TypeError, ValueError, OverflowError) as exc:
-                raise self._not_numbers(exc) from None
-        else:
-            state = encode_strict({"timestamp": {"sec": sec, "nsec": nsec},
-                                   **self._finite_only(STATE_FIELDS, self._floats(state_values))})
-        self._add_step(ns, loe.encode(), state.encode())
+        step = self._encoder.estimate(e)
+        if step is not None:
+            self._add_step(*step)
 
     def alert(self, a: Alert) -> None:
         """Writes one foxglove.Log message on /mavhealth/alert."""
         if self._closed:
             self._raise_closed("alert")
-        level = FOXGLOVE_LOG_LEVELS.get(a.level)
-        if level is None:
-            raise UsageError(f"Alert.level: expected one of {tuple(FOXGLOVE_LOG_LEVELS)}, got {a.level!r}")
-        if type(a.motor) is not int or not 1 <= a.motor <= self.n_motors:
-            raise UsageError(f"Alert.motor: expected an integer in 1..{self.n_motors}, got {a.motor!r}")
-        ns = self._ns(a.t_s)
-        if ns is None:
-            return
-        msg = {
-            "timestamp": stamp(ns), "level": level, "message": str(a.text)[: self._limits.max_string_chars],
-            "name": f"mavhealth/motor{a.motor}", "file": "", "line": 0,
-        }
-        self._add(self._alert_channel, ns, encode(msg, self._limits))
+        encoded = self._encoder.alert(a)
+        if encoded is not None:
+            self._add(self._alert_channel, *encoded)
 
-    def notice(self, n) -> None:
+    def notice(self, n: Notice) -> None:
         """A state of the link (events.Notice) as a foxglove.Log WARNING on /mavhealth/alert, named
         ``mavhealth/link``."""
         if self._closed:
             self._raise_closed("notice")
-        ns = self._ns(n.t_s)
-        if ns is None:
-            return
-        msg = {"timestamp": stamp(ns), "level": FOXGLOVE_LOG_LEVELS["warning"],
-               "message": str(n.text)[: self._limits.max_string_chars], "name": "mavhealth/link", "file": "",
-               "line": 0}
-        self._add(self._alert_channel, ns, encode(msg, self._limits))
+        encoded = self._encoder.notice(n)
+        if encoded is not None:
+            self._add(self._alert_channel, *encoded)
 
     def message(self, m: InputMessage) -> None:
-        """Writes an input message on /mavlink/<name>, creating the channel on first sight, if the
+        """Writes an input message on ``/<input_kind>/<name>`` (``/mavlink/ATTITUDE``,
+        ``/dataflash/ATT``, ``/ulog/vehicle_attitude``), creating the channel on first sight, if the
         ``record`` setting records its type (others are left out, not counted: they are in the source)."""
         if self._closed:
             self._raise_closed("message")
@@ -315,7 +225,7 @@ class McapSink(ClosedOnExit):
         ns = self._ns(m.t_s)  # first: a message we drop must not define its channel's schema
         if ns is None:
             return
-        encoded = self._mavlink.encode(m.name, m.fields, ns)
+        encoded = self._inputs.encode(m.name, m.fields, ns)
         if encoded is not None:
             self._add(encoded[0], ns, encoded[1])
 
@@ -341,7 +251,7 @@ class McapSink(ClosedOnExit):
                 log.log(level, "%r: input sanitised or dropped: %s", self,
                         ", ".join(f"{k}={v}" for k, v in counts.items() if v))
             meta = {k: str(v) for k, v in counts.items()}
-            meta["mavlink_channels"] = str(len(self._mavlink))
+            meta["mavlink_channels"] = str(len(self._inputs))
             meta["aborted_by"] = aborted_by
             interrupted = summary.get("interrupted") if summary is not None else None
             meta["interrupted"] = utf8_safe(str(interrupted)) if interrupted else ""
@@ -366,33 +276,6 @@ class McapSink(ClosedOnExit):
 
     def _raise_closed(self, what: str) -> None:
         raise UsageError(f"{self!r}: {what}() after close()")
-
-    @staticmethod
-    def _not_numbers(exc: Exception) -> UsageError:
-        return UsageError(f"Estimate: loe, loe_std, adapt, nis, state: expected numbers ({exc})")
-
-    def _floats(self, values) -> tuple[float, ...]:
-        """``values`` as Python floats (numpy scalars too), for the json path."""
-        try:
-            return tuple(map(float, values))
-        except (TypeError, ValueError, OverflowError) as exc:
-            raise self._not_numbers(exc) from None
-
-    def _finite_only(self, keys: tuple[str, ...], values: tuple[float, ...]) -> dict:
-        """The finite ones of ``values`` by key, rounded to display decimals; the others counted."""
-        out = {k: round(v, DISPLAY_DECIMALS) for k, v in zip(keys, values, strict=True) if math.isfinite(v)}
-        self._counts.add("non_finite_omitted", len(values) - len(out))
-        return out
-
-    def _ns(self, t_s: float) -> int | None:
-        if type(t_s) is float and 0.0 <= t_s < 1.8e10:  # the common case, without a call
-            return round(t_s * 1e9)
-        ns = time_ns(t_s)
-        if ns is None:
-            if self._counts.values["bad_times"] == 0:
-                log.warning("%r: dropping an event with time %r (not a finite number); counting", self, t_s)
-            self._counts.add("bad_times")
-        return ns
 
     def _add(self, channel_id: int, ns: int, data: bytes) -> None:
         try:
@@ -427,10 +310,10 @@ class McapSink(ClosedOnExit):
         return self._writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_id)
 
     def _loe_schema(self) -> dict:
-        return loe_schema(self._keys, self._limits.max_string_chars)
+        return self._encoder.loe_schema()
 
     def _state_schema(self) -> dict:
-        return state_schema()
+        return self._encoder.state_schema()
 
     def _write_summary(self, summary: dict) -> None:
         summary_clean = clean(summary, McapLimits(max_fields=10_000, max_array_items=1_000_000,
