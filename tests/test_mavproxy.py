@@ -28,11 +28,31 @@ class _Capture:
 
 
 class _Console:
+    """MAVProxy's console: lines written, and the status fields of the graphical one."""
+
     def __init__(self):
         self.lines = []
+        self.status = {}  # name -> (text, colour, row)
+        self.status_calls = 0
 
     def writeln(self, text):
         self.lines.append(text)
+
+    def set_status(self, name, text="", row=0, fg="black", bg="white"):
+        self.status[name] = (text, fg, row)
+        self.status_calls += 1
+
+
+class _Functions:
+    """MAVProxy's mpstate.functions: ``say`` writes to the console (and would speak), as MAVProxy's."""
+
+    def __init__(self, console):
+        self.console = console
+        self.said = []
+
+    def say(self, text, priority="important"):
+        self.said.append(text)
+        self.console.writeln(text)
 
 
 class _Status:
@@ -44,17 +64,45 @@ class _State:
     """What the module uses of MAVProxy's mpstate."""
 
     def __init__(self, logdir):
-        self.command_map, self.completions = {}, {}
+        self.command_map, self.completions, self.completion_functions = {}, {}, {}
         self.public_modules, self.multi_instance, self.instance_count = {}, {}, {}
         self.out = _Capture()
         self.mav_outputs = [self.out]
+        self.sysid_outputs = {}
         self.console = _Console()
+        self.functions = _Functions(self.console)
         self.status = _Status(logdir)
         self.to_vehicle = _Capture()
         self._master = type("M", (), {"mav": mavlink2.MAVLink(self.to_vehicle, srcSystem=255)})()
 
     def master(self, target_sysid=-1):
         return self._master
+
+
+class _Clock:
+    """Host time for the module: the tlog's receive stamps of the packets fed so far."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def _module(state):
+    clock = _Clock()
+    return mavproxy.HealthModule(state, clock=clock), clock
+
+
+def _feed(module, log, until_ms=None, clock=None):
+    """The tlog's packets to the module as MAVProxy hands them over, its idle task run between them."""
+    while (m := log.recv_match()) is not None:
+        if clock is not None:
+            clock.t = m._timestamp
+        module.mavlink_packet(m)
+        module.idle_task()
+        if until_ms is not None and m.get_type() == "ATTITUDE" and m.time_boot_ms > until_ms:
+            return
 
 
 def _packets(buf: bytes):
@@ -73,13 +121,19 @@ def fault_tlog(tmp_path_factory):
 
 def test_the_module_turns_packets_into_health_on_every_output(fault_tlog, tmp_path):
     state = _State(tmp_path)
-    module = mavproxy.init(state)
-    assert "mavhealth" in state.command_map
+    module, clock = _module(state)
+    assert "mavhealth" in state.command_map and "set (MAVHEALTHSETTING)" in state.completions["mavhealth"]
     module.cmd_mavhealth([])
     assert "no estimate yet" in state.console.lines[-1]
     log = mavutil.mavlink_connection(str(fault_tlog))
+    first_s = None
     while (m := log.recv_match()) is not None:
+        clock.t = m._timestamp
+        if first_s is None and m.get_type() == "HEARTBEAT":
+            first_s = m._timestamp  # the vehicle is known from its first HEARTBEAT
         module.mavlink_packet(m)
+        module.idle_task()
+    last_s = clock.t
     module.cmd_mavhealth(["status"])
     assert state.console.lines[-1].startswith("mavhealth t=") and "M1 0.4" in state.console.lines[-1]
     module.unload()
@@ -91,6 +145,16 @@ def test_the_module_turns_packets_into_health_on_every_output(fault_tlog, tmp_pa
     assert text and text[0].startswith("Motor 1 LOE") and "WARNING" in text[0]
     assert all(t.startswith("Motor 1 ") for t in text)
     assert any(line.startswith("Motor 1 LOE") for line in state.console.lines)
+    # its own HEARTBEAT once a second of host time from the moment the vehicle is known (the GCS sink's,
+    # with the estimates, is not sent besides it: that would be two a second)
+    beats = [m for m in sent if m.get_type() == "HEARTBEAT"]
+    ml = mavutil.mavlink
+    assert beats and all(m.get_srcSystem() == 1 and m.get_srcComponent() == 191
+                         and m.type == ml.MAV_TYPE_ONBOARD_CONTROLLER
+                         and m.autopilot == ml.MAV_AUTOPILOT_INVALID for m in beats)
+    assert abs(len(beats) - (last_s - first_s)) <= 1.5, (len(beats), last_s - first_s)
+    seqs = [m.get_seq() for m in sent]  # one encoder: its sequence runs on without a gap
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
     summary = json.loads(next(tmp_path.glob("mavhealth-*.summary.json")).read_text())
     assert summary["motors"][0]["first_warning_s"] is not None and 30.0 <= summary["motors"][0][
         "first_warning_s"] <= 31.0
@@ -114,14 +178,17 @@ def test_a_bad_baseline_is_refused_on_the_console(tmp_path):
 @pytest.mark.skipif(shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) is None,
                     reason="mavproxy.py is not installed beside this Python")
 def test_in_a_real_mavproxy_between_the_simulator_and_a_gcs(tmp_path):
+    """The module loaded and set as users type it; the critical level lowered to 0.3 before the vehicle
+    is there (applied at once), so that the 0.4 loss on motor 1, a warning at the default levels, is
+    critical."""
     sim_port = free_port()
     with GcsReceiver(["NAMED_VALUE_FLOAT", "STATUSTEXT", "HEARTBEAT"]) as gcs:
         proxy = subprocess.Popen([str(Path(sys.executable).parent / "mavproxy.py"),
                                   f"--master=udpin:127.0.0.1:{sim_port}",
                                   f"--out=udpout:127.0.0.1:{gcs.port}",
                                   "--daemon", "--non-interactive", "--default-modules=",
-                                  "--cmd=module load mavhealth"], cwd=tmp_path,  # as users type it
-                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                                  "--cmd=module load mavhealth;mavhealth set critical 0.3;help"],
+                                 cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         time.sleep(1.0)  # MAVProxy up and listening before the vehicle talks
         sim = subprocess.run([sys.executable, "-m", "sitl_stub", "--out", f"udpout:127.0.0.1:{sim_port}",
                               "--mission", "takeoff-hover-land", "--duration", "36", "--speed", "4",
@@ -129,18 +196,21 @@ def test_in_a_real_mavproxy_between_the_simulator_and_a_gcs(tmp_path):
         proxy.terminate()
         out, _ = proxy.communicate(timeout=20)
     assert sim.returncode == 0
+    assert "mavhealth: critical 0.3: applies now" in out, out[-2000:]
+    assert "per-motor health (LOE)" in out  # listed by help
     ours = [m for m in gcs.messages if m.get_srcComponent() == 191]
     names = {m.name for m in ours if m.get_type() == "NAMED_VALUE_FLOAT"}
     beats = [m for m in ours if m.get_type() == "HEARTBEAT"]
-    nvf_t = [m.time_boot_ms for m in ours if m.get_type() == "NAMED_VALUE_FLOAT"]
-    span_s = (max(nvf_t) - min(nvf_t)) / 1000.0
     ml = mavutil.mavlink
     assert beats and all(m.type == ml.MAV_TYPE_ONBOARD_CONTROLLER and m.autopilot == ml.MAV_AUTOPILOT_INVALID
                          and m.get_srcSystem() == 1 for m in beats)
-    assert abs(len(beats) - span_s) <= 2, (len(beats), span_s)  # 1 Hz of vehicle time
+    # 1 Hz of host time (the simulator flies at 4 times real time: 1 Hz of its time would be 4 a second)
+    gaps_s = np.diff([m._timestamp for m in beats])
+    assert len(beats) >= 6 and 0.8 <= float(np.median(gaps_s)) <= 1.25, gaps_s
     texts = [m.text for m in ours if m.get_type() == "STATUSTEXT"]
     assert {"LOE1", "LOE2", "LOE3", "LOE4"} <= names, out[-2000:]
-    assert texts and all(t.startswith("Motor 1 ") for t in texts) and any("WARNING" in t for t in texts)
+    assert texts and all(t.startswith("Motor 1 ") for t in texts), texts
+    assert any("CRITICAL" in t for t in texts), texts
     assert "Motor 1 LOE" in out and "mavhealth: wrote" in out
     assert list(tmp_path.glob("mavhealth-*.mcap"))
 
@@ -178,18 +248,11 @@ def _baseline_file(path, motors, profile):
     return path
 
 
-def _feed(module, log, until_ms=None):
-    while (m := log.recv_match()) is not None:
-        module.mavlink_packet(m)
-        if until_ms is not None and m.get_type() == "ATTITUDE" and m.time_boot_ms > until_ms:
-            return
-
-
 def test_a_baseline_of_another_vehicle_leaves_the_running_session_and_its_output_alone(fault_tlog, tmp_path):
     state = _State(tmp_path)
-    module = mavproxy.init(state)
+    module, clock = _module(state)
     log = mavutil.mavlink_connection(str(fault_tlog))
-    _feed(module, log, until_ms=15000)  # flying, vehicle known (the simulator's quad)
+    _feed(module, log, until_ms=15000, clock=clock)  # flying, vehicle known (the simulator's quad)
     session, sent_before = module.session, len(state.out.buf)
     assert session is not None and len(_packets(state.out.buf)) > 0
     module.cmd_mavhealth(["baseline", str(_baseline_file(tmp_path / "hexa.json", 6, "from-log"))])
@@ -198,7 +261,7 @@ def test_a_baseline_of_another_vehicle_leaves_the_running_session_and_its_output
     module.cmd_mavhealth(["baseline", str(tmp_path / "missing.json")])  # and one that is not there
     assert "baseline not taken" in state.console.lines[-1]
     assert module.session is session and module.monitor.cfg.baseline is None
-    _feed(module, log)
+    _feed(module, log, clock=clock)
     module.unload()
     after = _packets(state.out.buf[sent_before:])
     assert {m.name for m in after if m.get_type() == "NAMED_VALUE_FLOAT"} == {"LOE1", "LOE2", "LOE3", "LOE4"}

@@ -1,5 +1,7 @@
-"""Health back to the ground station: NAMED_VALUE_FLOAT ``LOE1``…``LOEn`` at a fixed rate and a
-STATUSTEXT on every alert, sent over the input link and/or to each ``--gcs`` connection.
+"""Health back to the ground station: NAMED_VALUE_FLOAT ``LOE1``…``LOEn`` at a fixed rate of vehicle
+time (:data:`DEFAULT_RATE_HZ`, 4 Hz: ArduPilot writes each NAMED_VALUE_FLOAT it receives into its
+DataFlash log as an NVF record, so the rate is what the vehicle's own log keeps) and a STATUSTEXT on
+every alert, sent over the input link (to the autopilot) and/or to each ``--gcs`` connection.
 
 A motor not judged at a step (:attr:`Estimate.not_judged`, a LOE that is not finite, or on the ground
 before it was ever judged in flight: :class:`~mavhealth.sinks.summary.JudgedTracker`) is sent as
@@ -28,17 +30,22 @@ from .summary import JudgedTracker
 
 log = logging.getLogger(__name__)
 NAME_RE = re.compile(r"^[A-Z0-9_]{1,10}$")
+DEFAULT_RATE_HZ = 4.0
 SEVERITY = {"ok": mavlink.MAV_SEVERITY_INFO, "warning": mavlink.MAV_SEVERITY_WARNING,
             "critical": mavlink.MAV_SEVERITY_CRITICAL}
 
 
 class GcsSink:
     """Send through pymavlink connections (``conn.mav``). ``source_system`` defaults to the vehicle's
-    (set when it is identified), ``source_component`` to 191 (MAV_COMP_ID_ONBOARD_COMPUTER)."""
+    (set when it is identified), ``source_component`` to 191 (MAV_COMP_ID_ONBOARD_COMPUTER).
+    ``heartbeat``: send the component's HEARTBEAT with the estimates, once a second of vehicle time
+    (False where the caller sends its own, as the MAVProxy module does from its ``idle_task``)."""
 
-    def __init__(self, links, n_motors: int, rate_hz: float = 5.0, source_component: int = OWN_COMPID,
-                 source_system: int | None = None, prefix: str = "LOE"):
+    def __init__(self, links, n_motors: int, rate_hz: float = DEFAULT_RATE_HZ,
+                 source_component: int = OWN_COMPID, source_system: int | None = None, prefix: str = "LOE",
+                 heartbeat: bool = True):
         self.links = list(links)
+        self.heartbeat = heartbeat
         self.names = [f"{prefix}{i + 1}" for i in range(n_motors)]
         for name in self.names:
             if not NAME_RE.match(name):
@@ -84,7 +91,8 @@ class GcsSink:
                    mavlink.MAV_STATE_ACTIVE)
 
     def estimate(self, e: Estimate) -> None:
-        self._heartbeat(e.t_s)
+        if self.heartbeat:
+            self._heartbeat(e.t_s)
         reasons = self._judged.reasons(e)  # every estimate: the tracker learns what was judged in flight
         if self._next_s is not None and e.t_s < self._next_s - 1e-6:
             if e.t_s >= self._next_s - 10 * self.period_s:  # not a reboot: wait for the next slot
