@@ -137,7 +137,7 @@ class Session:
         self.buffer_limit = buffer_limit
         self.sinks: list | None = None
         self.builder: SummaryBuilder | None = None
-        self._pending: list[InputMessage] = []
+        self._pending: list[tuple[float, object]] = []  # (t_s, raw) until the sinks are open
         self._dropped = 0
         self.summary: dict | None = None
         self.stats = stats
@@ -150,21 +150,20 @@ class Session:
         self._want_messages = True  # some sink takes input messages (known once the sinks are open)
 
     def push(self, rec, raw) -> list:
-        """Feed one record; returns the events it caused (already handed to the sinks)."""
+        """Feed one record; returns the events it caused (already handed to the sinks). ``rec`` None: a
+        message of a type the records do not use (a source asked to keep them, for ``--record all``):
+        only recorded, at the time of the vehicle's last step, by the sinks that take input messages."""
         monitor = self.monitor
+        if rec is None:
+            self._message(None, raw)
+            return []
         events = monitor.feed(rec)
         if not monitor.last_accepted:
             return []
         self._pushed += 1
         if self.on_record is not None:
             self.on_record(rec, monitor)
-        if self.sinks is None:
-            if len(self._pending) < self.buffer_limit:
-                self._pending.append(InputMessage(_t_of(rec, monitor), raw.type, raw.fields))
-            else:
-                self._dropped += 1
-        elif self._want_messages:  # an input message only for sinks that record them (its fields cost)
-            self._each("message", InputMessage(_t_of(rec, monitor), raw.type, raw.fields))
+        self._message(rec, raw)
         for ev in events:
             if self.sinks is None and monitor.profile is None:  # a notice before the vehicle is modelled
                 if self.on_event is not None:
@@ -187,6 +186,16 @@ class Session:
                                        or self._estimates_since_checkpoint >= CHECKPOINT_EVERY_ESTIMATES):
             self.checkpoint()
         return events
+
+    def _message(self, rec, raw) -> None:
+        """The input message to the sinks that record them, or to the buffer while none is open."""
+        if self.sinks is None:
+            if len(self._pending) < self.buffer_limit:  # its fields taken only if a sink wants them
+                self._pending.append((_t_of(rec, self.monitor), raw))
+            else:
+                self._dropped += 1
+        elif self._want_messages:  # an input message only for sinks that record them (its fields cost)
+            self._each("message", InputMessage(_t_of(rec, self.monitor), raw.type, raw.fields))
 
     def _each(self, method: str, item) -> None:
         """``sink.<method>(item)`` on every sink; one that raises OSError is dropped (see the module doc)."""
@@ -230,8 +239,9 @@ class Session:
         # record="none", the GCS); then no InputMessage is made for it at all
         self._want_messages = any(hasattr(s, "message") and getattr(s, "wants_messages", True)
                                   for s in self.sinks)
-        for p in self._pending:
-            self._each("message", p)
+        if self._want_messages:
+            for t_s, raw in self._pending:
+                self._each("message", InputMessage(t_s, raw.type, raw.fields))
         self._pending.clear()
         self.checkpoint()  # at once: a previous run's summary must not stay beside the new MCAP
 
@@ -254,6 +264,8 @@ class Session:
         summary["notes"] = summary.get("notes", []) + self._output_notes
         summary["output_errors"] = [dict(e) for e in self.output_errors]
         summary["interrupted"] = interrupted
+        health = self.monitor.cfg.health  # the levels the run judged on (a plot draws them)
+        summary["levels"] = {"warning": health.warning, "critical": health.critical}
         summary["complete"] = True
         return summary
 

@@ -92,7 +92,7 @@ class StreamWatch:
         if rate_hz >= self.min_hz or median_s <= 1.0 / self.min_hz:
             return []
         return self._pause(t_s, "slow", f"ATTITUDE slowed to {rate_hz:.1f} Hz at t = {t_s:.2f} s (the "
-                           f"estimator needs {self.min_hz:g} Hz, bench/rates.py): nothing judged until "
+                           f"estimator needs {self.min_hz:g} Hz): nothing judged until "
                            "it is back", f"mavhealth: ATTITUDE {rate_hz:.1f} Hz, health paused")
 
     def output(self, t_s: float) -> list[Notice]:

@@ -61,7 +61,7 @@ def _killed_replay(tlog: Path, mcap: Path, kill_at_s: float, sleep_s: float = 0.
     """Runs the paced replay, SIGKILLs it once it pushed a record of vehicle time >= ``kill_at_s``; the
     vehicle time of the last record it pushed."""
     proc = subprocess.Popen([sys.executable, "-c", PACED_REPLAY, str(sleep_s), "replay", str(tlog),
-                             "--mcap", str(mcap)], cwd=REPO, env=ENV, stdout=subprocess.PIPE,
+                             "--mcap", str(mcap), "--force"], cwd=REPO, env=ENV, stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True)
     try:
         deadline = time.monotonic() + 30

@@ -39,7 +39,7 @@ def clean_tlog_2(tmp_path_factory):
 
 def _replay(path, tmp_path, *extra):
     mcap = tmp_path / "out.mcap"
-    rc = main(["replay", str(path), "--mcap", str(mcap), *extra])
+    rc = main(["replay", str(path), "--mcap", str(mcap), "--force", *extra])  # some tests replay twice
     summary_path = mcap.with_suffix(".summary.json")
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     return rc, mcap, summary

@@ -1,5 +1,6 @@
-"""What the command line prints: the live per-motor table, the replay progress bar, the per-flight
-verdict table and the lines saying what was written; the exit code a summary gives."""
+"""What the command line prints: the live per-motor table, what a live link is waiting for, the replay
+progress bar, the per-flight verdict table and the lines saying what was written; the exit code a
+summary gives."""
 
 from __future__ import annotations
 
@@ -61,12 +62,12 @@ def _why_not_judged(reasons) -> str:
 
 
 class Progress:
-    """A one-line progress bar on stderr, only on a terminal."""
+    """A one-line progress bar on stderr, only on a terminal (and not with ``enabled=False``: -q)."""
 
-    def __init__(self, source, stream=None):
+    def __init__(self, source, stream=None, enabled: bool = True):
         self.source = source
         self.stream = stream = stream or sys.stderr
-        self.enabled = stream.isatty()
+        self.enabled = enabled and stream.isatty()
         self._last = 0.0
         self.estimates = 0
 
@@ -81,9 +82,68 @@ class Progress:
             self.stream.write(f"\rreplay [{bar:30s}] {100 * frac:5.1f} %  {self.estimates} estimates")
             self.stream.flush()
 
-    def done(self) -> None:
+    def done(self, finished: bool = True) -> None:
+        """The bar's last state: full when the log was read to its end, else as far as it went."""
         if self.enabled:
-            self.stream.write(f"\rreplay [{'#' * 30}] 100.0 %  {self.estimates} estimates\n")
+            frac = 1.0 if finished else self.source.progress()
+            self.stream.write(f"\rreplay [{'#' * int(30 * frac):30s}] {100 * frac:5.1f} %  {self.estimates} "
+                              "estimates\n")
+            self.stream.flush()
+
+
+AUTOPILOTS = {3: "ArduPilot", 12: "PX4"}  # MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
+# the estimator's inputs a live vehicle must send: record type → message (asked for by StreamRequests)
+NEEDED = {"Attitude": "ATTITUDE", "ServoOutput": "SERVO_OUTPUT_RAW"}
+
+
+class Waiting:
+    """What a live link is waiting for, on stderr (MAVProxy says "Waiting for heartbeat"): at once, then
+    every ``every_s`` until the first estimate — no packet yet, packets but no autopilot HEARTBEAT, the
+    vehicle heard but a message the estimator needs not yet — and after it, only when the link has been
+    silent for ``every_s``. ``tick(source)`` is called by the link's reading loop
+    (:class:`~mavhealth.ingest.link.LinkSource` ``on_wait``); host time only."""
+
+    def __init__(self, connection: str, monitor: HealthMonitor, out=None, every_s: float = 5.0,
+                 clock=time.monotonic):
+        self.connection = connection
+        self.monitor = monitor
+        self.out = out
+        self.every_s = every_s
+        self._clock = clock
+        self._next: float | None = None
+        self.said: list[str] = []
+
+    def tick(self, source) -> None:
+        now = self._clock()
+        if self._next is not None and now < self._next:
+            return
+        line = self.line(source.packets, source.last_rx_s, now)
+        self._next = now + self.every_s
+        if line:
+            self.said.append(line)
+            out = self.out or sys.stderr
+            out.write(f"mavhealth: {line}\n")
+            out.flush()
+
+    def line(self, packets: int, last_rx_s: float | None, now_s: float) -> str:
+        """What to say now ("" for nothing: estimates flow and the link is not silent)."""
+        m = self.monitor
+        if m.t_s is not None:  # estimating: only a silent link is worth a line
+            if last_rx_s is not None and now_s - last_rx_s >= self.every_s:
+                return (f"nothing heard on {self.connection} for {now_s - last_rx_s:.0f} s "
+                        f"({packets} packets so far)")
+            return ""
+        on = f"on {self.connection} ({packets} packet{'s' if packets != 1 else ''} so far"
+        if m.sysid is None or m.compid is None:
+            return f"waiting for the vehicle's heartbeat {on}" + (
+                ", none an autopilot's HEARTBEAT)" if packets else ")")
+        kind = (m.vehicle_type or "vehicle").lower()
+        who = f"heard system {m.sysid} ({AUTOPILOTS.get(m.autopilot, 'autopilot')} {kind})"
+        missing = [msg for rec, msg in NEEDED.items() if not m.seen[rec]]
+        if missing:
+            return f"{who}; waiting for {' and '.join(missing)} {on})"
+        why = m.why_no_estimate()
+        return f"{who}; {why or 'waiting for its first estimate'} {on})"
 
 
 def _finish(summary: dict, mcap: Path, summary_path: Path, out) -> None:

@@ -22,7 +22,8 @@ def add_fleet_parser(sub) -> None:
     fmt = argparse.RawDescriptionHelpFormatter
     fleet = sub.add_parser("fleet", help="many logs of many vehicles into one history (a DuckDB file)",
                            epilog=FLEET_EPILOG, formatter_class=fmt)
-    cmds = fleet.add_subparsers(dest="fleet_command", required=True)
+    cmds = fleet.add_subparsers(dest="fleet_command", required=True, metavar="COMMAND",
+                                help="run, status or report; 'mavhealth fleet COMMAND -h' for its options")
     run = cmds.add_parser("run", help="replay every log found into the history, in parallel on Dask",
                           epilog=FLEET_EPILOG, formatter_class=fmt)
     run.add_argument("paths", nargs="+", metavar="LOG_OR_DIR",

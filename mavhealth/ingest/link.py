@@ -6,13 +6,16 @@ pymavlink comes from :mod:`mavhealth.dialect` (MAVLink 2, ardupilotmega), as for
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import io
 import logging
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from ..config import MIN_RATE_HZ
 from ..dialect import mavlink, mavutil
 from ..errors import ConfigError, InputError
 from ..events import InputStats
@@ -39,18 +42,91 @@ def open_link(connection: str, source_system: int = 255, source_component: int =
         signing_key if isinstance(signing_key, bytes) else read_signing_key(signing_key))
     if key is not None:
         _check_key(key, "signing_key")
+    check_connection(connection)
     _refuse_a_taken_udp_port(connection)
+    said = io.StringIO()  # pymavlink prints ("[Errno 111] Connection refused sleeping"): kept for -v
     try:
-        conn = mavutil.mavlink_connection(connection, source_system=source_system,
-                                          source_component=source_component, dialect="ardupilotmega",
-                                          autoreconnect=False)
+        with contextlib.redirect_stdout(said):
+            # one attempt (retries=0): pymavlink's retries print, sleep, then fail with the same error
+            conn = mavutil.mavlink_connection(connection, source_system=source_system,
+                                              source_component=source_component, dialect="ardupilotmega",
+                                              autoreconnect=False, retries=0)
+    except ConnectionRefusedError:
+        kind, _, rest = connection.partition(":")
+        host, _, port = rest.rpartition(":")
+        there = f"{host} TCP port {port}" if kind == "tcp" else "there"
+        raise InputError(f"cannot open MAVLink connection {connection!r}: nothing listens on {there} "
+                         "(connection refused): is the vehicle, the simulator or its MAVLink router running "
+                         "and serving it?") from None
     except OSError as exc:
         raise InputError(f"cannot open MAVLink connection {connection!r}: {exc.strerror or exc}") from None
     except Exception as exc:  # pymavlink raises plain Exceptions for bad strings
         raise InputError(f"cannot open MAVLink connection {connection!r}: {exc}") from None
+    finally:
+        for line in said.getvalue().splitlines():
+            log.debug("pymavlink: %s", line)
+    _quiet_tcp_end(conn)
     if key is not None:
         setup_signing(conn, key, require_signing)
     return conn
+
+
+# connection kinds whose rest is HOST:PORT (pymavlink's mavlink_connection)
+HOST_PORT_KINDS = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
+CONNECTION_FORMS = ("udpin:HOST:PORT (e.g. udpin:0.0.0.0:14550), udpout:HOST:PORT, tcp:HOST:PORT (e.g. "
+                    "tcp:127.0.0.1:5760), tcpin:HOST:PORT or a serial device (e.g. /dev/ttyACM0)")
+
+
+def check_connection(connection: str) -> None:
+    """A connection string pymavlink can open, or one :class:`InputError` line saying what is wrong with
+    it (pymavlink's own errors for a bad string are ``invalid literal for int() with base 10``).
+    A string without a known kind that has a colon is taken by pymavlink as ``HOST:PORT`` of UDP; a
+    serial device, a file and pymavlink's other kinds (``mcast:``, ``ws:``, ``uds:``…) are left to it."""
+    where = f"cannot open MAVLink connection {connection!r}"
+    if not connection.strip():
+        raise InputError(f"{where}: empty; expected {CONNECTION_FORMS}")
+    kind, colon, rest = connection.partition(":")
+    if not colon or kind.startswith(("/", ".", "~")) or "/" in kind or "\\" in kind:
+        return  # a serial device or a file path
+    if kind in HOST_PORT_KINDS:
+        host, colon, port = rest.rpartition(":")
+        example = "0.0.0.0" if kind in ("udpin", "tcpin") else "127.0.0.1"
+        form = f"{kind}:HOST:PORT, e.g. {kind}:{example}:14550"
+        if not colon or not host:
+            raise InputError(f"{where}: expected {form}")
+        _check_port(where, port, form)
+        return
+    if rest.strip().isdigit():  # "HOST:PORT", pymavlink's legacy UDP form
+        _check_port(where, rest, "HOST:PORT")
+        return
+    if kind in ("mcast", "uds", "unix", "ws", "wss", "wsserver", "csv") or len(kind) == 1:
+        return  # pymavlink's other kinds; "C:..." a Windows path
+    raise InputError(f"{where}: {kind!r} is not a kind of connection: expected {CONNECTION_FORMS}")
+
+
+def _check_port(where: str, port: str, form: str) -> None:
+    if not port.strip().isdigit():
+        raise InputError(f"{where}: the port {port!r} is not a number: expected {form}")
+    if not 1 <= int(port) <= 65535:
+        raise InputError(f"{where}: port {int(port)} is not a port (1-65535): expected {form}")
+
+
+def _quiet_tcp_end(conn) -> None:
+    """pymavlink's TCP link prints "EOF on TCP socket" on every read after the other end closed (100 000
+    lines a second in a receive loop) and never says so otherwise: the close is recorded instead
+    (``conn.closed_by_peer``, read by :class:`LinkSource`, which then ends)."""
+    if not hasattr(conn, "handle_eof"):
+        return
+    conn.closed_by_peer = None
+
+    def closed(why: str):
+        def handler() -> None:
+            if conn.closed_by_peer is None:
+                conn.closed_by_peer = why
+        return handler
+
+    conn.handle_eof = closed("the other end closed the connection")
+    conn.handle_disconnect = closed("the other end reset the connection")
 
 
 def _refuse_a_taken_udp_port(connection: str) -> None:
@@ -84,12 +160,22 @@ class LinkSource:
 
     On a link with signing (:func:`setup_signing`), what signing dropped is not corrupt input: it is
     not in ``stats.bad`` and does not keep the link alive (``idle_timeout_s``); ``rejected_unsigned``
-    counts it and ``signing`` has the link's :class:`SigningCounts` (None without signing)."""
+    counts it and ``signing`` has the link's :class:`SigningCounts` (None without signing).
 
-    def __init__(self, conn, duration_s: float | None = None, idle_timeout_s: float | None = None):
+    ``packets`` counts every message that arrived (of any sender, corrupt ones too); ``on_wait()``, if
+    given, is called at least every 0.05 s of host time while reading, whether or not anything arrives
+    (the command line says from it what the link is waiting for). A TCP link the other end closed ends
+    the source, said once (``closed``)."""
+
+    def __init__(self, conn, duration_s: float | None = None, idle_timeout_s: float | None = None,
+                 on_wait: Callable[[], None] | None = None):
         self.conn = conn
         self.duration_s = duration_s
         self.idle_timeout_s = idle_timeout_s  # stop when nothing arrived for this long (after the first)
+        self.on_wait = on_wait
+        self.keep_unused = False  # also yield (None, raw) of the types the records do not use (record all)
+        self.packets = 0
+        self.closed: str | None = None  # why the link ended on its own (the other end closed it)
         self._last_rx: float | None = None
         self.stats = InputStats()
         self.signing = signing_counts(conn)
@@ -102,11 +188,22 @@ class LinkSource:
         """Messages dropped because signing is required and they were unsigned or badly signed."""
         return self.signing.rejected if self.signing is not None else 0
 
+    @property
+    def last_rx_s(self) -> float | None:
+        """Host time (``time.monotonic``) the last message arrived, None before the first."""
+        return self._last_rx
+
     def stop(self) -> None:
         self._stop = True
 
     def _done(self) -> bool:
         now = time.monotonic()
+        peer = getattr(self.conn, "closed_by_peer", None)
+        if peer is not None and self.closed is None:
+            self.closed = peer
+            log.warning("%s: %s; the link ended", getattr(self.conn, "address", "the link"), peer)
+        if self.closed is not None:
+            return True
         if self.idle_timeout_s is not None and self._last_rx is not None \
                 and now - self._last_rx >= self.idle_timeout_s:
             return True
@@ -114,13 +211,19 @@ class LinkSource:
 
     def _recv(self):
         while not self._done():
+            if self.on_wait is not None:
+                self.on_wait()
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.05)
             except OSError as exc:  # e.g. ICMP port unreachable bounced back on a udpout link
                 log.debug("receive: %s", exc)
+                if getattr(self.conn, "closed_by_peer", None) is None:
+                    continue
+                time.sleep(0.01)  # a reset TCP link: _done() ends it
                 continue
             if msg is None:
                 continue
+            self.packets += 1
             if self.signing is not None and msg.get_type() == "BAD_DATA" \
                     and getattr(msg, "reason", "") == INVALID_SIGNATURE:
                 continue  # dropped by signing: counted there (rejected_unsigned), not as corrupt
@@ -130,7 +233,7 @@ class LinkSource:
     def __iter__(self) -> Iterator[tuple[Record, Raw]]:
         self._t0 = time.monotonic()
         try:
-            yield from decode_stream(self._recv(), self.stats)
+            yield from decode_stream(self._recv(), self.stats, keep_unused=self.keep_unused)
         finally:
             if self.rejected_unsigned:  # the caller reports it (rejected_unsigned); here for -v
                 log.info("%d messages dropped: unsigned or not signed with the signing key",
@@ -196,7 +299,8 @@ class StreamRequests:
         short = [m for m, hz in self.granted_hz.items() if hz < 0.8 * STREAM_RATES_HZ[m]]
         monitor.notes.append(f"asked the vehicle for {asked}; it sends {got} Hz" + (
             f" — {', '.join(short)} slower than asked: health is judged at the rate that arrives "
-            "(what each rate gives: bench/rates.py)" if short else ""))
+            f"(the filter needs ATTITUDE at {MIN_RATE_HZ:g} Hz or more; below that only the flight's steady "
+            "balance is judged)" if short else ""))
 
     def due(self, monitor, rec, now_s: float) -> bool:
         if monitor.sysid is None or monitor.compid is None:

@@ -82,14 +82,17 @@ class _SeqLoss:
         return lost
 
 
-def decode_stream(msgs, stats: InputStats, senders: dict | None = None) -> Iterator[tuple[Record, Raw]]:
+def decode_stream(msgs, stats: InputStats, senders: dict | None = None,
+                  keep_unused: bool = False) -> Iterator[tuple[Record | None, Raw]]:
     """Decode pymavlink messages, counting the bad and the lost; yields (record, the message as a
     :class:`~mavhealth.ingest.records.Raw`).
 
     Loss is counted per sender (system and component) from its MAVLink sequence number
     (:class:`_SeqLoss`). Without this, 15 % of packets lost on a flooded link showed as 'gaps 0, bad 0'.
     A caller that decodes one message at a time keeps ``senders`` (from :func:`loss_counters`) across
-    calls and calls :func:`flush_loss` at the end."""
+    calls and calls :func:`flush_loss` at the end. ``keep_unused``: a message of a type the records do not
+    use is yielded too, as ``(None, raw)`` (for ``--record all``: every message into the MCAP); it is
+    not counted in ``stats.messages``, which counts the messages mavhealth reads."""
     own = senders is None
     senders = {} if own else senders
     received = stats.seq_received
@@ -111,6 +114,8 @@ def decode_stream(msgs, stats: InputStats, senders: dict | None = None) -> Itera
                 if isinstance(t_ms, int):
                     _book(stats, key, sender, sender.attitude(t_ms))
             if t not in USED:
+                if keep_unused:
+                    yield None, raw_of(msg)
                 continue
             try:
                 rec = decode(msg)

@@ -11,8 +11,10 @@ def checked_log(path: str | Path, max_bytes: int, of: str = "") -> tuple[Path, i
     """``(path, size)`` of a log file that exists and is at most ``max_bytes``, else the
     :class:`InputError` every reader gives (``of``: what kind of log, for the message)."""
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{p}: is a directory, not a log file")
     if not p.is_file():
-        raise InputError(f"{p}: no such file")
+        raise InputError(f"{p}: no such file" if not p.exists() else f"{p}: not a regular file")
     size = p.stat().st_size
     if size > max_bytes:
         raise InputError(f"{p}: {size} bytes is larger than the {max_bytes} we read{of}")

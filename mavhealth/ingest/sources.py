@@ -52,12 +52,23 @@ __all__ = [
 ]
 
 
+# a tlog must have a MAVLink message (CRC checked, of a known id) in this many bytes from its start
+SNIFF_BYTES = 1 << 20
+LOG_KINDS = "a tlog, an ArduPilot DataFlash .bin or a PX4 .ulg"
+
+
 def open_log(path: str | Path):
     """The right reader for a log, chosen by its content: ULog, DataFlash (.bin) or tlog; a DataFlash
-    text log (lines ``FMT, 128, 89, …``) is refused in one line."""
+    text log (lines ``FMT, 128, 89, …``), an empty file and a file with no MAVLink message in its first
+    :data:`SNIFF_BYTES` (random bytes, a text file) are refused in one line, as is a path that is a
+    directory or not a regular file."""
     p = Path(path)
-    if not p.is_file():
+    if p.is_dir():
+        raise InputError(f"{p}: is a directory: expected a log file ({LOG_KINDS})")
+    if not p.exists():
         raise InputError(f"{p}: no such file")
+    if not p.is_file():
+        raise InputError(f"{p}: not a regular file: expected a log file ({LOG_KINDS})")
     from .dataflash import DataflashSource, looks_like_dataflash
     from .ulog import UlogSource, looks_like_ulog
 
@@ -67,10 +78,27 @@ def open_log(path: str | Path):
         return DataflashSource(p)
     try:
         with p.open("rb") as fh:
-            head = fh.read(16).lstrip()
+            start = fh.read(SNIFF_BYTES)
     except OSError as exc:
         raise InputError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    if head.startswith(b"FMT,"):
+    if start.lstrip()[:16].startswith(b"FMT,"):
         raise InputError(f"{p}: a DataFlash text log (.log): not read by mavhealth; use the binary .bin "
                          "log the autopilot wrote")
-    return TlogSource(p)
+    if not start:
+        raise InputError(f"{p}: the file is empty (0 bytes): expected {LOG_KINDS}")
+    source = TlogSource(p)
+    if not _has_a_message(source, start):
+        within = f"its first {len(start)} bytes" if len(start) == SNIFF_BYTES else f"its {len(start)} bytes"
+        raise InputError(f"{p}: not a MAVLink log: no usable MAVLink message found in {within} "
+                         f"(expected {LOG_KINDS})")
+    return source
+
+
+def _has_a_message(source: TlogSource, start: bytes) -> bool:
+    """Whether the tlog framing finds a message of a known id (its CRC checked) in ``start``: random
+    bytes have "packets" of unknown ids, which are not CRC checked (see :mod:`.fastdecode`)."""
+    probe = TlogSource(source.path)  # its counts are thrown away
+    for msg in probe._packets(start, probe._decoder(None)):
+        if not msg.get_type().startswith(("UNKNOWN", "BAD_DATA")):
+            return True
+    return False

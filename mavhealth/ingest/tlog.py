@@ -61,6 +61,7 @@ class TlogSource:
         self.skipped_bytes = 0  # in corrupt regions
         self._pos = 0
         self.stamp_s: float | None = None
+        self.keep_unused = False  # also yield (None, raw) of the types the records do not use (record all)
 
     def __iter__(self) -> Iterator[tuple[Record, Raw]]:
         self._pos = 0
@@ -78,7 +79,8 @@ class TlogSource:
             except (OSError, ValueError) as exc:
                 raise InputError(f"{self.path}: cannot read: {exc}") from None
             try:
-                yield from decode_stream(self._packets(data, self._decoder(USED_IDS)), self.stats)
+                yield from decode_stream(self._packets(data, self._decoder(USED_IDS)), self.stats,
+                                         keep_unused=self.keep_unused)
             except (OSError, ValueError) as exc:  # reading failed mid-file: what was read is kept
                 self.stats.stopped = f"reading stopped at byte {self._pos} of {self.size}: {exc}"
                 log.warning("%s: %s", self.path.name, self.stats.stopped)
