@@ -11,8 +11,9 @@ from the vehicle (``mavlink_packet``) is decoded and fed to the monitor through 
 :class:`~mavhealth.runner.Session`; what is periodic runs in ``idle_task``. Health goes
 
 - to every MAVProxy output (``--out``, and an ``output sysid`` output of the vehicle: QGroundControl,
-  Mission Planner) as NAMED_VALUE_FLOAT ``LOE1``…``LOEn`` (``rate``, 4 Hz) and STATUSTEXT alerts, sent
-  as the vehicle's system id, component 191, with a HEARTBEAT of that component once a second (host
+  Mission Planner) and to the vehicle itself (its log keeps them: ArduPilot's NVF records) as
+  NAMED_VALUE_FLOAT ``LOE1``…``LOEn`` (``rate``, 4 Hz) and STATUSTEXT alerts, sent as the vehicle's
+  system id, component 191, with a HEARTBEAT of that component once a second (host
   time; ``MAV_TYPE_ONBOARD_CONTROLLER``, ``MAV_AUTOPILOT_INVALID``) from the moment the vehicle is known
   — none once the monitor has stopped (a vehicle it cannot model) or while nothing has come from the
   vehicle for :data:`VEHICLE_SILENT_S` (nothing is monitored then);
@@ -99,11 +100,15 @@ USAGE = "usage: mavhealth [status | set [NAME [VALUE]] | baseline LOG [--accept-
 
 class _Outputs:
     """A file-like object that writes to every MAVProxy output open at the time of the write: the
-    ``--out`` ones and the ``output sysid`` one of the vehicle (``sysid()``), if there is one."""
+    ``--out`` ones, the ``output sysid`` one of the vehicle (``sysid()``), if there is one, and the
+    vehicle's own link (``master()``), as ``mavhealth listen`` sends back over the link it listens on:
+    ArduPilot writes each NAMED_VALUE_FLOAT it receives into its DataFlash log (NVF records), so the
+    health is kept in the vehicle's own log too."""
 
-    def __init__(self, mpstate, sysid: Callable[[], int | None]):
+    def __init__(self, mpstate, sysid: Callable[[], int | None], master: Callable[[], object] = lambda: None):
         self.mpstate = mpstate
         self._sysid = sysid
+        self._master = master
 
     def write(self, buf: bytes) -> None:
         outs = list(getattr(self.mpstate, "mav_outputs", []))
@@ -111,6 +116,9 @@ class _Outputs:
         sysid = self._sysid()
         if sysid in by_sysid and by_sysid[sysid] not in outs:
             outs.append(by_sysid[sysid])
+        master = self._master()
+        if callable(getattr(master, "write", None)) and master not in outs:
+            outs.append(master)
         failed = None
         for out in outs:  # every output is tried: one that fails does not starve the others
             try:
@@ -138,8 +146,8 @@ class _OutputLink:
     """What :class:`~mavhealth.sinks.gcs.GcsSink` sends through (``.mav``); one for the module's life, so
     that its sequence numbers run on across sessions."""
 
-    def __init__(self, mpstate, sysid: Callable[[], int | None]):
-        self.mav = _ModuleMAVLink(_Outputs(mpstate, sysid), srcSystem=1, srcComponent=OWN_COMPID)
+    def __init__(self, mpstate, sysid: Callable[[], int | None], master: Callable[[], object] = lambda: None):
+        self.mav = _ModuleMAVLink(_Outputs(mpstate, sysid, master), srcSystem=1, srcComponent=OWN_COMPID)
 
 
 def _parse(name: str, text) -> float | str:
@@ -195,7 +203,7 @@ class HealthModule(mp_module.MPModule):
         self._baseline = None  # the current session's baseline
         self._baseline_next = None  # the one chosen for the next session (the same object: no change)
         self.session: Session | None = None
-        self._link = _OutputLink(mpstate, lambda: self.monitor.sysid)
+        self._link = _OutputLink(mpstate, lambda: self.monitor.sysid, lambda: self.master)
         self._asked = StreamRequests()
         self._sessions = 0
         # what the vehicle said about itself (its last HEARTBEAT, its parameters): handed to a new

@@ -72,8 +72,9 @@ class _State:
         self.console = _Console()
         self.functions = _Functions(self.console)
         self.status = _Status(logdir)
-        self.to_vehicle = _Capture()
-        self._master = type("M", (), {"mav": mavlink2.MAVLink(self.to_vehicle, srcSystem=255)})()
+        self.to_vehicle = _Capture()  # what MAVProxy's own encoder and the module write to the vehicle
+        self._master = type("M", (), {"mav": mavlink2.MAVLink(self.to_vehicle, srcSystem=255),
+                                      "write": lambda _, b: self.to_vehicle.write(b)})()
 
     def master(self, target_sysid=-1):
         return self._master
@@ -160,8 +161,13 @@ def test_the_module_turns_packets_into_health_on_every_output(fault_tlog, tmp_pa
         "first_warning_s"] <= 31.0
     assert next(tmp_path.glob("mavhealth-*.mcap")).stat().st_size > 0
     # it asked the vehicle for its streams and parameters
-    asked = {m.get_type() for m in _packets(state.to_vehicle.buf)}
+    to_vehicle = _packets(state.to_vehicle.buf)
+    asked = {m.get_type() for m in to_vehicle}
     assert {"COMMAND_LONG", "PARAM_REQUEST_READ"} <= asked
+    # and the health went to the vehicle too (ArduPilot logs NAMED_VALUE_FLOAT it receives), as the module
+    ours = [m for m in to_vehicle if m.get_srcComponent() == 191]
+    assert {m.name for m in ours if m.get_type() == "NAMED_VALUE_FLOAT"} == {"LOE1", "LOE2", "LOE3", "LOE4"}
+    assert any(m.get_type() == "STATUSTEXT" and "WARNING" in m.text for m in ours)
 
 
 def test_a_bad_baseline_is_refused_on_the_console(tmp_path):
