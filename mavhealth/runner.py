@@ -328,7 +328,7 @@ def _summary(builder, stats: InputStats, info: RunInfo, source_name: str) -> dic
     if info.identification is not None:
         summary["identification"] = info.identification
     if info.balance is not None:
-        add_balance(summary, info.balance, info.low_rate)
+        add_balance(summary, info.balance, info.low_rate, baseline=info.baseline is not None)
     _link_loss(summary, stats, info)  # last: it may overrule a verdict, the balance's of a slow stream too
     return summary
 

@@ -73,10 +73,15 @@ def test_a_flight_shorter_than_the_steady_window_is_not_judged_not_healthy(tmp_p
 @pytest.mark.slow
 @pytest.mark.parametrize("log", ["pxf_copter_09-10-2014_25.BIN", "pxf_copter_14-11-2014_118.BIN"])
 def test_the_2014_erle_logs_decode_end_to_end(tmp_path, capsys, log):
-    """ArduCopter 3.x logs (TimeMS) ended in an AttributeError traceback."""
+    """ArduCopter 3.x logs (TimeMS) ended in an AttributeError traceback. Decoded to the end, judged,
+    and the exit code is the verdict's (the 14-11 flight's motor 2 reads 0.29 on the balance: not judged,
+    exit 2, rather than healthy)."""
     rc = main(["replay", str(REAL / "erlerobot" / log), "--mcap", str(tmp_path / "e.mcap")])
     s = json.loads((tmp_path / "e.summary.json").read_text())
-    assert rc in (0, 1) and s["estimates"] > 1000 and s["airborne_s"] > 100
+    assert s["estimates"] > 1000 and s["airborne_s"] > 100 and s["input"]["stopped"] is None
+    assert rc == {"healthy": 0, "warning": 1, "critical": 1, "not judged": 2}[s["verdict"]]
+    assert s["verdict"] != "not judged" or all(m.get("unclear") or m["verdict"] != "not judged"
+                                                for m in s["motors"])  # not judged only by the balance rule
 
 
 @pytest.mark.slow

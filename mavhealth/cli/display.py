@@ -230,6 +230,8 @@ def _verdict_table(summary: dict, out) -> None:
             if len(reasons) > 2:
                 line += f"; {len(reasons) - 2} more"
         out.write(line + "\n")
+        if m.get("unclear"):  # not called healthy: the flight's balance reads it as weak as a warning
+            out.write(f"       not healthy: {m['unclear']}\n")
 
 
 EXIT_CODES = {"healthy": 0, "warning": 1, "critical": 1, "not judged": 2}

@@ -218,10 +218,13 @@ def _why(b: Balance, why: str | None) -> Balance:
 
 def judge_balance(b: Balance, health, airframe_sigma: float | None = None) -> dict:
     """The balance as the summary gives it: ``{"samples", "span_s", "rate_hz", "why", "sigma_airframe",
-    "motors": [{"eff", "loe", "se", "sigma", "level"}, …] | null}``. A motor's level is the health
-    levels' rule (LOE − k·σ at or above a threshold, :class:`mavhealth.health.HealthConfig`) with σ the
-    spread of a healthy uncalibrated airframe's balance and the flight's own standard error together:
-    one flight tells a motor apart from a healthy airframe only when its loss stands out of that."""
+    "motors": [{"eff", "loe", "se", "sigma", "level", "unclear"}, …] | null}``. A motor's level is the
+    health levels' rule (LOE − k·σ at or above a threshold, :class:`mavhealth.health.HealthConfig`) with
+    σ the spread of a healthy uncalibrated airframe's balance and the flight's own standard error
+    together: one flight tells a motor apart from a healthy airframe only when its loss stands out of
+    that. ``unclear``: its level is healthy but its balance LOE itself is at the warning level or above
+    — as weak as a warned motor, within what an asymmetric healthy airframe may show: one flight cannot
+    say which, so it must not be called healthy (:func:`mavhealth.sinks.summary.verdict.add_balance`)."""
     from ..steady import AIRFRAME_SIGMA
 
     sig_air = AIRFRAME_SIGMA if airframe_sigma is None else airframe_sigma
@@ -236,6 +239,7 @@ def judge_balance(b: Balance, health, airframe_sigma: float | None = None) -> di
         sigma = math.hypot(sig_air, se)
         low = b.loe[i] - health.sigma_k * sigma
         level = "critical" if low >= health.critical else "warning" if low >= health.warning else "healthy"
-        motors.append({**b.motor(i), "sigma": round(sigma, 4), "level": level})
+        motors.append({**b.motor(i), "sigma": round(sigma, 4), "level": level,
+                       "unclear": level == "healthy" and b.loe[i] >= health.warning})
     out["motors"] = motors
     return out

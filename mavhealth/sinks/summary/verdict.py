@@ -4,6 +4,12 @@
   failure such as ``Motor 1 OUTPUT AT MIN`` is critical, with ``loe`` null); else ``healthy`` if it was
   judged for at least :data:`MIN_JUDGED_S` airborne seconds; else ``not judged`` (applied by
   :class:`~mavhealth.sinks.summary.builder.SummaryBuilder`, which holds those facts).
+- A motor the flight's steady balance reads as weak as a warned one (its balance LOE at the warning
+  level or above) is not called healthy on an airframe without a baseline, even when neither the
+  filter nor the balance could warn (the balance's σ is a healthy asymmetric airframe's): ``not
+  judged``, with ``unclear`` saying why (:func:`add_balance`). Without this a motor 35 % weak from
+  take-off on a vehicle identified from that flight (the identification takes the weakness in as the
+  airframe's) was reported healthy, as were real flights with a propeller cut by 20–25 mm.
 - ``verdict`` (top level): ``critical`` if any motor is, else ``warning`` if any motor is, else
   ``healthy`` only if every motor is healthy and reading the input did not stop early
   (``input.stopped``: the unread rest of the flight was not judged); else ``not judged``.
@@ -30,26 +36,55 @@ def vehicle_verdict(motors: list[dict], stopped: str | None = None) -> tuple[str
     if not motors:
         return "not judged", "no motor was judged: no estimate"
     if by["not judged"]:
-        why = _motor_list(by["not judged"]) + f" judged for less than {MIN_JUDGED_S:g} s of flight"
+        unclear = [m["motor"] for m in motors if m["verdict"] == "not judged" and m.get("unclear")]
+        short = [n for n in by["not judged"] if n not in unclear]
+        whys = []
+        if short:
+            whys.append(_motor_list(short) + f" judged for less than {MIN_JUDGED_S:g} s of flight")
+        if unclear:
+            whys.append(_motor_list(unclear) + " as weak as a warning on the flight's balance, within a "
+                        "healthy airframe's spread: unclear without a --baseline")
+        why = "; ".join(whys)
         return "not judged", why + (f"; reading stopped early ({stopped})" if stopped else "")
     if stopped:
         return "not judged", f"reading stopped early ({stopped}): the rest of the flight was not judged"
     return "healthy", f"every motor judged healthy for at least {MIN_JUDGED_S:g} s of flight"
 
 
-def add_balance(summary: dict, balance: dict, low_rate: bool) -> None:
+def _unclear(m: dict, b: dict) -> None:
+    """A motor the balance reads as weak as a warned one, not beyond a healthy airframe's spread: not
+    healthy (see the module doc)."""
+    m["verdict"] = "not judged"
+    m["unclear"] = (f"its steady balance reads LOE {b['loe']:.2f}, as weak as a warning, within a healthy "
+                    f"uncalibrated airframe's spread (σ {b['sigma']:.2f}): one flight cannot tell a loss "
+                    "from the airframe; a --baseline flight of this vehicle can")
+
+
+def add_balance(summary: dict, balance: dict, low_rate: bool, baseline: bool = False) -> None:
     """The flight's steady balance (:func:`mavhealth.estimate.balance.judge_balance`) into ``summary``:
     ``balance`` at the top (samples, span, rate, why not), each motor's ``balance`` (eff, loe, se, sigma,
     level; null when there is none). A stream too slow for the filter (``low_rate``) is judged on it:
     ``health_basis`` "balance", each motor's verdict its balance level (``not judged`` without a
     balance), ``loe_flight`` its balance LOE ± 2σ (``loe_flight_from`` "balance"), ``judged_s`` the
-    airborne seconds the balance spans, and the vehicle's verdict from those by the usual rule."""
+    airborne seconds the balance spans, and the vehicle's verdict from those by the usual rule.
+    Without a ``baseline`` (against one, the airframe's own pattern is known and the balance, relative to
+    the strongest motor, is not), a motor healthy by its verdict whose balance is ``unclear`` becomes
+    ``not judged`` (:func:`_unclear`) and the vehicle's verdict is taken again."""
     per = balance.get("motors")
     summary["balance"] = {k: v for k, v in balance.items() if k != "motors"}
     motors = summary.get("motors", [])
     for i, m in enumerate(motors):
         m["balance"] = None if per is None or i >= len(per) else dict(per[i])
     if not low_rate:
+        changed = False
+        for m in motors:
+            b = m["balance"]
+            if not baseline and b is not None and b.get("unclear") and m["verdict"] == "healthy":
+                _unclear(m, b)
+                changed = True
+        if changed:
+            stopped = summary.get("input", {}).get("stopped")
+            summary["verdict"], summary["verdict_reason"] = vehicle_verdict(motors, stopped)
         return
     summary["health_basis"] = "balance"
     span = balance.get("span_s") or 0.0
@@ -60,6 +95,8 @@ def add_balance(summary: dict, balance: dict, low_rate: bool) -> None:
             m["not_judged"] = {f"balance: {balance.get('why')}": span}
             continue
         m["verdict"] = b["level"]
+        if not baseline and b.get("unclear"):
+            _unclear(m, b)
         m["loe_flight"] = b["loe"]
         m["loe_flight_ci"] = [round(max(b["loe"] - 2 * b["sigma"], 0.0), 4),
                               round(min(b["loe"] + 2 * b["sigma"], 1.0), 4)]
