@@ -357,6 +357,9 @@ def _link_loss(summary: dict, stats: InputStats, info: RunInfo) -> None:
     if share > UNRELIABLE_LOSS and summary.get("verdict") == "healthy":
         summary["verdict"] = "not judged"
         summary["verdict_reason"] = f"{100 * share:.0f} % of the vehicle's packets lost on the link"
+    elif share > UNRELIABLE_LOSS and summary.get("unclear_only"):  # not healthy but for the balance either
+        summary["unclear_only"] = False
+        summary["verdict_reason"] += f"; {100 * share:.0f} % of the vehicle's packets lost on the link"
 
 
 def _result(builder, total: InputStats, info: RunInfo, source_name: str) -> dict:

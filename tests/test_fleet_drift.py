@@ -163,3 +163,23 @@ def test_the_drift_settings_are_options_of_status(tmp_path):
     assert rc == 0 and "baseline: flights 1, 2:" in out and "INSPECT" not in out
     rc, _, err = cli("fleet", "status", "--db", db, "--drift-window", "2")
     assert rc == 2 and "drift window" in err
+
+
+def _unclear(outcome: Outcome, only: bool = True) -> Outcome:
+    """The flight as the verdict's balance rule leaves an asymmetric airframe without a baseline: motor 1
+    read as weak as a warning on the balance, so not judged; ``unclear_only`` when that is all."""
+    s = outcome.summary
+    s["verdict"], s["motors"][0]["verdict"] = "not judged", "not judged"
+    s["motors"][0]["unclear"] = "its steady balance reads LOE 0.24, as weak as a warning"
+    s["unclear_only"] = only
+    return outcome
+
+
+def test_flights_not_judged_only_by_the_balance_rule_still_make_the_baseline(tmp_path):
+    """The baseline is there to learn the airframe's own pattern: a flight that is not called healthy only
+    because its balance reads a motor as weak as a warning (no alert, every motor judged) is one; a
+    flight not judged for another reason (here: link loss as well, unclear_only false) is not."""
+    flights = [_unclear(_flight(1)), _unclear(_flight(2), only=False), _unclear(_flight(3)), _flight(4),
+               _flight(5)]
+    d = _drift(tmp_path, flights)
+    assert d.baseline_flight_nos == (1, 3, 4)

@@ -63,8 +63,8 @@ def add_fleet_parser(sub) -> None:
 def _drift_options(p) -> None:
     """The drift's settings (:class:`~mavhealth.fleet.drift.DriftSettings`) on ``status`` and ``report``."""
     p.add_argument("--baseline-flights", type=int, default=3, metavar="N",
-                   help="a vehicle's first N flights judged healthy with a balance are its baseline "
-                   "(default 3)")
+                   help="a vehicle's first N flights judged healthy (or unclear only on the balance) with a "
+                   "balance are its baseline (default 3)")
     p.add_argument("--drift-window", type=int, default=5, metavar="N",
                    help="the trend of a motor's drift is taken over its last N flights (default 5, at "
                    "least 3)")

@@ -7,7 +7,9 @@ little each flight is therefore healthy in every flight. What does change is the
 the history keeps per motor (``motor_results.balance_eff``). So each vehicle is compared with itself:
 
 - **baseline**: its first :attr:`DriftSettings.baseline_flights` flights (in time order, the view
-  ``vehicle_flights``) judged healthy with a balance: the mean of their balances. A centre of gravity
+  ``vehicle_flights``) judged healthy with a balance (or *not judged* only because its balance read a
+  motor as weak as a warning, ``unclear_only`` in its summary: learning that pattern is what the
+  baseline is for): the mean of their balances. A centre of gravity
   off the middle or a spread between motors is in the baseline, and so no longer a loss.
 - **drift** of a motor in a flight: its effectiveness against the baseline's, relative to the motor that
   kept most of its own, ``1 − rᵢ / max(r)`` with ``r = eff / eff_baseline`` (a loss shared by every
@@ -92,7 +94,8 @@ class VehicleDrift:
 
 _ROWS = """
     SELECT f.vehicle_id, f.vehicle_from, f.flight_no, f.log_sha256, coalesce(f.start_utc, f.log_time_utc),
-           f.source_path, f.verdict, m.motor, m.verdict, m.loe_flight, m.balance_eff, m.balance_se
+           f.source_path, f.verdict, coalesce(json_extract(f.summary, '$.unclear_only')::BOOLEAN, false),
+           m.motor, m.verdict, m.loe_flight, m.balance_eff, m.balance_se
     FROM vehicle_flights f LEFT JOIN motor_results m USING (log_sha256)
     ORDER BY f.vehicle_id, f.flight_no, m.motor
 """
@@ -104,11 +107,11 @@ def vehicle_drift(history, settings: DriftSettings | None = None) -> list[Vehicl
     lists them: the vehicles with flags first (the largest drift first), then by id."""
     settings = settings or DriftSettings()
     by_vehicle: dict[str, dict] = {}
-    for (vid, vfrom, no, sha, when, path, fverdict, motor, mverdict, loe, eff, se) in \
+    for (vid, vfrom, no, sha, when, path, fverdict, unclear_only, motor, mverdict, loe, eff, se) in \
             history.con.execute(_ROWS).fetchall():
         v = by_vehicle.setdefault(vid, {"from": vfrom, "flights": {}})
         fl = v["flights"].setdefault(no, {"sha": sha, "when": when, "path": path, "verdict": fverdict,
-                                          "motors": {}})
+                                          "unclear_only": bool(unclear_only), "motors": {}})
         if motor is not None:
             fl["motors"][motor] = (mverdict, loe, eff, se)
     out = [_one(vid, v["from"], v["flights"], settings) for vid, v in by_vehicle.items()]
@@ -143,7 +146,8 @@ def _one(vid: str, vfrom: str, flights: dict, st: DriftSettings) -> VehicleDrift
     # each flight's (eff, se), None where not every motor of the vehicle has a balance
     bal = {no: b if (b := _balance(flights[no])) is not None and len(b[0]) == len(motors) else None
            for no in nos}
-    base_nos = [no for no in nos if flights[no]["verdict"] == "healthy" and bal[no] is not None]
+    base_nos = [no for no in nos if (flights[no]["verdict"] == "healthy" or flights[no].get("unclear_only"))
+                and bal[no] is not None]
     base_nos = base_nos[:st.baseline_flights]
     base = None
     if len(base_nos) == st.baseline_flights:
@@ -159,11 +163,13 @@ def _one(vid: str, vfrom: str, flights: dict, st: DriftSettings) -> VehicleDrift
         between = float(np.sqrt(np.mean(np.maximum(spread ** 2 - within ** 2, 0.0) / base_eff ** 2))) \
             if k > 1 else 0.0
         base = (base_eff, np.nan_to_num(base_se), between)
-        note = (f"flights {', '.join(map(str, base_nos))}: the first {k} judged healthy with a balance; "
+        note = (f"flights {', '.join(map(str, base_nos))}: the first {k} judged healthy (or unclear "
+                f"only on the balance) with a balance; "
                 f"a healthy flight's balance differs from the next by {between:.3f} (pooled SD)")
     else:
         have = len(base_nos)
-        note = (f"no baseline yet: {have} of the {st.baseline_flights} flights judged healthy with a balance "
+        note = (f"no baseline yet: {have} of the {st.baseline_flights} flights judged healthy (or unclear "
+                "only on the balance) with a balance "
                 "it needs" + ("" if have else " (a flight too slow or too short to balance, or not "
                                              "healthy, is not one)"))
     series: dict[int, list[FlightPoint]] = {m: [] for m in motors}

@@ -69,7 +69,9 @@ def add_balance(summary: dict, balance: dict, low_rate: bool, baseline: bool = F
     airborne seconds the balance spans, and the vehicle's verdict from those by the usual rule.
     Without a ``baseline`` (against one, the airframe's own pattern is known and the balance, relative to
     the strongest motor, is not), a motor healthy by its verdict whose balance is ``unclear`` becomes
-    ``not judged`` (:func:`_unclear`) and the vehicle's verdict is taken again."""
+    ``not judged`` (:func:`_unclear`) and the vehicle's verdict is taken again; ``unclear_only`` (top
+    level, only then) says the flight was healthy but for this rule: a fleet's drift baseline, which is
+    there to learn the airframe's own pattern, takes it (:mod:`mavhealth.fleet.drift`)."""
     per = balance.get("motors")
     summary["balance"] = {k: v for k, v in balance.items() if k != "motors"}
     motors = summary.get("motors", [])
@@ -84,7 +86,10 @@ def add_balance(summary: dict, balance: dict, low_rate: bool, baseline: bool = F
                 changed = True
         if changed:
             stopped = summary.get("input", {}).get("stopped")
+            before = summary.get("verdict")
             summary["verdict"], summary["verdict_reason"] = vehicle_verdict(motors, stopped)
+            # healthy but for this rule: a fleet may still learn the airframe's pattern from the flight
+            summary["unclear_only"] = before == "healthy" and summary["verdict"] == "not judged"
         return
     summary["health_basis"] = "balance"
     span = balance.get("span_s") or 0.0
