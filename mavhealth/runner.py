@@ -427,6 +427,9 @@ def baseline_from_log(source, monitor: HealthMonitor, source_name: str, spread: 
             times.append(ev.t_s)
 
     run(source, monitor, lambda mon: [], source_name, on_event=collect)
+    if monitor.basis is None:  # no vehicle was modelled: say what the log lacks, not how baselines work
+        why = monitor.why_no_estimate() or "no flight of a vehicle mavhealth can model"
+        raise InputError(f"{source_name}: no baseline can be measured from it: {why}")
     if monitor.basis != "steady":
         raise UsageError("a baseline is measured on the steady basis (health_basis 'steady' or 'auto' "
                          "with a profile from the log)")

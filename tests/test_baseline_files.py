@@ -117,3 +117,23 @@ def test_the_cli_says_one_line_and_exits_2(tmp_path, capsys, kind):
     rc = main(["replay", str(tmp_path / "flight.tlog"), "--baseline", str(path)])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and str(path) in err[0] and "Traceback" not in err[0]
+
+
+def test_a_log_with_no_autopilot_is_refused_naming_what_it_lacks(tmp_path, capsys):
+    """ATTITUDE only, no HEARTBEAT: the baseline says the log has no autopilot, not how baselines work."""
+    import struct
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    path = tmp_path / "attitude_only.tlog"
+    with open(path, "wb") as f:
+        for i in range(300):
+            pkt = mav.attitude_encode(i * 20, 0.01, 0.02, 0.0, 0.0, 0.0, 0.0).pack(mav)
+            f.write(struct.pack(">Q", 1_700_000_000_000_000 + i * 20_000) + pkt)
+    assert main(["baseline", str(path), "--logs", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no baseline can be measured" in err
+    assert "no HEARTBEAT from an autopilot" in err
+    assert "steady basis" not in err
+    assert not list(tmp_path.glob("*.baseline.json"))
