@@ -28,6 +28,7 @@ from .link import (
     request_streams,
 )
 from .loss import _SeqLoss, decode_stream, flush_loss, loss_counters
+from .magic import checked_file
 from .signing import (
     INVALID_SIGNATURE,
     NEW_STREAM_LAG,
@@ -62,13 +63,7 @@ def open_log(path: str | Path):
     text log (lines ``FMT, 128, 89, …``), an empty file and a file with no MAVLink message in its first
     :data:`SNIFF_BYTES` (random bytes, a text file) are refused in one line, as is a path that is a
     directory or not a regular file."""
-    p = Path(path)
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory: expected a log file ({LOG_KINDS})")
-    if not p.exists():
-        raise InputError(f"{p}: no such file")
-    if not p.is_file():
-        raise InputError(f"{p}: not a regular file: expected a log file ({LOG_KINDS})")
+    p = checked_file(path, f"a log file ({LOG_KINDS})")
     from .dataflash import DataflashSource, looks_like_dataflash
     from .ulog import UlogSource, looks_like_ulog
 
