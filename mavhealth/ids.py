@@ -33,6 +33,12 @@ def type_name(mav_type: int) -> str:
     return TYPE_NAMES.get(mav_type, f"MAV_TYPE {mav_type}")
 
 
+# how the log files mavhealth reads start (the readers in mavhealth.ingest recognise them by it, and the
+# sinks name an MCAP's input topics by it): PX4 ULog's magic, and DataFlash's first message header
+# (A3 95, then type 0x80: the FMT message that opens an ArduPilot .bin); anything else is MAVLink
+ULOG_MAGIC = b"ULog\x01\x12\x35"
+DATAFLASH_MAGIC = b"\xa3\x95\x80"
+
 SIM_PARAM = "SIM_STUB"  # the bundled simulator announces itself with this parameter
 
 N_SERVO_OUTPUTS = 32  # ArduPilot's SERVO1..32

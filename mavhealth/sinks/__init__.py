@@ -10,15 +10,16 @@ re-exported here: they import pymavlink and the SDK, and importing this package 
 from contextlib import ExitStack
 from pathlib import Path
 
+from mavhealth.ids import DATAFLASH_MAGIC, ULOG_MAGIC
 from mavhealth.sinks.mcap import McapLimits, McapSink
 from mavhealth.sinks.summary import SummaryBuilder, SummarySink, write_summary
 
 __all__ = ["FailedOutput", "McapLimits", "McapSink", "SummaryBuilder", "SummarySink", "input_kind_of",
            "run_sinks", "write_summary"]
 
-# how a log file starts, by what it is: the check mavhealth.ingest.sources.open_log makes to pick its
-# reader, in its order (this package does not import the readers: see tests/test_layers.py)
-_LOG_MAGIC = (("ulog", b"ULog\x01\x12\x35"), ("dataflash", b"\xa3\x95\x80"))
+# how a log file starts, by what it is, in the order mavhealth.ingest.sources.open_log picks its reader
+# (the magic bytes from mavhealth.ids: this package does not import the readers, tests/test_layers.py)
+_LOG_MAGIC = (("ulog", ULOG_MAGIC), ("dataflash", DATAFLASH_MAGIC))
 
 
 def input_kind_of(source_name) -> str:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ...errors import InputError
 from ...events import InputStats
+from ...ids import DATAFLASH_MAGIC
 from ..decode import raw_of
 from ..magic import checked_log, file_starts_with
 from ..records import Attitude, Heartbeat, LocalPosition, Raw, Record, ServoOutput
@@ -22,7 +23,6 @@ from .reader import _matching, _open, _repair_index
 
 log = logging.getLogger("mavhealth.ingest.dataflash")  # one logger for the package, as before its split
 
-DATAFLASH_MAGIC = b"\xa3\x95\x80"  # message header A3 95, then type 0x80: the FMT message that opens a log
 MAX_DATAFLASH_BYTES = 1 << 30  # DFReader's offset index costs ~40 bytes per message: ~0.5 GB at this size
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_STATE_STANDBY = 3

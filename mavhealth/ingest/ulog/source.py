@@ -20,6 +20,7 @@ from pyulog.core import ULogException
 
 from ...errors import InputError
 from ...events import InputStats
+from ...ids import ULOG_MAGIC
 from ..magic import checked_log, file_starts_with
 from ..records import Raw, Record
 from .facts import FaultEvent, UlogInfo, _faults, _heartbeats
@@ -27,7 +28,6 @@ from .topics import _attitude, _battery, _landed, _local_position, _params, _ser
 
 log = logging.getLogger("mavhealth.ingest.ulog")  # one logger for the package, as before its split
 
-ULOG_MAGIC = b"ULog\x01\x12\x35"
 # bytes we are willing to load: pyulog keeps the parsed topics in memory
 MAX_ULOG_BYTES = 2 << 30
 TOPICS = ("vehicle_attitude", "vehicle_angular_velocity", "vehicle_local_position", "actuator_outputs",
