@@ -114,3 +114,19 @@ def test_a_motor_weak_from_take_off_on_an_identified_quad_is_not_called_healthy(
     assert s["verdict"] == verdict
     assert [m["motor"] for m in s["motors"] if m.get("unclear")] == named
     assert s["alerts"] == []  # no alert either way: the rule changes the verdict, not the alerts
+
+
+def test_healthy_but_for_the_rule_is_marked_for_the_fleet_on_both_bases():
+    """``unclear_only``: the flight would be healthy but for the balance rule — the drift's baseline takes
+    it — whether the filter judged it or, on a slow stream, the balance alone."""
+    for low_rate in (False, True):
+        s = _summary()
+        add_balance(s, _balance([0.0, 0.35, 0.0, 0.0]), low_rate=low_rate)
+        assert s["verdict"] == "not judged" and s["unclear_only"] is True, low_rate
+        s = _summary(("not judged", "healthy", "healthy", "healthy"))  # motor 1 too short as well
+        add_balance(s, _balance([0.0, 0.35, 0.0, 0.0], level="healthy") if not low_rate
+                    else {**_balance([0.0, 0.35, 0.0, 0.0]), "motors": None}, low_rate=low_rate)
+        assert s.get("unclear_only") in (False, None), low_rate
+    s = _summary()
+    add_balance(s, _balance([0.0, 0.1, 0.0, 0.0]), low_rate=True)
+    assert "unclear_only" not in s  # nothing unclear: the key is left out

@@ -60,6 +60,15 @@ def _unclear(m: dict, b: dict) -> None:
                     "from the airframe; a --baseline flight of this vehicle can")
 
 
+def _mark_unclear_only(summary: dict, motors: list[dict], stopped) -> None:
+    """``unclear_only`` (only where a motor is ``unclear``): the flight would be healthy but for the
+    balance rule — every other motor healthy, reading not stopped early. A fleet's drift baseline, there
+    to learn the airframe's own pattern, takes such a flight (:mod:`mavhealth.fleet.drift`)."""
+    if any(m.get("unclear") for m in motors):
+        summary["unclear_only"] = (summary["verdict"] == "not judged" and not stopped
+                                   and all(m["verdict"] == "healthy" or m.get("unclear") for m in motors))
+
+
 def add_balance(summary: dict, balance: dict, low_rate: bool, baseline: bool = False) -> None:
     """The flight's steady balance (:func:`mavhealth.estimate.balance.judge_balance`) into ``summary``:
     ``balance`` at the top (samples, span, rate, why not), each motor's ``balance`` (eff, loe, se, sigma,
@@ -69,9 +78,8 @@ def add_balance(summary: dict, balance: dict, low_rate: bool, baseline: bool = F
     airborne seconds the balance spans, and the vehicle's verdict from those by the usual rule.
     Without a ``baseline`` (against one, the airframe's own pattern is known and the balance, relative to
     the strongest motor, is not), a motor healthy by its verdict whose balance is ``unclear`` becomes
-    ``not judged`` (:func:`_unclear`) and the vehicle's verdict is taken again; ``unclear_only`` (top
-    level, only then) says the flight was healthy but for this rule: a fleet's drift baseline, which is
-    there to learn the airframe's own pattern, takes it (:mod:`mavhealth.fleet.drift`)."""
+    ``not judged`` (:func:`_unclear`) and the vehicle's verdict is taken again, with
+    ``unclear_only`` (:func:`_mark_unclear_only`) — for a slow stream judged on its balance too."""
     per = balance.get("motors")
     summary["balance"] = {k: v for k, v in balance.items() if k != "motors"}
     motors = summary.get("motors", [])
@@ -86,10 +94,8 @@ def add_balance(summary: dict, balance: dict, low_rate: bool, baseline: bool = F
                 changed = True
         if changed:
             stopped = summary.get("input", {}).get("stopped")
-            before = summary.get("verdict")
             summary["verdict"], summary["verdict_reason"] = vehicle_verdict(motors, stopped)
-            # healthy but for this rule: a fleet may still learn the airframe's pattern from the flight
-            summary["unclear_only"] = before == "healthy" and summary["verdict"] == "not judged"
+            _mark_unclear_only(summary, motors, stopped)
         return
     summary["health_basis"] = "balance"
     span = balance.get("span_s") or 0.0
@@ -109,6 +115,7 @@ def add_balance(summary: dict, balance: dict, low_rate: bool, baseline: bool = F
         m["judged_s"] = round(span, 4)
     stopped = summary.get("input", {}).get("stopped")
     summary["verdict"], summary["verdict_reason"] = vehicle_verdict(motors, stopped)
+    _mark_unclear_only(summary, motors, stopped)
     if per is None:
         summary["verdict_reason"] = ("not judged: the stream is too slow for the filter and "
                                      f"{balance.get('why')}")
