@@ -19,13 +19,14 @@ import time
 from collections.abc import Callable, Iterator
 
 from .errors import ConfigError
+from .ingest.records import Attitude
 
 MAX_GAP_S = 5.0  # vehicle seconds; a longer jump is not waited for
 WAIT_STEP_S = 0.05  # longest single sleep: a stop() is seen within this
 
 
 def _attitude_ms(rec) -> int | None:
-    return rec.t_boot_ms if type(rec).__name__ == "Attitude" else None
+    return rec.t_boot_ms if isinstance(rec, Attitude) else None
 
 
 class Paced:
