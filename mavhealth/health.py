@@ -179,8 +179,8 @@ class OutputAnomalies:
     def update(self, t_s: float, pwm_us, fraction, explained=None) -> list[Alert]:
         # plain floats: a frame is 4-8 motors, where numpy's per-call cost is most of the work
         n = self.n
-        pwm = [float(p) for p in pwm_us]
-        frac = [float(f) for f in fraction]
+        pwm = pwm_us.tolist() if isinstance(pwm_us, np.ndarray) else [float(p) for p in pwm_us]
+        frac = fraction.tolist() if isinstance(fraction, np.ndarray) else [float(f) for f in fraction]
         expl = [False] * n if explained is None else [bool(e) for e in explained]
         win, changes = self._window, self._changes
         if win:

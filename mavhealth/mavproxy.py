@@ -247,7 +247,7 @@ class HealthModule(mp_module.MPModule):
         self.mcap_path, self.summary_path = mcap_path, summary_path
 
         make_sinks = run_sinks(mcap_path, summary_path, "mavproxy", [self._link], rate_hz=rate,
-                               gcs_heartbeat=False)
+                               gcs_heartbeat=False, background_checkpoints=True)
         self.session = Session(self.monitor, make_sinks, "mavproxy", on_event=self._on_event)
         kept = [self._vehicle_heartbeat] if self._vehicle_heartbeat is not None else []
         for rec, raw in kept + list(self._vehicle_params.values()):

@@ -283,7 +283,7 @@ class HealthMonitor:
             if j.basis.identified:
                 self._still_fits(step.t_s)
             if self.calibration is not None and settled and not degraded \
-                    and not (j.outputs.at_bottom().any() or j.top_recently(step.t_s).any()):
+                    and not (any(j.outputs.bottom_flags()) or any(j.top_recently(step.t_s))):
                 self._calibrate(step, frac)  # not where an output is at an end of its range
             state = tuple(est.filter.x.tolist())
         else:

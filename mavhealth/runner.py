@@ -15,7 +15,10 @@ its outputs with the summary marked ``"interrupted": "SIGTERM"`` (or ``"SIGINT"`
 Crash safety: when the sinks are made, and then every :data:`CHECKPOINT_EVERY_S` of wall time, the
 summary so far (also every :data:`CHECKPOINT_EVERY_ESTIMATES` estimates) is handed to every sink that
 has a ``checkpoint(summary)`` method (the summary JSON,
-rewritten marked ``"complete": false``); the final summary is marked ``"complete": true``.
+rewritten marked ``"complete": false``); the final summary is marked ``"complete": true``. A checkpoint's
+cost stays bounded however long the flight: its flight medians are taken over at most
+:data:`CHECKPOINT_SAMPLES` samples per motor (the final summary's over all), and on a live link the file
+is written by the summary sink's own thread (``run_sinks(background_checkpoints=True)``).
 
 Output failures: a sink whose write raises ``OSError`` (a full disk, an unwritable path: an
 :class:`~mavhealth.errors.OutputError`), or that could not be opened
@@ -48,6 +51,10 @@ log = logging.getLogger(__name__)
 
 CHECKPOINT_EVERY_S = 2.0  # wall time between rewrites of the summary so far, at most
 CHECKPOINT_EVERY_ESTIMATES = 1000  # estimates between them, at most (a replay runs faster than the flight)
+# a checkpoint's flight medians over at most ~this many samples per motor, evenly spaced: its cost on the
+# packet thread stays bounded over a long flight (over all of them, a 1-hour flight's took ~10 ms); the
+# final summary takes every sample
+CHECKPOINT_SAMPLES = 2_000
 
 
 class Interrupted(KeyboardInterrupt):
@@ -254,13 +261,13 @@ class Session:
         self._estimates_since_checkpoint = 0
         if self.sinks is None or not any(hasattr(s, "checkpoint") for s in self.sinks):
             return
-        summary = self._summary(self._stats_now(), interrupted=None)
+        summary = self._summary(self._stats_now(), interrupted=None, sample_limit=CHECKPOINT_SAMPLES)
         for s in self.sinks:
             if hasattr(s, "checkpoint"):
                 s.checkpoint(summary)
 
-    def _summary(self, stats: InputStats, interrupted: str | None) -> dict:
-        summary = _summary(self.builder, stats, self.monitor.run_info(), self.source_name)
+    def _summary(self, stats: InputStats, interrupted: str | None, sample_limit: int | None = None) -> dict:
+        summary = _summary(self.builder, stats, self.monitor.run_info(), self.source_name, sample_limit)
         summary["notes"] = summary.get("notes", []) + self._output_notes
         summary["output_errors"] = [dict(e) for e in self.output_errors]
         summary["interrupted"] = interrupted
@@ -313,12 +320,13 @@ def run(source, monitor: HealthMonitor, make_sinks: Callable[[HealthMonitor], li
     return summary
 
 
-def _summary(builder, stats: InputStats, info: RunInfo, source_name: str) -> dict:
+def _summary(builder, stats: InputStats, info: RunInfo, source_name: str,
+             sample_limit: int | None = None) -> dict:
     total = InputStats(messages=stats.messages, bad=stats.bad, gaps=info.gaps)
     stopped = getattr(stats, "stopped", None)  # why reading ended early (an InputStats field being added)
     if stopped is not None:
         total.stopped = stopped
-    summary = _result(builder, total, info, source_name)
+    summary = _result(builder, total, info, source_name, sample_limit)
     summary["notes"] = list(info.notes)
     summary["health_basis"] = info.basis
     if info.baseline is not None:
@@ -362,14 +370,15 @@ def _link_loss(summary: dict, stats: InputStats, info: RunInfo) -> None:
         summary["verdict_reason"] += f"; {100 * share:.0f} % of the vehicle's packets lost on the link"
 
 
-def _result(builder, total: InputStats, info: RunInfo, source_name: str) -> dict:
+def _result(builder, total: InputStats, info: RunInfo, source_name: str, sample_limit: int | None = None
+            ) -> dict:
     if builder is None:
         if info.vehicle is None:  # nothing was identified: no sink exists either
             from .sinks.summary import empty_result
 
             return empty_result(source_name, info.filter_name, total)
         builder = SummaryBuilder(source_name, info.vehicle, info.filter_name, info.n_motors)
-    return builder.result(total)
+    return builder.result(total, sample_limit)
 
 
 def read_baseline(path, make_monitor: Callable[[], HealthMonitor], allow_outlier: bool = False) -> Baseline:

@@ -152,3 +152,17 @@ def test_a_slow_stream_that_lost_most_of_its_packets_is_not_called_healthy_on_it
     lossy = _summary(None, InputStats(messages=100, seq_received={(1, 1): 100}, seq_lost={(1, 1): 100}),
                      info, "x")
     assert lossy["verdict"] == "not judged" and "lost on the link" in lossy["verdict_reason"]
+
+
+def test_a_long_flight_s_balance_keeps_a_bounded_number_of_chunks_and_the_same_answer():
+    """Two hours at 10 Hz: the chunks are merged in pairs past MAX_CHUNKS (memory and a checkpoint's cost
+    stay bounded), every sample still counts, and the balance is what unmerged chunks give."""
+    merged, unmerged = BalanceTracker(_quad()), BalanceTracker(_quad())
+    unmerged.MAX_CHUNKS = 10**9
+    for t in (merged, unmerged):
+        _feed(t, [1.0, 0.8, 1.0, 1.0], n=72_000, rate_hz=10.0, noise=0.03, seed=4)
+    a, b = merged.result(), unmerged.result()
+    assert len(merged._chunks) <= BalanceTracker.MAX_CHUNKS < len(unmerged._chunks)
+    assert a.samples == b.samples == 72_000 - 20  # the first SETTLE_S of frames are not taken
+    assert a.loe == pytest.approx(b.loe, abs=2e-3) and a.loe[1] == pytest.approx(0.2, abs=0.01)
+    assert a.se == pytest.approx(b.se, rel=0.5)

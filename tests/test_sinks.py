@@ -675,3 +675,74 @@ def test_a_notice_goes_to_the_gcs_as_a_warning_and_to_the_mcap_alert_log(tmp_pat
     assert logs == [{"timestamp": {"sec": 12, "nsec": 500000000}, "level": 3,
                      "message": "mavhealth: no ATTITUDE, health paused", "name": "mavhealth/link", "file": "",
                      "line": 0}]
+
+
+def _wait_for(predicate, timeout_s: float = 10.0) -> bool:
+    import time
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+def test_summary_sink_background_checkpoints_are_written_by_its_thread_and_the_final_wins(tmp_path, caplog):
+    """A live run's summary sink writes its checkpoints off the packet thread: the newest one lands, a
+    summary that does not serialise still raises at the call, and close writes the final summary after
+    any checkpoint in flight (never a checkpoint after it)."""
+    path = tmp_path / "summary.json"
+    sink = SummarySink(path, "src", "veh", "ukf", N_MOTORS, own_builder=False, background=True)
+    for i in range(50):
+        assert sink.checkpoint({"estimates": i}) is True
+    assert _wait_for(lambda: path.exists() and json.loads(path.read_text()) == {"estimates": 49,
+                                                                                  "complete": False})
+    with pytest.raises(ValueError):
+        sink.checkpoint({"loe": math.nan})
+    sink.checkpoint({"estimates": 50})
+    sink.close({"estimates": 51, "complete": True})
+    assert not sink._writer.is_alive()
+    assert json.loads(path.read_text()) == {"estimates": 51, "complete": True}
+    (tmp_path / "file").write_text("x")
+    bad = SummarySink(tmp_path / "file" / "s.json", "src", "veh", "ukf", N_MOTORS, own_builder=False,
+                      background=True)
+    with caplog.at_level(logging.WARNING):
+        bad.checkpoint({})
+        assert _wait_for(lambda: bad._checkpoint_failed)
+        assert bad.checkpoint({}) is False
+    with pytest.raises(OutputError):
+        bad.close({"complete": True})
+
+
+def test_summary_builder_bounds_a_checkpoint_s_medians_to_an_even_subsample():
+    """``result(sample_limit=N)`` takes each motor's flight median over every k-th sample (at most ~N of
+    them); without a limit over all of them. A drift makes the two differ, so the test can tell."""
+    import numpy as np
+
+    b = SummaryBuilder("src", "veh", "ukf", 1)
+    loe = [0.5 * (i / 9_999) ** 3 for i in range(10_000)]
+    for i, g in enumerate(loe):
+        b.estimate(Estimate(0.02 * i, (g,), (0.01,), 1.0, "airborne", (0.0,) * 12, 1.0))
+    every = -(-10_000 // 7)
+    exact = b.result(InputStats())["motors"][0]["loe_flight"]
+    bounded = b.result(InputStats(), sample_limit=7)["motors"][0]["loe_flight"]
+    assert exact == round(float(np.median(loe)), 4)
+    assert bounded == round(float(np.median(loe[::every])), 4) and bounded != exact
+
+
+def test_a_live_run_s_summary_checkpoints_are_written_in_the_background(tmp_path):
+    from mavhealth.sinks import run_sinks
+
+    class _Monitor:
+        class profile:  # noqa: N801 - what run_sinks reads of a monitor
+            n_motors, name = N_MOTORS, "quad"
+        filter_name = "atsukf"
+
+    for background in (False, True):
+        sinks = run_sinks(tmp_path / f"{background}.mcap", tmp_path / f"{background}.json", "x.tlog",
+                          background_checkpoints=background)(_Monitor())
+        summary = [s for s in sinks if isinstance(s, SummarySink)][0]
+        assert summary._background is background
+        for s in sinks:
+            s.close({"complete": True}) if isinstance(s, SummarySink) else s.close(None)

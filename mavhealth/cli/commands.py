@@ -139,8 +139,10 @@ def _foxglove(args):
     return server
 
 
-def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, gcs_links, made: list):
-    """The run's ``make_sinks``; ``made`` gets an entry when it is called (the outputs exist from then)."""
+def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, gcs_links, made: list,
+                  live: bool = False):
+    """The run's ``make_sinks``; ``made`` gets an entry when it is called (the outputs exist from then).
+    ``live``: the summary's checkpoints are written off the packet thread."""
     from ..sinks import run_sinks
 
     rate_hz = getattr(args, "rate", None)
@@ -149,7 +151,8 @@ def _sink_factory(args, mcap_path: Path, summary_path: Path, source_name: str, g
 
         rate_hz = DEFAULT_RATE_HZ
     make = run_sinks(mcap_path, summary_path, source_name, gcs_links, rate_hz=rate_hz,
-                     record=getattr(args, "record", "none"), foxglove=_foxglove(args))
+                     record=getattr(args, "record", "none"), foxglove=_foxglove(args),
+                     background_checkpoints=live)
 
     def make_sinks(monitor):
         made.append(True)
@@ -360,7 +363,7 @@ def _monitor_link(args, connection: str, link, gcs, outs: Outputs, idle_timeout_
     table = Table(out)
     made: list = []
     try:
-        summary = run(src, monitor, _sink_factory(args, mcap, summary_path, connection, gcs, made),
+        summary = run(src, monitor, _sink_factory(args, mcap, summary_path, connection, gcs, made, live=True),
                       connection, on_event=table, on_record=on_record)
     except Interrupted as exc:
         exc.outputs = _what_was_written(made, outs, src.packets, monitor)

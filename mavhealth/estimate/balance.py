@@ -105,16 +105,21 @@ def balance_of(eff_blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class BalanceTracker:
     """Fed the thrust fractions of every airborne output frame (:meth:`add`); :meth:`result` at any time.
     Samples are kept as the running sum of each motor's share (the fractions over their mean) in chunks
-    of time, so memory stays bounded (a few hundred floats) however long the flight."""
+    of time, so memory stays bounded (a few hundred floats) however long the flight: past MAX_CHUNKS
+    chunks (~17 minutes of steady flight) neighbours are merged in pairs and new chunks are twice as
+    long, which also bounds what :meth:`result` costs at a checkpoint of a long flight (a 1-hour flight's
+    1,800 chunks took ~5 ms)."""
 
     CHUNK_S = 2.0
+    MAX_CHUNKS = 512  # 64 per block at least: a block's boundaries stay within 1/64 of its span
 
     def __init__(self, profile: VehicleProfile, recent_s: float = 10.0):
         """``recent_s``: how many seconds of frames :meth:`recent_loe` may look back over (the steady
         window of the run: it is what the steady basis asks)."""
         self.n = profile.n_motors
         self.w, self.why_not = null_distribution(profile)
-        self._chunks: list[tuple[float, int, np.ndarray]] = []  # (airborne time at start, samples, sum)
+        self._chunks: list[tuple[float, int, list]] = []  # (airborne time at start, samples, sums)
+        self._chunk_s = self.CHUNK_S
         self._airborne_since: float | None = None
         self._last_t: float | None = None
         self._span_s = 0.0
@@ -174,13 +179,25 @@ class BalanceTracker:
         mean = sum(f) / len(f)
         share = [v / mean for v in f]
         self._keep_recent(t_s, share)
-        if not self._chunks or self._span_s - self._chunks[-1][0] >= self.CHUNK_S:
+        if not self._chunks or self._span_s - self._chunks[-1][0] >= self._chunk_s:
             self._chunks.append((self._span_s, 0, [0.0] * self.n))
+            if len(self._chunks) > self.MAX_CHUNKS:
+                self._merge_chunks()
         start, count, total = self._chunks[-1]
         for i, v in enumerate(share):
             total[i] += v
         self._chunks[-1] = (start, count + 1, total)
         self._samples += 1
+
+    def _merge_chunks(self) -> None:
+        """Neighbouring chunks summed in pairs (in time order), and new chunks made twice as long."""
+        c = self._chunks
+        merged = [(c[k][0], c[k][1] + c[k + 1][1], [a + b for a, b in zip(c[k][2], c[k + 1][2], strict=True)])
+                  for k in range(0, len(c) - 1, 2)]
+        if len(c) % 2:
+            merged.append(c[-1])
+        self._chunks = merged
+        self._chunk_s *= 2.0
 
     def result(self) -> Balance:
         rate = 1.0 / float(np.median(self._intervals)) if self._intervals else None
@@ -194,14 +211,15 @@ class BalanceTracker:
         # chunks into BLOCKS blocks of about equal samples, in time order
         blocks: list[np.ndarray] = []
         per = self._samples / BLOCKS
-        acc, cnt = np.zeros(self.n), 0
+        # plain floats over the chunks (one per 2 s: 1,800 in an hour, summed at every checkpoint)
+        acc, cnt = [0.0] * self.n, 0
         for _, count, total in self._chunks:
-            acc, cnt = acc + np.asarray(total), cnt + count
+            acc, cnt = [a + t for a, t in zip(acc, total, strict=True)], cnt + count
             if cnt >= per * 0.999 and len(blocks) < BLOCKS - 1:
-                blocks.append(acc / cnt)
-                acc, cnt = np.zeros(self.n), 0
+                blocks.append(np.array(acc) / cnt)
+                acc, cnt = [0.0] * self.n, 0
         if cnt:
-            blocks.append(acc / cnt)
+            blocks.append(np.array(acc) / cnt)
         eff_blocks = np.array([self.w / b for b in blocks])
         eff_blocks /= eff_blocks.mean(axis=1, keepdims=True)
         eff, se = balance_of(eff_blocks)

@@ -56,8 +56,8 @@ class HealthJudge:
     def _critical(self) -> list[bool]:
         return [m.level == 2 for m in self.tracker.motors]
 
-    def top_recently(self, t_s: float) -> np.ndarray:
-        return self.top.recently(t_s, self.n, self.outputs.at_top())
+    def top_recently(self, t_s: float) -> list[bool]:
+        return self.top.recently(t_s, self.n, self.outputs.top_flags())
 
     def airborne(self, t_s: float, loe_raw: np.ndarray, fast_std: np.ndarray, settled: bool
                  ) -> tuple[list[Alert], tuple[str, ...]]:
@@ -68,7 +68,7 @@ class HealthJudge:
             t_s, loe_raw, self.fast_loe, self.fast_std, lambda: self.top_recently(t_s))
         held = self.basis.held(t_s, judged)
         h = self.cfg.health
-        judged = self.lost.judged(t_s, observable(judged, self.outputs.at_bottom()), self._critical(),
+        judged = self.lost.judged(t_s, observable(judged, self.outputs.bottom_flags()), self._critical(),
                                   judged_std, h.sigma_k, h.critical)
         rise_to, vetoed = self.basis.step_rules()
         not_judged = self._report(t_s, judged, judged_std, held, settled, vetoed)
@@ -88,7 +88,7 @@ class HealthJudge:
         (Plain floats: on four to eight motors numpy's per-call cost was most of the work.)"""
         n = self.n
         reasons = [""] * n
-        low = self.outputs.at_bottom().tolist()
+        low = self.outputs.bottom_flags()
         held_l, vetoed_l = np.asarray(held).tolist(), np.asarray(vetoed).tolist()
         judged_l = np.asarray(judged, dtype=float).tolist()
         std_l = np.asarray(judged_std, dtype=float).tolist()
@@ -141,10 +141,10 @@ class HealthJudge:
             return []
         return self.outputs.anomalies.update(t_s, pwm, frac, self.explained_low(last_step_s))
 
-    def explained_low(self, last_step_s: float | None) -> np.ndarray | None:
+    def explained_low(self, last_step_s: float | None) -> list[bool] | None:
         if self.fast_loe is None or self.outputs.frac is None:
             return None
-        floor = self.outputs.at_bottom()
-        top = self.top_recently(last_step_s) if last_step_s is not None else np.zeros(self.n, dtype=bool)
+        floor = self.outputs.bottom_flags()
+        top = self.top_recently(last_step_s) if last_step_s is not None else [False] * self.n
         h = self.cfg.health
-        return explained_low(self.fast_loe, np.array(self._critical()), floor, top, h.warning, h.critical)
+        return explained_low(self.fast_loe, self._critical(), floor, top, h.warning, h.critical)

@@ -10,12 +10,23 @@ from ..health import OutputAnomalies
 
 
 class OutputChecks:
-    """``frac`` is None while the outputs are not being checked (not airborne, a stale stream)."""
+    """``frac`` is None while the outputs are not being checked (not airborne, a stale stream). Which
+    motors are at their bottom or their top is worked out once per frame (the rules ask it several
+    times a step), as plain lists (:meth:`bottom_flags`, :meth:`top_flags`) and as arrays."""
 
     def __init__(self, n_motors: int):
         self.n_motors = n_motors
         self.anomalies: OutputAnomalies | None = None  # made at the first airborne output frame
-        self.frac: np.ndarray | None = None
+        self.frac = None
+
+    @property
+    def frac(self) -> np.ndarray | None:
+        return self._frac
+
+    @frac.setter
+    def frac(self, value) -> None:
+        self._frac = value
+        self._bottom = self._top = self._bottom_array = None
 
     def off(self) -> None:
         """Not checking (on the ground, a stale stream): the detector forgets its windows."""
@@ -30,13 +41,38 @@ class OutputChecks:
             self.anomalies = OutputAnomalies(self.n_motors, floor_us=floor_us)
         self.frac = frac
 
+    def _flags(self) -> None:
+        f = self._frac.tolist() if isinstance(self._frac, np.ndarray) else [float(x) for x in self._frac]
+        bottom, top = self.anomalies.bottom_fraction, self.anomalies.top_fraction
+        self._bottom = [x <= bottom for x in f]  # NaN: neither, as numpy compares it
+        self._top = [x >= top for x in f]
+
+    def bottom_flags(self) -> list[bool]:
+        """Per motor: at the bottom of its range (all False while not checking)."""
+        if self._frac is None:
+            return [False] * self.n_motors
+        if self._bottom is None:
+            self._flags()
+        return self._bottom
+
+    def top_flags(self) -> list[bool] | None:
+        """Per motor: at the top of its range (None while not checking)."""
+        if self._frac is None:
+            return None
+        if self._top is None:
+            self._flags()
+        return self._top
+
     def at_bottom(self) -> np.ndarray:
-        if self.frac is None:
+        if self._frac is None:
             return np.zeros(self.n_motors, dtype=bool)
-        return self.anomalies.at_bottom(self.frac)
+        if self._bottom_array is None:
+            self._bottom_array = np.array(self.bottom_flags(), dtype=bool)
+        return self._bottom_array
 
     def at_top(self) -> np.ndarray | None:
-        return None if self.frac is None else self.anomalies.at_top(self.frac)
+        top = self.top_flags()
+        return None if top is None else np.array(top, dtype=bool)
 
     def active(self, motor: int) -> bool:
         """An output failure of ``motor`` (1-based) is announced and holds."""

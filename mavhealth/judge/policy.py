@@ -26,21 +26,31 @@ class TopMemory:
     critical lapse on every swing."""
 
     def __init__(self):
-        self._seen_s: np.ndarray | None = None
+        self._seen_s: list[float] | None = None
 
     def reset(self) -> None:
         self._seen_s = None
 
-    def recently(self, t_s: float, n: int, at_top_now: np.ndarray | None) -> np.ndarray:
-        if self._seen_s is None or len(self._seen_s) != n:
-            self._seen_s = np.full(n, -np.inf)
+    def recently(self, t_s: float, n: int, at_top_now) -> list[bool]:
+        """Per motor (a list of bools): at its top now (``at_top_now``, None: not known) or within the
+        memory. Plain floats: every step and output frame, four to eight motors."""
+        seen = self._seen_s
+        if seen is None or len(seen) != n:
+            seen = self._seen_s = [-math.inf] * n
         if at_top_now is not None:
-            self._seen_s[at_top_now] = t_s
-        return t_s - self._seen_s <= TOP_MEMORY_S + 1e-9
+            for i, top in enumerate(at_top_now):
+                if top:
+                    seen[i] = t_s
+        limit = TOP_MEMORY_S + 1e-9
+        return [t_s - s <= limit for s in seen]
 
 
-def explained_low(fast_loe: np.ndarray, critical_levels: np.ndarray, floor: np.ndarray, top: np.ndarray,
-                  warning: float, critical: float) -> np.ndarray:
+def _floats(values) -> list:
+    """Four to eight values as a plain list (numpy's per-call cost is most of the work on so few)."""
+    return values.tolist() if isinstance(values, np.ndarray) else list(values)
+
+
+def explained_low(fast_loe, critical_levels, floor, top, warning: float, critical: float) -> list[bool]:
     """Motors whose output at the floor is the controller's answer to another motor's loss, as the
     model sees it: another motor, itself not at its floor, whose loss the filter estimates at the
     critical level, or at the warning level while the controller asks all it has of it (its output
@@ -48,20 +58,19 @@ def explained_low(fast_loe: np.ndarray, critical_levels: np.ndarray, floor: np.n
     another one: its own LOE is unobservable there (the filter often reads 1.0 on it), and a motor
     switched off drives its opposite to the floor too."""
     # plain floats: every output frame, four to eight motors
-    cols = (np.asarray(fast_loe, dtype=float).tolist(), np.asarray(critical_levels).tolist(),
-            np.asarray(floor).tolist(), np.asarray(top).tolist())
     weak = [bool(c) or ((g >= critical or (g >= warning and t)) and not f)
-            for g, c, f, t in zip(*cols, strict=True)]
+            for g, c, f, t in zip(_floats(fast_loe), _floats(critical_levels), _floats(floor), _floats(top),
+                                  strict=True)]
     n_weak = sum(weak)
-    return np.array([n_weak - w > 0 for w in weak])  # another motor than this one is weak
+    return [n_weak - w > 0 for w in weak]  # another motor than this one is weak
 
 
-def observable(loe: np.ndarray, floor: np.ndarray) -> np.ndarray:
-    """NaN (hold the level) for the motors at their floor."""
-    if not floor.any():
+def observable(loe: np.ndarray, floor) -> np.ndarray:
+    """NaN (hold the level) for the motors at their floor (``floor``: bools per motor)."""
+    if not any(floor):
         return loe
     loe = np.array(loe, dtype=float)
-    loe[floor] = np.nan
+    loe[np.asarray(floor, dtype=bool)] = np.nan
     return loe
 
 

@@ -62,7 +62,7 @@ class FailedOutput:
 
 def run_sinks(mcap_path, summary_path, source_name: str, gcs_links=(), rate_hz: float = 4.0,
               record: str = "none", foxglove=None, input_kind: str | None = None,
-              gcs_heartbeat: bool = True):
+              gcs_heartbeat: bool = True, background_checkpoints: bool = False):
     """The ``make_sinks(monitor)`` of a run (:class:`mavhealth.runner.Session`): the MCAP log (its
     inputs recorded as ``record`` says: :data:`mavhealth.sinks.mcap.RECORD_MODES`, on topics named by
     ``input_kind``, default :func:`input_kind_of` ``source_name``), the summary JSON (written from the
@@ -80,7 +80,8 @@ def run_sinks(mcap_path, summary_path, source_name: str, gcs_links=(), rate_hz: 
     it are closed on the way out — the MCAP is finished, indexed and readable, with the exception's name
     as ``aborted_by`` in its ``mavhealth.counts`` metadata — and the exception propagates as it is. The
     summary sink holds nothing open before its close (which would write a summary of nothing), so
-    it has nothing to undo."""
+    it has nothing to undo. ``background_checkpoints``: the summary's checkpoints are written by a thread
+    of its own (a live link: see :class:`~mavhealth.sinks.summary.SummarySink`)."""
 
     kind = input_kind_of(source_name) if input_kind is None else input_kind
     live = None
@@ -100,7 +101,8 @@ def run_sinks(mcap_path, summary_path, source_name: str, gcs_links=(), rate_hz: 
             except OSError as exc:
                 mcap = FailedOutput("mcap", mcap_path, exc)
             summary = SummarySink(summary_path, source_name, monitor.profile.name, monitor.filter_name, n,
-                                  own_builder=False)  # the session builds the summary it hands over
+                                  own_builder=False,  # the session builds the summary it hands over
+                                  background=background_checkpoints)
             sinks = [mcap, summary]
             if gcs_links:
                 from mavhealth.sinks.gcs import GcsSink  # imports pymavlink: only when there is a GCS

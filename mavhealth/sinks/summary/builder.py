@@ -59,7 +59,9 @@ gate is ``airborne``; a step longer than :data:`MAX_STEP_S` (a gap, a reboot) is
 
 Memory is bounded: the LOE samples behind the medians are thinned to every 2nd, 4th … estimate once
 more than :data:`MAX_SAMPLES` are kept per motor (a uniform subsample in time), and at most
-:data:`MAX_REASONS` distinct reasons are kept per motor (the rest are counted as ``other``).
+:data:`MAX_REASONS` distinct reasons are kept per motor (the rest are counted as ``other``). So is the
+cost of a summary taken during the run (``result(stats, sample_limit=…)``, the session's checkpoints):
+its medians are taken over an evenly spaced subsample of at most about that many samples per motor.
 """
 
 from __future__ import annotations
@@ -161,13 +163,15 @@ class _Samples:
                 self.stride *= 2
         self.seen += 1
 
-    def flight(self) -> tuple[float | None, list[float] | None]:
-        """(median LOE, [low, high]) as in the module doc; (None, None) without samples."""
+    def flight(self, limit: int | None = None) -> tuple[float | None, list[float] | None]:
+        """(median LOE, [low, high]) as in the module doc; (None, None) without samples. ``limit``: over
+        at most about that many of the samples, evenly spaced (a checkpoint's bounded cost)."""
         if not self.loe:
             return None, None
-        loe = np.frombuffer(self.loe, dtype=float)
+        every = 1 if limit is None else max(1, -(-len(self.loe) // limit))
+        loe = np.frombuffer(self.loe, dtype=float)[::every]
         mid = float(np.median(loe))
-        std = np.frombuffer(self.std, dtype=float)
+        std = np.frombuffer(self.std, dtype=float)[::every]
         std = std[np.isfinite(std)]
         half = 2.0 * float(np.median(std)) if std.size else 0.0
         q05, q95 = (float(q) for q in np.quantile(loe, [0.05, 0.95]))
@@ -280,14 +284,16 @@ class SummaryBuilder:
             return "warning"
         return "healthy" if self._judged_s[i] >= MIN_JUDGED_S else "not judged"
 
-    def result(self, stats: InputStats) -> dict:
-        """The summary dict (a new one each call; the builder can go on)."""
+    def result(self, stats: InputStats, sample_limit: int | None = None) -> dict:
+        """The summary dict (a new one each call; the builder can go on). ``sample_limit``: each motor's
+        ``loe_flight`` and its interval over at most about that many of its samples, evenly spaced in
+        time (a checkpoint during a long flight: the cost of the medians stays bounded; None: all)."""
         final = self._loe_final
         motors = []
         for i in range(self.n_motors):
             since = self._since_alert[i]
             from_alert = since is not None and len(since.loe) > 0
-            loe_flight, ci = (since if from_alert else self._samples[i]).flight()
+            loe_flight, ci = (since if from_alert else self._samples[i]).flight(sample_limit)
             reasons = sorted(self._not_judged_s[i].items(), key=lambda kv: -kv[1])
             motors.append({
                 "motor": i + 1,

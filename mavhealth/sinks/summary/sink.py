@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import threading
 from pathlib import Path
 
 from mavhealth.errors import OutputError, UsageError
@@ -24,12 +25,17 @@ def write_summary(path: str | os.PathLike, summary: dict) -> None:
     ``TypeError`` and leaves ``path`` untouched; a path that cannot be written raises
     :class:`~mavhealth.errors.OutputError` naming it."""
     path = Path(os.fspath(path))
+    write_atomic(path, summary_bytes(path, summary))
+
+
+def summary_bytes(path: Path, summary: dict) -> bytes:
+    """The summary file's bytes (ValueError / TypeError, naming ``path``, if it does not serialise)."""
     try:
         text = json.dumps(summary, indent=2, allow_nan=False) + "\n"  # ASCII: lone surrogates survive
     except (TypeError, ValueError) as exc:
         exc.add_note(f"while writing the summary {path}")
         raise
-    write_atomic(path, text.encode())
+    return text.encode()
 
 
 class SummarySink(ClosedOnExit):
@@ -48,16 +54,28 @@ class SummarySink(ClosedOnExit):
     A session that builds the summary itself (``own_builder=False``) is not built twice. ``close`` is
     idempotent; writing after it raises ``ValueError``. Nothing is opened before close, so
     constructing the sink does no I/O.
+
+    ``background``: a checkpoint is serialised at once (a summary that does not serialise still raises
+    there) but written — the temporary file, its fsync, the rename: milliseconds, tens of them on an SD
+    card — by a thread of the sink's, so that a live link's packets do not wait for the disk. A newer
+    checkpoint replaces one not yet written; ``checkpoint`` then returns False only once a write has
+    failed. ``close`` waits for a write in progress, drops one not started (the final summary replaces
+    it) and writes the final summary itself.
     """
 
     def __init__(self, path: str | os.PathLike, source: str, vehicle: str, filter_name: str, n_motors: int,
-                 own_builder: bool = True):
+                 own_builder: bool = True, background: bool = False):
         self.path = Path(os.fspath(path))
         self.builder = SummaryBuilder(source, vehicle, filter_name, n_motors) if own_builder else None
         self.wants_messages = own_builder  # counted for its own summary only
         self._messages = 0
         self._closed = False
         self._checkpoint_failed = False
+        self._background = background
+        self._pending: bytes | None = None  # a checkpoint's bytes the writer has not taken yet
+        self._wake = threading.Condition()
+        self._writer: threading.Thread | None = None
+        self._stopping = False
 
     def __repr__(self) -> str:
         return f"SummarySink({str(self.path)!r})"
@@ -92,20 +110,54 @@ class SummarySink(ClosedOnExit):
                 raise UsageError(f"{self!r}: made without a builder of its own, closed without a summary")
             summary = {**self.builder.result(InputStats(messages=self._messages)), "complete": True}
         self._closed = True
+        self._stop_writer()
         write_summary(self.path, summary)
 
     def checkpoint(self, summary: dict) -> bool:
         """Writes ``summary`` marked ``"complete": false`` (the run goes on); False if it could not be
-        written (logged the first time: an unwritable path is said again, and raised, at close)."""
+        written (logged the first time: an unwritable path is said again, and raised, at close). With
+        ``background``, handed to the sink's writer thread (see the class doc)."""
         self._check_open("checkpoint")
+        data = summary_bytes(self.path, {**summary, "complete": False})
+        if not self._background:
+            return self._write_checkpoint(data)
+        with self._wake:
+            self._pending = data
+            if self._writer is None:
+                self._writer = threading.Thread(target=self._write_pending, name="mavhealth-summary",
+                                                daemon=True)
+                self._writer.start()
+            self._wake.notify()
+        return not self._checkpoint_failed
+
+    def _write_checkpoint(self, data: bytes) -> bool:
         try:
-            write_summary(self.path, {**summary, "complete": False})
+            write_atomic(self.path, data)
         except OutputError as exc:
             if not self._checkpoint_failed:
                 log.warning("%s; the summary is tried again at the end of the run", exc)
             self._checkpoint_failed = True
             return False
         return True
+
+    def _write_pending(self) -> None:
+        """The writer thread: the latest checkpoint handed over, until the sink closes."""
+        while True:
+            with self._wake:
+                while self._pending is None and not self._stopping:
+                    self._wake.wait()
+                if self._stopping:
+                    return
+                data, self._pending = self._pending, None
+            self._write_checkpoint(data)
+
+    def _stop_writer(self) -> None:
+        if self._writer is None:
+            return
+        with self._wake:
+            self._stopping, self._pending = True, None  # the final summary replaces a pending one
+            self._wake.notify()
+        self._writer.join()
 
     def _check_open(self, what: str) -> None:
         if self._closed:
