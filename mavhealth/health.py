@@ -80,8 +80,16 @@ class HealthTracker:
         out = []
         loe = loe.tolist() if isinstance(loe, np.ndarray) else [float(g) for g in loe]
         loe_std = loe_std.tolist() if isinstance(loe_std, np.ndarray) else [float(s) for s in loe_std]
+        k, warning = cfg.sigma_k, cfg.warning
         for i, (m, g, s) in enumerate(zip(self.motors, loe, loe_std, strict=True)):
-            target = self._target(m.level, g, s, 2 if rise_to is None else int(rise_to[i]))
+            # _target inlined (every step, every motor): the common step is a healthy motor staying so
+            level = m.level
+            if not (g - g == 0.0 and s - s == 0.0):  # NaN or inf: no evidence this step, hold
+                target = level
+            elif level == 0 and g - k * s < warning:  # not confidently above the warning: stays ok
+                target = 0
+            else:
+                target = self._target(level, g, s, 2 if rise_to is None else int(rise_to[i]))
             if target != m.candidate:
                 m.candidate, m.since_s = target, t_s
             if m.candidate != m.level and t_s - m.since_s >= cfg.persistence_s - 1e-9:

@@ -39,6 +39,14 @@ NIS_LIMIT = 50.0
 VALIDATE_S = 5.0  # of flight after the identification the model is checked on
 
 
+def mean_of(values: list[float], array: np.ndarray) -> float:
+    """``float(array.sum()) / len(array)`` of a frame's values, also given as the list ``values``: in
+    plain floats below 8 values, where numpy adds them one by one too (the same value, without its
+    per-call cost); numpy's own sum from 8 on (it adds pairwise there)."""
+    n = len(values)
+    return sum(values) / n if n < 8 else float(array.sum()) / n
+
+
 def _of(part: str, name: str):
     return property(lambda self: getattr(getattr(self, part), name), doc=f"``{part}.{name}``")
 
@@ -264,20 +272,21 @@ class HealthMonitor:
         if len(step.pwm_us) != profile.n_motors:
             return []
         self.t_s = step.t_s
-        frac = v.thrust_curve().fraction(step.pwm_us, v.battery_v)
-        if step.mask[2]:
+        frac_l = v.thrust_curve().fraction_list(step.pwm_us, v.battery_v)
+        frac = np.array(frac_l)
+        if step.measured == 12:  # the position is measured: D is
             self._d_m = float(step.y[2])
-        gate = self.gate.update(step.t_s, v.armed, v.landed_state, float(frac.sum()) / len(frac), self._d_m)
+        gate = self.gate.update(step.t_s, v.armed, v.landed_state, mean_of(frac_l, frac), self._d_m)
         j, est = self.judge, self.estimator
         if step.restart:
             est.restart()
             j.basis.restart()
         alerts, not_judged, degraded = [], (), False
-        y0 = np.where(step.mask, step.y, 0.0)
         if gate == "airborne":
-            degraded = est.step(profile, step.t_s, step.dt_s, step.y, step.mask, frac, y0)
+            degraded = est.step(profile, step.t_s, step.dt_s, step.y, step.mask, frac, None, step.measured)
             self.loe_raw = est.filter.loe.copy()
-            fast_std = est.filter.loe_std * est.consistency(step.t_s, int(step.mask.sum()))
+            k = est.consistency(step.t_s, step.measured)
+            fast_std = np.array([s * k for s in est.filter.loe_std_list()])
             settled = step.t_s - est.segment_start_s >= self.cfg.settle_s
             alerts, not_judged = j.airborne(step.t_s, self.loe_raw, fast_std, settled)
             if j.basis.identified:
@@ -291,7 +300,7 @@ class HealthMonitor:
             est.stop()
             v.landed()
             self.balance.off()
-            state = tuple(float(x) for x in MAVLINK12.state_from(y0))
+            state = tuple(float(x) for x in MAVLINK12.state_from(np.where(step.mask, step.y, 0.0)))
         return [j.estimate(step.t_s, gate, state, est.filter, degraded, not_judged), *alerts]
 
     def _still_fits(self, t_s: float) -> None:

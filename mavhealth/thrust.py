@@ -99,6 +99,11 @@ class ThrustCurve:
         y = self.command(pwm_us)
         return ((1.0 - self.expo) * y + self.expo * y * y) * self.lift_max(batt_volts)
 
+    def fraction_list(self, pwm_us, batt_volts: float | None = None) -> list[float]:
+        """:meth:`fraction` of one output frame (a 1-D array or a sequence of PWM) as a list of floats."""
+        pwm = pwm_us.tolist() if isinstance(pwm_us, np.ndarray) else [float(p) for p in pwm_us]
+        return self._fraction_floats(pwm, batt_volts)
+
     def _fraction_floats(self, pwm_us: list, batt_volts: float | None) -> list[float]:
         """:meth:`fraction` of one output frame in plain floats (the same operations in the same order,
         so the same values): numpy's per-call cost is most of the work on four to eight motors."""
@@ -146,6 +151,17 @@ class MotorLag:
         self.tau_s = tau_s
         self.state = np.array(initial, dtype=float)
 
+    # the lag state: an array, or (stepped frame by frame) the list of floats it was computed as
+    @property
+    def state(self) -> np.ndarray:
+        if self._state is None:
+            self._state = np.array(self._state_list)
+        return self._state
+
+    @state.setter
+    def state(self, value) -> None:
+        self._state, self._state_list = value, None
+
     def advance(self, command, dt_s: float) -> np.ndarray:
         command = np.asarray(command, dtype=float)
         if self.tau_s <= 0.0:
@@ -153,10 +169,14 @@ class MotorLag:
             return command
         decay = math.exp(-dt_s / self.tau_s)
         mean_gain = 1.0 - self.tau_s / dt_s * (1.0 - decay)  # ∫ of (1 − e^{−t/τ}) over the step / dt
-        if command.ndim == 1 and self.state.shape == command.shape:  # one frame: plain floats, same values
-            c, s = command.tolist(), self.state.tolist()
+        s = self._state_list
+        if s is None and self._state.ndim == 1:
+            s = self._state.tolist()
+        if command.ndim == 1 and s is not None and len(s) == len(command):  # one frame: plain floats
+            c = command.tolist()
             mean = np.array([si + (ci - si) * mean_gain for ci, si in zip(c, s, strict=True)])
-            self.state = np.array([ci + (si - ci) * decay for ci, si in zip(c, s, strict=True)])
+            self._state_list = [ci + (si - ci) * decay for ci, si in zip(c, s, strict=True)]
+            self._state = None
             return mean
         mean = self.state + (command - self.state) * mean_gain
         self.state = command + (self.state - command) * decay

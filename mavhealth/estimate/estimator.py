@@ -21,6 +21,10 @@ log = logging.getLogger(__name__)
 NIS_WINDOW_S = 5.0
 
 
+def _y0(y, mask, y0):
+    return np.where(mask, y, 0.0) if y0 is None else y0
+
+
 class Estimator:
     """``step(t_s, dt_s, y, mask, frac, y0)`` while airborne; ``stop()`` when the gate closes (the next
     airborne step starts a new segment); ``restart()`` after a gap in the input. ``segment_start_s`` is
@@ -60,24 +64,29 @@ class Estimator:
         self._need_reset = True
         self._need_gap = True
 
-    def step(self, profile: VehicleProfile, t_s: float, dt_s: float, y, mask, frac, y0) -> bool:
-        """One airborne step; returns True when the filter diverged and was restarted (degraded)."""
+    def step(self, profile: VehicleProfile, t_s: float, dt_s: float, y, mask, frac, y0=None,
+             measured: int | None = None) -> bool:
+        """One airborne step; returns True when the filter diverged and was restarted (degraded).
+        ``y0``: ``y`` with 0 where not measured (None: made here when a start needs it); ``measured``:
+        how many outputs ``mask`` measures (None: counted)."""
         if self._swap:  # the new model takes over the state where the old filter had it: no transient
             old, self.filter, self._swap = self.filter, None, False
             if old is not None and not self._need_gap:
-                self._start(profile, t_s, frac, y0, carry=(np.array(old.x), np.diag(old.P_x).copy()))
+                self._start(profile, t_s, frac, _y0(y, mask, y0),
+                            carry=(np.array(old.x), np.diag(old.P_x).copy()))
                 return False
         if self.filter is None or self._need_reset:
-            self._start(profile, t_s, frac, y0)
+            self._start(profile, t_s, frac, _y0(y, mask, y0))
             return False
         u = self._lag.advance(frac, dt_s)
+        full = mask.all() if measured is None else measured == len(mask)
         try:
-            self.filter.step(u, dt_s, y, None if mask.all() else mask)
+            self.filter.step(u, dt_s, y, None if full else mask)
         except FilterDivergence as exc:
             log.warning("t=%.2f s: %s; restarting the filter", t_s, exc)
             self.divergences += 1
             self.filter = None
-            self._start(profile, t_s, frac, y0)
+            self._start(profile, t_s, frac, _y0(y, mask, y0))
             return True
         return False
 

@@ -139,6 +139,9 @@ class LoeFilter:
 
     @property
     def loe_std(self) -> np.ndarray:
-        # plain floats (every step, four to eight values): the same as np.sqrt(np.clip(diag, 0, None))
-        return np.array([math.sqrt(v) if v > 0.0 else (v if v != v else 0.0)
-                         for v in np.diag(self.P_loe).tolist()])
+        return np.array(self.loe_std_list())
+
+    def loe_std_list(self) -> list[float]:
+        """:attr:`loe_std` as a list. Plain floats (every step, four to eight values): the same as
+        ``np.sqrt(np.clip(np.diag(P_loe), 0, None))``."""
+        return [math.sqrt(v) if v > 0.0 else (v if v != v else 0.0) for v in self.P_loe.diagonal().tolist()]

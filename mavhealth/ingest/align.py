@@ -37,6 +37,7 @@ class Step:
     mask: np.ndarray  # which of the 12 are measured at this step
     pwm_us: np.ndarray  # per motor, applied over the step (held)
     restart: bool
+    measured: int  # how many of the 12 are measured (mask's True count: 12, or 6 without a position)
 
 
 class Aligner:
@@ -56,6 +57,7 @@ class Aligner:
         self._pos_new = False
         self._servo: list[ServoOutput] = []  # the last two, by time
         self._restart = True
+        self._pwm_of: tuple | None = None  # (record, channels, its motor_pwm): asked 2-3 times a frame
 
     def set_motor_channels(self, channels: list[int]) -> None:
         self.motor_channels = list(channels)
@@ -109,13 +111,15 @@ class Aligner:
                           a.roll_rad, a.pitch_rad, a.yaw_rad, p.vn_m_s, p.ve_m_s, p.vd_m_s,
                           a.rollspeed_rad_s, a.pitchspeed_rad_s, a.yawspeed_rad_s), dtype=float)
             mask = _ALL_MEASURED.copy()
+            measured = 12
             self._pos_new = False
         else:
             y = np.array((nan, nan, nan, a.roll_rad, a.pitch_rad, a.yaw_rad, nan, nan, nan,
                           a.rollspeed_rad_s, a.pitchspeed_rad_s, a.yawspeed_rad_s), dtype=float)
             mask = _ATTITUDE_ONLY.copy()
+            measured = 6
         self._restart = False
-        return Step(t_ms / 1000.0, dt_s, y, mask, pwm, restart)
+        return Step(t_ms / 1000.0, dt_s, y, mask, pwm, restart, measured)
 
     def _pwm_before(self, t_us: int) -> np.ndarray | None:
         """PWM of the latest servo sample strictly before t (else the oldest kept, if any); None when
@@ -131,11 +135,18 @@ class Aligner:
         return self.motor_pwm(self._servo[0]) if self._servo else None
 
     def motor_pwm(self, s: ServoOutput) -> np.ndarray | None:
-        """Each motor's PWM in ``s`` (µs, float), by ``motor_channels``; None when ``s`` lacks a channel."""
+        """Each motor's PWM in ``s`` (µs, float), by ``motor_channels``; None when ``s`` lacks a channel.
+        The same record gives the same array (read-only: it is shared by the checks of a frame)."""
+        cached = self._pwm_of
+        if cached is not None and cached[0] is s and cached[1] is self.motor_channels:
+            return cached[2]
         try:
             pwm = np.array([s.pwm_us[c] for c in self.motor_channels], dtype=float)
         except IndexError:
-            return None
+            pwm = None
+        else:
+            pwm.setflags(write=False)
+        self._pwm_of = (s, self.motor_channels, pwm)
         return pwm
 
     def notes(self) -> list[str]:

@@ -9,6 +9,7 @@ message itself as a :class:`~mavhealth.ingest.records.Raw`: what the record was 
 from __future__ import annotations
 
 import math
+from operator import attrgetter
 
 from ..errors import BadMessage
 from .records import (
@@ -29,10 +30,21 @@ USED = frozenset({"ATTITUDE", "LOCAL_POSITION_NED", "SERVO_OUTPUT_RAW", "HEARTBE
                   "EXTENDED_SYS_STATE", "SYS_STATUS"})
 
 
+_SERVO_8 = attrgetter(*(f"servo{i}_raw" for i in range(1, 9)))
+_SERVO_16 = attrgetter(*(f"servo{i}_raw" for i in range(1, 17)))
+
+
 def _finite(msg_type: str, **fields: float) -> None:
     for name, v in fields.items():
         if not math.isfinite(v):
             raise BadMessage(f"{msg_type}.{name}: expected a finite number, got {v!r}")
+
+
+def _all_finite(*values: float) -> bool:
+    """True when every value is finite (their sum is: NaN or inf gives NaN in ``s - s``); False may also
+    mean an overflow of finite values, which :func:`_finite` then tells apart."""
+    s = sum(values)
+    return s - s == 0.0
 
 
 def raw_of(msg) -> Raw:
@@ -48,17 +60,25 @@ def decode(msg) -> Record | None:
         return None
     src = {"sysid": msg.get_srcSystem(), "compid": msg.get_srcComponent()}
     if t == "ATTITUDE":
-        _finite(t, roll=msg.roll, pitch=msg.pitch, yaw=msg.yaw, rollspeed=msg.rollspeed,
-                pitchspeed=msg.pitchspeed, yawspeed=msg.yawspeed)
-        return Attitude(int(msg.time_boot_ms), float(msg.roll), float(msg.pitch), float(msg.yaw),
-                        float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed), **src)
+        roll, pitch, yaw = msg.roll, msg.pitch, msg.yaw
+        p, q, r = msg.rollspeed, msg.pitchspeed, msg.yawspeed
+        if not _all_finite(roll, pitch, yaw, p, q, r):
+            _finite(t, roll=roll, pitch=pitch, yaw=yaw, rollspeed=p, pitchspeed=q, yawspeed=r)
+        return Attitude(int(msg.time_boot_ms), float(roll), float(pitch), float(yaw), float(p), float(q),
+                        float(r), **src)
     if t == "LOCAL_POSITION_NED":
-        _finite(t, x=msg.x, y=msg.y, z=msg.z, vx=msg.vx, vy=msg.vy, vz=msg.vz)
-        return LocalPosition(int(msg.time_boot_ms), float(msg.x), float(msg.y), float(msg.z),
-                             float(msg.vx), float(msg.vy), float(msg.vz), **src)
+        x, y, z, vx, vy, vz = msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz
+        if not _all_finite(x, y, z, vx, vy, vz):
+            _finite(t, x=x, y=y, z=z, vx=vx, vy=vy, vz=vz)
+        return LocalPosition(int(msg.time_boot_ms), float(x), float(y), float(z), float(vx), float(vy),
+                             float(vz), **src)
     if t == "SERVO_OUTPUT_RAW":
-        n = 16 if hasattr(msg, "servo16_raw") else 8
-        pwm = tuple(int(getattr(msg, f"servo{i}_raw", 0) or 0) for i in range(1, n + 1))
+        try:  # the dialect's: 16 outputs (MAVLink 2 extensions), 8 in MAVLink 1's message
+            values = _SERVO_16(msg) if hasattr(msg, "servo16_raw") else _SERVO_8(msg)
+        except AttributeError:  # a message lacking an output field (a hand-made one): 0
+            n = 16 if hasattr(msg, "servo16_raw") else 8
+            values = tuple(getattr(msg, f"servo{i}_raw", 0) for i in range(1, n + 1))
+        pwm = tuple(map(int, values)) if None not in values else tuple(int(v or 0) for v in values)
         return ServoOutput(int(msg.time_usec), pwm, int(msg.port), **src)
     if t == "HEARTBEAT":
         return Heartbeat(int(msg.type), int(msg.autopilot),

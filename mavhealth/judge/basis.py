@@ -26,6 +26,8 @@ class HealthBasis:
         n = profile.n_motors
         self.rise_to: np.ndarray | None = None  # the highest level each motor may rise to this step
         self.vetoed = np.zeros(n, dtype=bool)  # not judged this step: the balance disagrees
+        self._none = np.zeros(n, dtype=bool)  # no motor (read-only: handed out every step)
+        self._none.setflags(write=False)
         self.steady = SteadyWindow(cfg.steady_window_s)
         self.steady_raw: np.ndarray | None = None  # the steady window's median raw LOE (None: not yet)
         basis = cfg.health_basis
@@ -128,14 +130,14 @@ class HealthBasis:
     def held(self, t_s: float, judged: np.ndarray) -> np.ndarray:
         """Motors whose level the steady basis holds after a confirmed critical (judged: critical)."""
         if self.basis != "steady":
-            return np.zeros(len(judged), dtype=bool)
+            return self._none if len(judged) == len(self._none) else np.zeros(len(judged), dtype=bool)
         return (t_s < self.hold_until) & ~np.isfinite(judged) & ~self.vetoed
 
     def step_rules(self) -> tuple[np.ndarray | None, np.ndarray]:
         """``(rise_to, vetoed)`` of the last :meth:`judge_on`: the highest level each motor may rise to
         (None: any) and the motors not judged because the balance disagrees."""
         if self.basis != "steady":
-            return None, np.zeros(self.profile.n_motors, dtype=bool)
+            return None, self._none
         return self.rise_to, self.vetoed
 
     def restart(self) -> None:
