@@ -15,7 +15,8 @@ health: the rest of the monitor's work per record; recording: the MCAP sink; sum
 builder and sink; session: what is left of the run loop). Timers cost ~0.2 µs a call.
 
 Imports: the wall time of ``python -c "import mavhealth.cli"`` plus what a replay imports on its way,
-minus that of a bare ``python -c pass``, best of 5. Numpy reference: the 10-minute replay with
+minus that of a bare ``python -c pass``, best of 15, with the bytecode cache an installed package has
+(and, for comparison, without it). Numpy reference: the 10-minute replay with
 ``MAVHEALTH_CORE=numpy`` (the filters' numpy implementation) must give the same summary.
 """
 
@@ -172,15 +173,26 @@ def cli_replay(path: Path, out_dir: Path, env: dict | None = None) -> tuple[floa
     return wall, json.loads((out_dir / f"{path.stem}.summary.json").read_text())
 
 
-def import_s(repeat: int = 5) -> float:
+def import_s(repeat: int = 15, cached: bool = True) -> float:
+    """The imports' wall time, best of ``repeat``. ``cached``: with Python's bytecode cache, as an installed
+    package has it (written by a first run here: an environment's ``PYTHONDONTWRITEBYTECODE`` is left
+    out of the subprocesses' environment); else compiling every module's source at each start."""
+    env = dict(os.environ)
+    if cached:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+    else:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+
     def best(code: str) -> float:
         times = []
         for _ in range(repeat):
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-c", code], check=True)
+            subprocess.run([sys.executable, "-c", code], check=True, env=env)
             times.append(time.perf_counter() - t0)
         return min(times)
 
+    if cached:  # a first run writes the caches (an installed package has them from its install)
+        subprocess.run([sys.executable, "-c", IMPORTS], check=True, env=env)
     return best(IMPORTS) - best("pass")
 
 
@@ -238,9 +250,11 @@ def main(argv: list[str] | None = None) -> int:
                 np_s, np_summary = cli_replay(tlog, tmp / "numpy", {"MAVHEALTH_CORE": "numpy"})
                 same = _comparable(np_summary) == _comparable(cli_summary)
                 rows[-1]["numpy_reference_replay_s"] = round(np_s, 3)
-    imp = import_s()
-    print(f"imports {imp:.3f} s; numpy reference gives the same summary: {same}")
+    imp, imp_uncached = import_s(), import_s(cached=False)
+    print(f"imports {imp:.3f} s ({imp_uncached:.3f} s without the bytecode cache); numpy reference gives the "
+          f"same summary: {same}")
     result = {"rows": rows, "stages_us_per_step": stages, "imports_s": round(imp, 3),
+              "imports_uncached_s": round(imp_uncached, 3),
               "numpy_reference_same_summary": same, "machine": platform.machine(), "cores": os.cpu_count(),
               "python": platform.python_version()}
     stem = "replay_speed_quick" if args.quick else "replay_speed"
@@ -264,7 +278,9 @@ def main(argv: list[str] | None = None) -> int:
               "(timers around each stage's entry points):", "",
               "| " + " | ".join(stages) + " |", "|" + "---|" * len(stages),
               "| " + " | ".join(str(v) for v in stages.values()) + " |", "",
-              f"Imports (`{IMPORTS}` minus a bare interpreter, best of 5): **{imp:.3f} s**.", "",
+              f"Imports (`{IMPORTS}` minus a bare interpreter, best of 15): **{imp:.3f} s** with Python's "
+              f"bytecode cache (as an installed package has it), {imp_uncached:.3f} s compiling every module "
+              "at each start (PYTHONDONTWRITEBYTECODE=1).", "",
               f"Numpy reference (`MAVHEALTH_CORE=numpy`, {rows[-1].get('numpy_reference_replay_s')} s): "
               f"same summary as the compiled core: **{same}**."]
     (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
