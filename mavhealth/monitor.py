@@ -142,6 +142,11 @@ class HealthMonitor:
         self.last_accepted = v.accepts(rec)
         if not self.last_accepted:
             return []
+        kind = type(rec)  # the streams first, by how often they come (subclasses: the chain below)
+        if kind is Attitude:
+            return self._calibration_watch(self._attitude(rec))
+        if kind is ServoOutput:
+            return self._calibration_watch(self._outputs(rec))
         if isinstance(rec, Heartbeat):
             v.heartbeat(rec)
         elif isinstance(rec, ParamValue):

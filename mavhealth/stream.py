@@ -45,6 +45,7 @@ class StreamWatch:
         self.notes: list[str] = [] if notes is None else notes  # what it said (for the summary)
         self.last_ms: int | None = None  # the latest ATTITUDE time
         self._times: deque[int] = deque()  # ATTITUDE times (ms) of the last WINDOW_S (and RESUME_N)
+        self._gaps: deque[int] = deque(maxlen=SLOW_N)  # the intervals between the last SLOW_N + 1 times
         self._first_ms: int | None = None  # this stream's (this boot's) first ATTITUDE time
         self._paused_s: float | None = None  # paused since (the last good sample's time)
         self._why: str | None = None  # "stopped" or "slow"
@@ -62,10 +63,13 @@ class StreamWatch:
         times = self._times
         if times and t_ms < times[-1]:
             times.clear()  # a reboot: its times start again (the monitor says the reboot)
+            self._gaps.clear()
             self._first_ms = None
         if self._first_ms is None:
             self._first_ms = t_ms
         self.last_ms = t_ms
+        if times:
+            self._gaps.append(t_ms - times[-1])
         times.append(t_ms)
         while len(times) > RESUME_N and times[0] < t_ms - WINDOW_S * 1000:
             times.popleft()
@@ -77,9 +81,9 @@ class StreamWatch:
         n = len(times)
         if n < SLOW_N + 1:
             return []
-        # the median of the last SLOW_N intervals first: a fast stream stops here (no window walk)
-        last = [times[i] for i in range(n - SLOW_N - 1, n)]
-        gaps = [b - a for a, b in zip(last, last[1:], strict=False)]
+        # the median of the last SLOW_N intervals first: a fast stream stops here (no window walk); times
+        # only leave the window from its old end, so these are the intervals of its last SLOW_N + 1
+        gaps = self._gaps
         if self.min_hz <= 0 or max(gaps) / 1000 <= 1.0 / self.min_hz:
             return []  # no interval long: nor is their median (the common case, without sorting)
         median_s = median(gaps) / 1000

@@ -81,6 +81,10 @@ class VehicleSetup:
         autopilot HEARTBEAT (``config.sysid`` / ``config.compid`` pick them). Everything else — other
         vehicles, and a companion computer's heartbeat, a gimbal's attitude or a stray parameter from
         another component of the same system — is counted (:meth:`link_notes`) and not used."""
+        if rec.compid == self.compid and rec.sysid == self.sysid and not isinstance(rec, Heartbeat) \
+                and rec.compid != self.cfg.own_compid:  # the vehicle's streams: the common record
+            self.seen[type(rec).__name__] += 1
+            return True
         if self._is_autopilot(rec) and rec.sysid not in self.vehicles_seen:
             self.vehicles_seen[rec.sysid] = rec.mav_type
         if self.sysid is None:

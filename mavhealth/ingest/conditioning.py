@@ -105,8 +105,11 @@ class OutputConditioner:
             self._glitch = {"pwm": pwm, "since": None}
             return s
         held = g["pwm"]
-        out = list(pwm)
         jump = [abs(a - b) for a, b in zip(pwm, held, strict=True)]  # the change against the last accepted
+        if max(jump) <= GLITCH_US:  # none jumped alone (that needs more than GLITCH_US): the common frame
+            g["pwm"], g["since"] = pwm, None
+            return s
+        out = list(pwm)
         # the largest change of the others: the largest of all, or the second largest for the largest
         order = sorted(range(len(jump)), key=jump.__getitem__, reverse=True)
         first, second = jump[order[0]], (jump[order[1]] if len(jump) > 1 else 0.0)

@@ -128,8 +128,17 @@ class JudgedTracker:
     def __init__(self, n_motors: int):
         self.n_motors = n_motors
         self._flown = [False] * n_motors
+        self._all_flown = False
+        self._none = ("",) * n_motors
 
     def reasons(self, e: Estimate) -> tuple[str, ...]:
+        if self._all_flown and not e.not_judged:  # the common estimate: nothing but a NaN can make one
+            try:
+                total = sum(e.loe)
+            except TypeError:
+                total = math.nan
+            if total - total == 0.0 and len(e.loe) == self.n_motors:  # every LOE finite
+                return self._none
         reasons = list(not_judged_reasons(e, self.n_motors))
         airborne = e.gate == "airborne"
         for i, r in enumerate(reasons):
@@ -139,6 +148,7 @@ class JudgedTracker:
                 self._flown[i] = True
             elif not self._flown[i]:
                 reasons[i] = NOT_JUDGED_NOT_YET
+        self._all_flown = all(self._flown)
         return tuple(reasons)
 
 
