@@ -119,3 +119,15 @@ def test_demo_serves_the_flight_live_to_a_foxglove_client(tmp_path):
     assert times == sorted(times)
     judged = [s for s in steps if s["loe1_judged"]]
     assert all(isinstance(s["loe1"], float) and 0.0 <= s["loe1"] <= 1.0 for s in judged)
+
+
+def test_a_replay_freezes_its_start_up_objects_out_of_the_garbage_collector(hover_tlog, tmp_path):
+    """The command line freezes what imports and set-up made before it reads the input: a full cyclic
+    collection then no longer walks them (13-15 ms each on the packet thread, the worst live
+    latencies). Checked in a process of its own: the freeze is the whole process's."""
+    code = ("import gc, sys\nfrom mavhealth.cli import main\n"
+            f"rc = main(['replay', {str(hover_tlog)!r}, '--logs', {str(tmp_path)!r}, '-q'])\n"
+            "print(rc, gc.get_freeze_count())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    rc, frozen = out.stdout.split()[-2:]  # the last line: after what the replay prints
+    assert rc in ("0", "1") and int(frozen) > 10_000, out.stderr[-500:]

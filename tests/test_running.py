@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavhealth.estimate.running import WindowMedian
+from mavhealth.estimate.running import WindowMedian, median_of
 
 
 @settings(max_examples=200, deadline=None)
@@ -44,3 +44,13 @@ def test_the_count_median_is_numpys_median_of_the_last_values(values, maxlen):
         m.append(v)
         assert m.median() == float(np.median(values[max(0, k + 1 - maxlen):k + 1]))
     assert len(m) == min(len(values), maxlen)
+
+
+def test_median_of_is_numpys_median_without_numpy():
+    """The robust filter's R adaptation takes its median in plain floats (numpy's first median of a
+    process imports numpy.ma: ~20 ms of one step mid-flight); the value must be np.median's."""
+    rng = np.random.default_rng(7)
+    for n in range(1, 120):
+        values = (rng.lognormal(0.0, 3.0, n) * rng.choice([-1.0, 1.0], n)).tolist()
+        assert median_of(values) == float(np.median(values))
+    assert math.isnan(median_of([1.0, math.nan, 2.0])) and math.isnan(median_of([]))

@@ -11,6 +11,7 @@ given (``--mcap``, ``--summary``, ``-o``) that exists is refused in one line; ``
 
 from __future__ import annotations
 
+import gc
 import itertools
 import os
 import socket
@@ -121,6 +122,20 @@ def _monitor(args, baseline=None, basis: str | None = None, param_wait_s: float 
                                                 baseline=baseline, health_basis=basis or args.basis,
                                                 param_wait_s=param_wait_s,
                                                 identify=getattr(args, "identify", "auto")))
+
+
+def _start_up_done() -> None:
+    """The run is about to read its input: what the imports and the set-up made (~40,000 objects:
+    numpy, pymavlink's message classes, the dialect) is frozen out of the cyclic garbage collector.
+    Each of its full collections walked them all — 13-15 ms on the packet thread, the worst live
+    latencies (bench/live_latency: ~20 ms, a few times a minute). Objects made from here on are
+    collected as before; this is the command line's process (the MAVProxy module leaves its host's
+    collector alone). And numpy's first median of a process imports numpy.ma (~20 ms): that is done
+    here, not at the first summary checkpoint, on the packet thread."""
+    import numpy.ma  # noqa: F401 - imported for what it costs, now rather than mid-flight
+
+    gc.collect()
+    gc.freeze()
 
 
 def _foxglove(args):
@@ -261,6 +276,7 @@ def cmd_replay(args) -> int:
         progress = Progress(src, enabled=not quiet)
         made: list = []
         finished = False
+        _start_up_done()
         try:
             summary = run(source, monitor, _sink_factory(args, mcap, summary_path, str(args.log), gcs, made),
                           str(args.log), on_event=progress)
@@ -362,6 +378,7 @@ def _monitor_link(args, connection: str, link, gcs, outs: Outputs, idle_timeout_
 
     table = Table(out)
     made: list = []
+    _start_up_done()
     try:
         summary = run(src, monitor, _sink_factory(args, mcap, summary_path, connection, gcs, made, live=True),
                       connection, on_event=table, on_record=on_record)

@@ -83,6 +83,12 @@ class CountMedian:
         return _median_of_sorted(self._sorted)
 
 
+def median_of(values) -> float:
+    """``np.median`` of ``values`` (NaN when empty or when any is NaN), without numpy."""
+    s = sorted(values)
+    return math.nan if any(v != v for v in s) else _median_of_sorted(s)
+
+
 def _median_of_sorted(s: list[float]) -> float:
     """``np.median`` of sorted values: the middle one, or ``(a + b) / 2`` of the two middle (NaN: none)."""
     n = len(s)

@@ -19,7 +19,7 @@ from collections import deque
 
 import numpy as np
 
-from ..estimate.running import CountMedian
+from ..estimate.running import CountMedian, median_of
 from ..model import Measurement, ModelParams
 from .base import FilterConfig
 from .chi2 import chi2_isf
@@ -139,7 +139,9 @@ class RobustATSUKF(TwoStageUKF):
         self._r_window.append(nis_per_dim)
         if len(self._r_window) < self.cfg.r_window:
             return
-        med = float(np.median(self._r_window))
+        # np.median's value (the middle one, or the mean of the two middle), in plain floats: numpy's
+        # first median of a process imports numpy.ma, ~20 ms of one filter step mid-flight
+        med = median_of(self._r_window)
         self._r_window.clear()
         new = min(max(self.r_scale * med, 1.0), 1e4)
         if abs(new / self.r_scale - 1.0) > 0.2:
