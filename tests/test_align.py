@@ -74,3 +74,20 @@ def test_outputs_that_stopped_are_not_held_as_if_applied():
         s = a.push(att(20 + 20 * k))
         assert (s is None) == (20 * k > 500 - 20), k
     assert a.stale_pwm > 0
+
+
+def test_a_frames_motor_pwm_is_one_read_only_array_until_the_channels_change():
+    """motor_pwm is asked two or three times per output frame: the same record gives the same array,
+    which nothing may change in place; new channels (SERVOn_FUNCTION changed) give new values."""
+    import pytest
+
+    al = Aligner([0, 1, 2, 3])
+    s = ServoOutput(1_000, (1100, 1200, 1300, 1400, 0, 0, 0, 0))
+    a = al.motor_pwm(s)
+    assert al.motor_pwm(s) is a and a.tolist() == [1100.0, 1200.0, 1300.0, 1400.0]
+    with pytest.raises(ValueError):
+        a[0] = 1500.0
+    al.set_motor_channels([3, 2, 1, 0])
+    assert al.motor_pwm(s).tolist() == [1400.0, 1300.0, 1200.0, 1100.0]
+    assert al.motor_pwm(ServoOutput(2_000, (1500,) * 8)).tolist() == [1500.0] * 4
+    assert al.motor_pwm(ServoOutput(3_000, (1500, 1500))) is None  # lacks a motor's channel
