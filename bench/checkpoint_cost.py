@@ -78,6 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     from sitl_stub.__main__ import main as sim_main
 
     threadpool_limits(1)
+    import numpy.ma  # noqa: F401 - as the command line does before a run (numpy's first median imports it)
+
     ap = parser(__doc__)
     add_out(ap)
     args = ap.parse_args(argv)

@@ -9,10 +9,12 @@ Rows per flight:
 - ``mavhealth replay``: the command as a user runs it (a new process: imports, the default outputs —
   MCAP and summary), wall time;
 - ``in-process replay``: the same pipeline in this process (no imports), MCAP and summary.
-``ratio`` is the wall time over pymavlink's. The stage table splits the in-process replay by timers
-around the stages' entry points (decode: the source's iteration; align; filter: the estimator's step;
-health: the rest of the monitor's work per record; recording: the MCAP sink; summary: the summary
-builder and sink; session: what is left of the run loop). Timers cost ~0.2 µs a call.
+Each of the three is the best of ``RUNS`` runs, taken in turn; ``ratio`` is each run's wall time over
+pymavlink's decode measured just before it, the median over the runs. The stage table splits the
+in-process replay by timers around the stages' entry points (decode: the source's iteration; align;
+filter: the estimator's step; health: the rest of the monitor's work per record; recording: the MCAP
+sink; summary: the summary builder and sink; session: what is left of the run loop). Timers cost
+~0.2 µs a call.
 
 Imports: the wall time of ``python -c "import mavhealth.cli"`` plus what a replay imports on its way,
 minus that of a bare ``python -c pass``, best of 15, with the bytecode cache an installed package has
@@ -25,6 +27,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -36,6 +39,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from bench._common import add_out, parser, start  # noqa: E402
 
+RUNS = 3  # each timing row: the best of this many runs, taken in turn
 IMPORTS = ("import mavhealth.cli, mavhealth.cli.commands, mavhealth.runner, mavhealth.monitor, "
            "mavhealth.ingest.sources, mavhealth.sinks.mcap, mavhealth.sinks.summary, mavhealth.filters")
 
@@ -162,6 +166,11 @@ def stage_table(path: Path, out_dir: Path) -> tuple[dict, float, int]:
     return {k: v / steps * 1e6 for k, v in rows.items()}, wall, steps
 
 
+def _median_ratio(runs: list[tuple], decodes: list[tuple]) -> float:
+    """The median over the runs of each run's time over the decode measured just before it."""
+    return round(statistics.median(r[0] / d[0] for r, d in zip(runs, decodes, strict=True)), 2)
+
+
 def cli_replay(path: Path, out_dir: Path, env: dict | None = None) -> tuple[float, dict]:
     """`mavhealth replay PATH --logs OUT` in a new process: (wall s, summary)."""
     t0 = time.perf_counter()
@@ -231,16 +240,28 @@ def main(argv: list[str] | None = None) -> int:
             sim_main(["--fast", "--tlog", str(tlog), "--mission", "box", "--duration", str(60 * minutes),
                       "--fault", f"1:step:0.3@{30 * minutes}", "-q"])
             gen_s = time.perf_counter() - t0
-            dec_s, n_msgs = decode_only(tlog)
-            cli_s, cli_summary = cli_replay(tlog, tmp / f"cli{minutes}")
-            wall, steps, t_end, _ = in_process(tlog, tmp)
+            # each the best of RUNS, taken in turn (this shared VM's speed varies ±30 % over seconds)
+            decs, clis, walls = [], [], []
+            for k in range(RUNS):
+                decs.append(decode_only(tlog))
+                clis.append(cli_replay(tlog, tmp / f"cli{minutes}-{k}"))
+                walls.append(in_process(tlog, tmp))
+            dec_s, n_msgs = min(decs)
+            cli_s, cli_summary = min(clis, key=lambda c: c[0])
+            wall, steps, t_end, _ = min(walls, key=lambda w: w[0])
+            cli_dir = tmp / f"cli{minutes}-{clis.index((cli_s, cli_summary))}"
             row = {"minutes": minutes, "tlog_mb": round(tlog.stat().st_size / 1e6, 2), "messages": n_msgs,
                    "steps": steps, "generated_s": round(gen_s, 1), "pymavlink_decode_s": round(dec_s, 3),
                    "mavhealth_replay_s": round(cli_s, 3), "in_process_s": round(wall, 3),
-                   "ratio_cli": round(cli_s / dec_s, 2), "ratio_in_process": round(wall / dec_s, 2),
+                   # each run's replay over the decode measured just before it (the same moment of
+                   # the machine's speed), the median over the runs
+                   "ratio_cli": _median_ratio(clis, decs), "ratio_in_process": _median_ratio(walls, decs),
                    "us_per_step": round(wall / steps * 1e6, 1),
                    "vehicle_s_per_wall_s": round(t_end / wall, 1),
-                   "mcap_mb": round((tmp / f"cli{minutes}" / f"{tlog.stem}.mcap").stat().st_size / 1e6, 2)}
+                   "mcap_mb": round((cli_dir / f"{tlog.stem}.mcap").stat().st_size / 1e6, 2),
+                   "runs": {"pymavlink_decode_s": [round(d[0], 3) for d in decs],
+                            "mavhealth_replay_s": [round(c[0], 3) for c in clis],
+                            "in_process_s": [round(w[0], 3) for w in walls]}}
             rows.append(row)
             print(row, flush=True)
             if minutes == minutes_list[-1]:
@@ -264,8 +285,10 @@ def main(argv: list[str] | None = None) -> int:
     lines = [f"# Replay throughput (simulator box flights, {flights})", "",
              f"Produced by `python -m bench.replay_speed{' --quick' if args.quick else ''}` on "
              f"{platform.machine()} ({os.cpu_count()} cores), Python {platform.python_version()}. Each "
-             "flight: a step fault of 0.3 on motor 1 half-way. Wall times of one run each, measured side "
-             "by side; ratio = wall / pymavlink decode of the same file.", "",
+             "flight: a step fault of 0.3 on motor 1 half-way. Wall times, each the best of "
+             f"{RUNS} runs taken in turn (every run in the JSON); ratio: each run's wall time over "
+             "pymavlink decoding the same file just before it, the median over the runs (pymavlink's "
+             "decode of one file varied 1.9-3.1 s on this VM within minutes).", "",
              "| flight | tlog MB | messages | steps | pymavlink decode s | `mavhealth replay` s | ratio | "
              "in-process s | ratio | µs/step | vehicle s per wall s | MCAP MB |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
