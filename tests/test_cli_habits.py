@@ -361,3 +361,39 @@ def test_no_message_points_at_the_bench_folder():
              for line, text in _user_strings(p) if "bench/" in text or "bench\\" in text]
     assert found == []
 
+
+
+def test_quiet_and_verbose_apply_where_logging_was_set_up_before_main(tlog, tmp_path):
+    """A program (or a test runner) that set up logging before calling main: basicConfig does nothing
+    then, so -q / -v set what mavhealth's loggers pass on — during the call only."""
+    import logging
+
+    damaged = tmp_path / "damaged.tlog"
+    data = tlog.read_bytes()
+    damaged.write_bytes(data[:len(data) // 2] + os.urandom(4000) + data[len(data) // 2:])
+
+    class Keep(logging.Handler):
+        def __init__(self):
+            super().__init__(logging.DEBUG)
+            self.records = []
+
+        def emit(self, record):
+            self.records.append(record)
+
+    root, keep = logging.getLogger(), Keep()
+    before = (root.level, logging.getLogger("mavhealth").level)
+    root.addHandler(keep)
+    root.setLevel(logging.INFO)
+    try:
+        levels = {}
+        for flag in ("-q", None, "-v"):
+            keep.records.clear()
+            main(["replay", str(damaged), "--logs", str(tmp_path / str(flag)), *([flag] if flag else [])])
+            levels[flag] = {r.levelno for r in keep.records if r.name.startswith("mavhealth")}
+    finally:
+        root.removeHandler(keep)
+        root.setLevel(before[0])
+    assert logging.WARNING in levels[None] and logging.INFO not in levels[None]  # skipped corrupt bytes
+    assert not levels["-q"] - {logging.ERROR, logging.CRITICAL}
+    assert logging.DEBUG in levels["-v"] or logging.INFO in levels["-v"]
+    assert logging.getLogger("mavhealth").level == before[1]  # as it was before the call

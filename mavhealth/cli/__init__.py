@@ -276,6 +276,11 @@ def main(argv: list[str] | None = None) -> int:
         args.fault, args.fault_default = ["1:step:0.4@30"], True
     level = logging.DEBUG if args.verbose else logging.ERROR if args.quiet else logging.WARNING
     logging.basicConfig(level=level, format="mavhealth: %(levelname)s %(name)s: %(message)s")
+    # basicConfig does nothing where logging was set up before (a program calling main, a test
+    # runner): -v / -q then still set what mavhealth's own loggers pass on, for this call only
+    own = logging.getLogger("mavhealth")
+    own_level = own.level
+    own.setLevel(level)
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)  # tiny matrices: BLAS threads only contend
@@ -293,6 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        own.setLevel(own_level)
 
 
 def _what_was_written(exc: KeyboardInterrupt) -> str:
