@@ -176,13 +176,11 @@ class OutputAnomalies:
         self.active: list[set[str]] = [set() for _ in range(n)]
         self._ceiling_us = -math.inf  # the highest PWM any output has reached since the reset
 
-    def at_top(self, fraction) -> np.ndarray:
-        """Per motor: the thrust fraction is at the top of its range."""
-        return np.asarray(fraction, dtype=float) >= self.top_fraction
-
-    def at_bottom(self, fraction) -> np.ndarray:
-        """Per motor: the thrust fraction is at the bottom of its range (no thrust to speak of)."""
-        return np.asarray(fraction, dtype=float) <= self.bottom_fraction
+    def ends(self, frac: list[float]) -> tuple[list[bool], list[bool]]:
+        """Per motor, of a frame's thrust fractions (plain floats): ``(at the bottom of its range — no
+        thrust to speak of —, at its top)``; NaN is neither, as numpy compares it."""
+        bottom_f, top_f = self.bottom_fraction, self.top_fraction
+        return [f <= bottom_f for f in frac], [f >= top_f for f in frac]
 
     def update(self, t_s: float, pwm_us, fraction, explained=None) -> list[Alert]:
         # plain floats: a frame is 4-8 motors, where numpy's per-call cost is most of the work
@@ -206,9 +204,7 @@ class OutputAnomalies:
             for i in range(n):
                 changes[i] -= head_changed[i]
         span_s = t_s - win[0][0]
-        top_f, bottom_f = self.top_fraction, self.bottom_fraction
-        top = [f >= top_f for f in frac]
-        bottom = [f <= bottom_f for f in frac]
+        bottom, top = self.ends(frac)
         self._ceiling_us = max(self._ceiling_us, max(pwm))
         ceiling = self._ceiling_us
         inside = [not top[i] and not bottom[i] and pwm[i] < ceiling for i in range(n)]

@@ -142,12 +142,16 @@ class HealthMonitor:
         self.last_accepted = v.accepts(rec)
         if not self.last_accepted:
             return []
-        kind = type(rec)  # the streams first, by how often they come (subclasses: the chain below)
-        if kind is Attitude:
+        if isinstance(rec, Attitude):  # the streams first, by how often they come
             return self._calibration_watch(self._attitude(rec))
-        if kind is ServoOutput:
+        if isinstance(rec, ServoOutput):
             return self._calibration_watch(self._outputs(rec))
-        if isinstance(rec, Heartbeat):
+        if isinstance(rec, LocalPosition):
+            self.gate.position(rec.d_m, v.armed)
+            if self.low_rate:  # no steps carry it
+                self._d_m = rec.d_m
+            self.aligner.push(rec)
+        elif isinstance(rec, Heartbeat):
             v.heartbeat(rec)
         elif isinstance(rec, ParamValue):
             v.param(rec, self.gate.current == "airborne", self.t_s)
@@ -155,15 +159,6 @@ class HealthMonitor:
             v.landed_state = rec.landed_state
         elif isinstance(rec, Battery):
             v.battery_v = rec.voltage_v
-        elif isinstance(rec, LocalPosition):
-            self.gate.position(rec.d_m, v.armed)
-            if self.low_rate:  # no steps carry it
-                self._d_m = rec.d_m
-            self.aligner.push(rec)
-        elif isinstance(rec, ServoOutput):
-            return self._calibration_watch(self._outputs(rec))
-        elif isinstance(rec, Attitude):
-            return self._calibration_watch(self._attitude(rec))
         return []
 
     def _calibration_watch(self, events: list) -> list:

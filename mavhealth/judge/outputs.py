@@ -43,9 +43,7 @@ class OutputChecks:
 
     def _flags(self) -> None:
         f = self._frac.tolist() if isinstance(self._frac, np.ndarray) else [float(x) for x in self._frac]
-        bottom, top = self.anomalies.bottom_fraction, self.anomalies.top_fraction
-        self._bottom = [x <= bottom for x in f]  # NaN: neither, as numpy compares it
-        self._top = [x >= top for x in f]
+        self._bottom, self._top = self.anomalies.ends(f)
 
     def bottom_flags(self) -> list[bool]:
         """Per motor: at the bottom of its range (all False while not checking)."""

@@ -67,7 +67,6 @@ class EventEncoder:
         # the JSON number of round(value, 6). Non-finite values take the json path (left out).
         self._loe_value_keys = (*keys.loe, *keys.std, *keys.step, "adapt", "nis")
         self._judged = JudgedTracker(n_motors)
-        self._all_flown = False  # every motor judged in flight once: see estimate()
         display = f"%.{DISPLAY_DECIMALS}f"
         self._loe_template = printf_template(self._loe_value_keys,
                                              '"gate":"%s","gate_code":%d,"degraded":%s,"basis":"%s",'
@@ -108,13 +107,9 @@ class EventEncoder:
         except (TypeError, ValueError, OverflowError) as exc:
             raise self._not_numbers(exc) from None
         # Once every motor has been judged in flight, the tracker's state no longer changes and a finite
-        # estimate without reasons of its own has every motor judged: the common step skips it.
-        if finite and self._all_flown and not e.not_judged:
-            reasons = None
-        else:
-            reasons = self._judged.reasons(e)
-            if e.gate == "airborne" and not any(reasons):
-                self._all_flown = True
+        # estimate without reasons of its own has every motor judged: the common step skips it (the
+        # sum above already said it is finite).
+        reasons = None if finite and self._judged.all_flown and not e.not_judged else self._judged.reasons(e)
         ns = self.ns(e.t_s)
         if ns is None:
             return None

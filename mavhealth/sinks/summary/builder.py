@@ -131,6 +131,12 @@ class JudgedTracker:
         self._all_flown = False
         self._none = ("",) * n_motors
 
+    @property
+    def all_flown(self) -> bool:
+        """Every motor has been judged in flight once: from now on only an estimate's own reasons or a
+        NaN make a motor not judged."""
+        return self._all_flown
+
     def reasons(self, e: Estimate) -> tuple[str, ...]:
         if self._all_flown and not e.not_judged:  # the common estimate: nothing but a NaN can make one
             try:
