@@ -18,7 +18,6 @@ Rows: the checkpoints in each sixth of the flight (by vehicle time), their media
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import tempfile
@@ -27,7 +26,7 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from bench._common import add_out, parser, start  # noqa: E402
+from bench._common import add_out, parser, start, write_results  # noqa: E402
 
 
 def replay(tlog: Path, out: Path, bounded: bool) -> list[tuple[float, float]]:
@@ -96,8 +95,6 @@ def main(argv: list[str] | None = None) -> int:
             result["modes"][name] = sixths(costs, minutes)
             print(name, result["modes"][name], flush=True)
     stem = "checkpoint_cost_quick" if args.quick else "checkpoint_cost"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
     lines = [f"# Checkpoint cost on the packet thread ({minutes}-minute simulator box flight)", "",
              f"Produced by `python -m bench.checkpoint_cost{' --quick' if args.quick else ''}` on "
              f"{platform.machine()} ({os.cpu_count()} cores), Python {platform.python_version()}: ms the "
@@ -111,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             lines.append(f"| {name} | {r['from_min']}–{r['to_min']} | {r['checkpoints']} | "
                          f"{r['median_ms']} | {r['max_ms']} |")
-    (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    write_results(args.out, stem, result, lines)
     return 0
 
 

@@ -15,7 +15,6 @@ copied into its ``mavhealth/filters``), and must have ``bench.replay_speed.in_pr
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import re
@@ -25,7 +24,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench._common import REPO, add_out, parser, start
+from bench._common import REPO, add_out, parser, start, write_results
 
 FLIGHT = ["--fast", "--mission", "box", "--duration", "40", "--seed", "3", "--fault", "1:step:0.3@20"]
 DRIVER = """
@@ -87,10 +86,6 @@ def main(argv: list[str] | None = None) -> int:
     base = rows[0]["instructions_per_replay"]
     for r in rows:
         r["vs_first"] = round(r["instructions_per_replay"] / base - 1.0, 4)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "replay_instructions.json").write_text(json.dumps(
-        {"flight": FLIGHT, "rows": rows, "machine": platform.machine(), "python": platform.python_version()},
-        indent=1) + "\n")
     lines = ["# Replay cost in instructions (valgrind)", "",
              "Produced by `python -m bench.replay_instructions"
              + "".join(" --tree <a checkout of " + r["commit"] + ">" for r in rows[:-1]) + f"` on "
@@ -103,7 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         lines.append(f"| {r['commit']} | {r['steps']} | {r['instructions_per_replay']:,} | "
                      f"{r['instructions_per_step']:,} | {100 * r['vs_first']:+.1f} % |")
-    (args.out / "replay_instructions.md").write_text("\n".join(lines) + "\n")
+    write_results(args.out, "replay_instructions", {"flight": FLIGHT, "rows": rows,
+                                                     "machine": platform.machine(),
+                                                     "python": platform.python_version()}, lines)
     return 0
 
 

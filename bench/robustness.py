@@ -15,7 +15,6 @@ alarm, and the mean steady-state error over the last 5 s.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, replace
@@ -23,7 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from bench._common import add_out, parser, start
+from bench._common import add_out, parser, start, write_results
 from bench.harness import fmt, metrics, run_filter
 from bench.stub_truth import run_stub_truth
 from mavhealth.filters import FilterConfig
@@ -110,8 +109,6 @@ def main(argv: list[str] | None = None) -> int:
                   f"ss={row['ss_err_mean']:.3f} meanLOE={row['mean_final_loe']:.3f}", flush=True)
     elapsed = time.perf_counter() - t0
     stem = "robustness_quick" if args.quick else "robustness"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"{stem}.json").write_text(json.dumps(rows, indent=1) + "\n")
     lines = [f"# Robustness on held-out simulator flights ({'quick' if args.quick else 'full'})", "",
              f"Produced by `python -m bench.robustness{' --quick' if args.quick else ''}` "
              f"in {elapsed:.0f} s; "
@@ -125,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                      f"{fmt(_nan(r['crosstalk_max']))} | {fmt(_nan(r['false_alarm_max']))} | "
                      f"{fmt(_nan(r['max_abs_loe_no_fault']))} | {r['ss_err_mean']:.3f} | "
                      f"{r['mean_final_loe']:.3f} |")
-    (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    write_results(args.out, stem, rows, lines)
     print(f"wrote {args.out / stem}.json/.md in {elapsed:.0f} s")
     return 0
 
