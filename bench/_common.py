@@ -92,3 +92,17 @@ def write_results(out: Path, stem: str, payload, lines: list[str]) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{stem}.json").write_text(json.dumps(payload, indent=1, default=str) + "\n")
     (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+
+
+def watched_monitor(watch: Callable, *args, **kwargs):
+    """A :class:`~mavhealth.pipeline.HealthMonitor` (made with ``args``/``kwargs``) whose every filter step
+    goes through ``watch(step, st)``, ``step`` being the monitor's own: for a bench or a test that looks at
+    the filter around each step. A subclass, because the monitor is compiled (mavhealth/_native.py): its
+    methods cannot be replaced on an instance."""
+    from mavhealth.pipeline import HealthMonitor
+
+    class Watched(HealthMonitor):
+        def _step(self, st):
+            return watch(super()._step, st)
+
+    return Watched(*args, **kwargs)

@@ -34,17 +34,27 @@ from bench._common import REPO, RESULTS, parser, start
 ENV = {**os.environ, "PYTHONPATH": str(REPO), "MAVLINK20": "1"}
 LOSS_BOUND_S = 1.5
 TIMED_TOPICS = ("/mavlink/ATTITUDE", "/mavlink/LOCAL_POSITION_NED", "/mavlink/SERVO_OUTPUT_RAW")
+# `mavhealth ARGS` slowed down: after the run takes each record, its log time is printed and the process
+# sleeps argv[1] s. It wraps the source that `run` is given (the runner itself is compiled: its methods
+# cannot be replaced; `run` is looked up in mavhealth.runner by the commands at each call)
 PACED = """
 import sys, time
 import mavhealth.runner as runner
-push = runner.Session.push
-def paced(self, rec, msg):
-    out = push(self, rec, msg)
-    sys.stdout.write(f"{runner._t_of(rec, self.monitor)!r}\\n")
-    sys.stdout.flush()
-    time.sleep(float(sys.argv[1]))
-    return out
-runner.Session.push = paced
+
+class Paced:
+    def __init__(self, source, monitor):
+        self._source, self._monitor = source, monitor
+    def __getattr__(self, name):
+        return getattr(self._source, name)
+    def __iter__(self):
+        for rec, msg in self._source:
+            yield rec, msg  # back here once the run has pushed it
+            sys.stdout.write(f"{runner._t_of(rec, self._monitor)!r}\\n")
+            sys.stdout.flush()
+            time.sleep(float(sys.argv[1]))
+
+run = runner.run
+runner.run = lambda source, monitor, *args, **kwargs: run(Paced(source, monitor), monitor, *args, **kwargs)
 from mavhealth.cli import main
 raise SystemExit(main(sys.argv[2:]))
 """

@@ -28,7 +28,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from bench._common import REAL_DATA as REAL
-from bench._common import RESULTS, parser, start
+from bench._common import RESULTS, parser, start, watched_monitor
 from mavhealth.errors import MavhealthError
 from mavhealth.events import Alert, Estimate
 from mavhealth.ingest.records import ParamValue, ServoOutput
@@ -39,7 +39,6 @@ from mavhealth.steady import AIRFRAME_SIGMA, STEADY_WINDOW_S
 
 
 def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict:
-    mon = HealthMonitor(None, MonitorConfig(baseline=baseline, steady_window_s=window_s))
     src = open_log(path)
     raw, rep, t_air = [], [], {"t": None}
     trace = []  # t, reported LOE, raw LOE (airborne)
@@ -49,9 +48,8 @@ def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict
     nis = []  # (t, NIS / outputs measured, basis) per airborne filter update
     alert_basis = {}  # id(Alert) -> the basis before the step that raised it
     alerts_seen = []  # (t, motor, level, basis) of every alert handed out
-    step = mon._step
 
-    def observed_step(st):
+    def observed_step(step, st):
         f0 = mon.estimator.filter
         n0, b0 = (f0.steps if f0 is not None else None), mon.basis
         events = step(st)
@@ -64,7 +62,7 @@ def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict
                 alert_basis[id(ev)] = b0  # the identification comes after the step's judgement
         return events
 
-    mon._step = observed_step
+    mon = watched_monitor(observed_step, None, MonitorConfig(baseline=baseline, steady_window_s=window_s))
 
     def on_event(ev, m):
         if isinstance(ev, Alert):

@@ -69,3 +69,13 @@ class OutputError(MavhealthError, OSError):
         super().__init__(f"cannot write {path}: {reason}")
         self.path = str(path)
         self.reason = reason
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run ended by a signal after it finished its outputs; ``signal_name`` is ``SIGTERM`` / ``SIGINT``.
+    (Raised by :func:`mavhealth.runner.run`; defined here because the runner is compiled with mypyc,
+    which cannot compile a subclass of ``KeyboardInterrupt``.)"""
+
+    def __init__(self, signal_name: str):
+        super().__init__(signal_name)
+        self.signal_name = signal_name

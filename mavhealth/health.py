@@ -13,8 +13,10 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from .errors import ConfigError, UsageError
 from .events import LEVELS, Alert
@@ -22,6 +24,8 @@ from .events import LEVELS, Alert
 STATUSTEXT_MAX = 50
 
 
+# mypyc: a plain Python class (built from user input: its own checks, not mypyc's, refuse bad values)
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class HealthConfig:
     warning: float = 0.2
@@ -54,7 +58,7 @@ def alert_text(motor: int, loe: float, level: str) -> str:
 
 
 class _MotorHealth:
-    def __init__(self):
+    def __init__(self) -> None:
         self.level = 0
         self.candidate = 0
         self.since_s = -math.inf
@@ -148,8 +152,8 @@ class OutputAnomalies:
     motor down to its floor): their bottom rule does not fire while it holds.
     """
 
-    WORDS = {"floor": "OUTPUT AT MIN", "bottom": "OUTPUT AT MIN", "top": "OUTPUT AT MAX",
-             "frozen": "OUTPUT FROZEN"}
+    WORDS: ClassVar[dict[str, str]] = {"floor": "OUTPUT AT MIN", "bottom": "OUTPUT AT MIN",
+                                       "top": "OUTPUT AT MAX", "frozen": "OUTPUT FROZEN"}
 
     def __init__(self, n_motors: int, bottom_s: float = 0.3, top_s: float = 1.0, frozen_s: float = 1.0,
                  bottom_fraction: float = 0.01, top_fraction: float = 0.98, moving_us: float = 20.0,
@@ -164,7 +168,8 @@ class OutputAnomalies:
         self.frozen_samples = frozen_samples
         self.reset()
 
-    KINDS = tuple(WORDS)  # floor, bottom, top, frozen: the order each frame's conditions are handled in
+    # floor, bottom, top, frozen: the order each frame's conditions are handled in
+    KINDS: ClassVar[tuple[str, ...]] = tuple(WORDS)
 
     def reset(self) -> None:
         n = self.n
@@ -236,7 +241,8 @@ class OutputAnomalies:
                     since[k] = t_s - self.hold[kind] if on else None
                 else:
                     since[k] = (since[k] if since[k] is not None else t_s) if on else None
-                due = since[k] is not None and t_s - since[k] >= self.hold[kind] - 1e-9
+                since_k = since[k]
+                due = since_k is not None and t_s - since_k >= self.hold[kind] - 1e-9
                 if due and kind not in self.active[i]:
                     self.active[i].add(kind)
                     if t_s - self._last_sent[i][kind] >= self.min_interval_s - 1e-9:  # else: said just now

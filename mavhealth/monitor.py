@@ -11,8 +11,12 @@ module are thin shells over it (:mod:`mavhealth.runner`).
 from __future__ import annotations
 
 import logging
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from .config import MonitorConfig
 from .estimate.balance import BalanceTracker, judge_balance
@@ -20,6 +24,7 @@ from .estimate.estimator import Estimator
 from .estimate.gate import FlightGate
 from .estimate.identify import Calibration, Identification
 from .events import Alert, Estimate, Notice, RunInfo
+from .filters.base import RunningFilter
 from .identity import vehicle_identity
 from .ingest.align import Aligner, Step
 from .ingest.conditioning import OutputConditioner
@@ -27,6 +32,7 @@ from .ingest.records import Attitude, Battery, Heartbeat, LandedState, LocalPosi
 from .judge.judge import HealthJudge
 from .model import MAVLINK12
 from .stream import RateCheck, StreamWatch, reboot_note
+from .thrust import ThrustCurve
 from .vehicle import VehicleProfile
 from .vehicle_setup import VehicleSetup
 
@@ -47,10 +53,8 @@ def mean_of(values: list[float], array: np.ndarray) -> float:
     return sum(values) / n if n < 8 else float(array.sum()) / n
 
 
-def _of(part: str, name: str):
-    return property(lambda self: getattr(getattr(self, part), name), doc=f"``{part}.{name}``")
-
-
+# compiled (mavhealth/_native.py); a subclass may watch its steps (tests, bench/real_logs.py)
+@mypyc_attr(allow_interpreted_subclasses=True)
 class HealthMonitor:
     """Feed records of every system; the first autopilot HEARTBEAT (or ``config.sysid``) picks the
     vehicle, the rest is ignored. ``profile`` None: the simulator's own when it announces itself
@@ -94,7 +98,8 @@ class HealthMonitor:
         return RunInfo(p.name if p else None, self.filter_name, p.n_motors if p else None,
                        (*self.notes, *unidentified, *self.link_notes()), self.basis, self.input_gaps,
                        self.sysid, self.compid,
-                       b and {"source": b.source, "loe": list(b.loe), "sigma": list(b.sigma)},
+                       None if b is None else {"source": b.source, "loe": list(b.loe),
+                                               "sigma": list(b.sigma)},
                        pn and {"taken": list(pn[0]), "assumed": list(pn[1])}, self._identification_info(),
                        self._balance_info(), self.low_rate)
 
@@ -161,6 +166,152 @@ class HealthMonitor:
             v.battery_v = rec.voltage_v
         return []
 
+    # what the monitor's parts know, read through it (the summary, the CLI, the MAVProxy module)
+    @property
+    def sysid(self) -> int | None:
+        """``vehicle.sysid``"""
+        return self.vehicle.sysid
+
+    @property
+    def compid(self) -> int | None:
+        """``vehicle.compid``"""
+        return self.vehicle.compid
+
+    @property
+    def vehicle_type(self) -> str | None:
+        """``vehicle.vehicle_type``"""
+        return self.vehicle.vehicle_type
+
+    @property
+    def autopilot(self) -> int | None:
+        """``vehicle.autopilot``"""
+        return self.vehicle.autopilot
+
+    @property
+    def params(self) -> dict[str, float]:
+        """``vehicle.params``"""
+        return self.vehicle.params
+
+    @property
+    def armed(self) -> bool:
+        """``vehicle.armed``"""
+        return self.vehicle.armed
+
+    @property
+    def landed_state(self) -> int | None:
+        """``vehicle.landed_state``"""
+        return self.vehicle.landed_state
+
+    @property
+    def battery_v(self) -> float | None:
+        """``vehicle.battery_v``"""
+        return self.vehicle.battery_v
+
+    @property
+    def profile(self) -> VehicleProfile | None:
+        """``vehicle.profile``"""
+        return self.vehicle.profile
+
+    @property
+    def profile_from(self) -> str | None:
+        """``vehicle.profile_from``"""
+        return self.vehicle.profile_from
+
+    @property
+    def profile_notes(self) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
+        """``vehicle.profile_notes``"""
+        return self.vehicle.profile_notes
+
+    @property
+    def seen(self) -> Counter:
+        """``vehicle.seen``"""
+        return self.vehicle.seen
+
+    @property
+    def ignored(self) -> Counter:
+        """``vehicle.ignored``"""
+        return self.vehicle.ignored
+
+    @property
+    def vehicles_seen(self) -> dict[int, int]:
+        """``vehicle.vehicles_seen``"""
+        return self.vehicle.vehicles_seen
+
+    @property
+    def unsupported(self) -> str | None:
+        """``vehicle.unsupported``"""
+        return self.vehicle.unsupported
+
+    @property
+    def thrust_curve(self) -> Callable[[], ThrustCurve]:
+        """``vehicle.thrust_curve``"""
+        return self.vehicle.thrust_curve
+
+    @property
+    def accepts(self) -> Callable[[Any], bool]:
+        """``vehicle.accepts``"""
+        return self.vehicle.accepts
+
+    @property
+    def filter(self) -> RunningFilter | None:
+        """``estimator.filter``"""
+        return self.estimator.filter
+
+    @property
+    def restarts(self) -> int:
+        """``estimator.restarts``"""
+        return self.estimator.restarts
+
+    @property
+    def divergences(self) -> int:
+        """``estimator.divergences``"""
+        return self.estimator.divergences
+
+    @property
+    def too_slow_hz(self) -> float | None:
+        """``rate.too_slow_hz``"""
+        return self.rate.too_slow_hz
+
+    @property
+    def bad_pwm(self) -> int:
+        """``conditioner.bad_pwm``"""
+        return self.conditioner.bad_pwm
+
+    @property
+    def glitches(self) -> int:
+        """``conditioner.glitches``"""
+        return self.conditioner.glitches
+
+    @property
+    def restamped_servo(self) -> int:
+        """``conditioner.restamped``"""
+        return self.conditioner.restamped
+
+    @property
+    def reboots(self) -> int:
+        """reboots seen (time going back)"""
+        return len(self.aligner.reboots)
+
+    @property
+    def input_gaps(self) -> int:
+        return self.aligner.gaps
+
+    @property
+    def gate_state(self) -> str:
+        return self.gate.current
+
+    @property
+    def basis(self) -> str | None:  # fast / steady
+        return self.judge.basis.basis if self.judge else None
+
+    @property
+    def steady_raw(self) -> np.ndarray | None:
+        return self.judge.basis.steady_raw if self.judge else None
+
+    @property
+    def reported_loe(self) -> np.ndarray | None:
+        return self.judge.loe if self.judge else None
+
     def _calibration_watch(self, events: list) -> list:
         """What the vehicle is identified from must be healthy: an alert before it ends the calibration."""
         if self.calibration is not None and not self.calibration.stopped:
@@ -170,15 +321,15 @@ class HealthMonitor:
                                       "vehicle was identified")
         return events
 
-    def _outputs(self, s: ServoOutput) -> list[Alert | Notice]:
-        s = self.vehicle.paired(self.conditioner.unwrapped(s, self._last_att_ms))
-        if s is None or not self.conditioner.plausible(s):
+    def _outputs(self, s: ServoOutput) -> list[Alert] | list[Notice] | list[Alert | Notice]:
+        paired = self.vehicle.paired(self.conditioner.unwrapped(s, self._last_att_ms))
+        if paired is None or not self.conditioner.plausible(paired):
             return []
-        s = self.conditioner.deglitched(s)
+        s = self.conditioner.deglitched(paired)
         self.aligner.push(s)
         if self.low_rate:
             return self._low_rate_frame(s)
-        alerts = self._output_checks(s)
+        alerts: list[Alert] | list[Alert | Notice] = self._output_checks(s)
         if self._notices:
             alerts, self._notices = [*self._notices, *alerts], []
         return alerts
@@ -201,7 +352,9 @@ class HealthMonitor:
         if self.balance is not None and len(frac) == self.balance.n:
             self.balance.add(t_s, frac)
         settled = t_s - self.estimator.segment_start_s >= self.cfg.settle_s
-        return self.judge.output_frame(t_s, pwm, frac, curve.pwm_min_us, settled, self.t_s)
+        j = self.judge
+        assert j is not None  # made by the time the gate can be airborne
+        return j.output_frame(t_s, pwm, frac, curve.pwm_min_us, settled, self.t_s)
 
     def _low_rate_frame(self, s: ServoOutput) -> list[Notice]:
         """An output frame of a stream too slow for the filter: the flight gate and the balance only
@@ -209,18 +362,23 @@ class HealthMonitor:
         so (and so opens the run's outputs)."""
         t_s = s.t_boot_us / 1e6
         v = self.vehicle
-        if s.port != 0 or (self.judge is None and not v.armed) or self._ready(t_s) is None:
+        if s.port != 0 or (self.judge is None and not v.armed):
             return []  # modelled once armed: a ground station downloads the parameters before
+        profile = self._ready(t_s)  # v.profile
+        if profile is None:
+            return []
         pwm = self.aligner.motor_pwm(s)
-        if pwm is None or len(pwm) != v.profile.n_motors:
+        if pwm is None or len(pwm) != profile.n_motors:
             return []
         frac = v.thrust_curve().fraction(pwm, v.battery_v)
         gate = self.gate.update(t_s, v.armed, v.landed_state, float(np.mean(frac)), self._d_m)
         self.t_s = t_s
+        balance = self.balance
+        assert balance is not None  # made with the judge, by _ready
         if gate == "airborne":
-            self.balance.add(t_s, frac)
+            balance.add(t_s, frac)
         else:
-            self.balance.off()
+            balance.off()
             v.landed()
         if self._low_rate_said:
             return []
@@ -249,7 +407,7 @@ class HealthMonitor:
                 self.calibration = Calibration(profile)
         return profile
 
-    def _attitude(self, a: Attitude) -> list[Estimate | Alert | Notice]:
+    def _attitude(self, a: Attitude) -> list[Notice] | list[Estimate | Alert | Notice]:
         self._last_att_ms = a.t_boot_ms
         if self.rate.take(a.t_boot_ms):
             return []  # refused, or the first samples that judge the rate
@@ -278,15 +436,20 @@ class HealthMonitor:
             self._d_m = float(step.y[2])
         gate = self.gate.update(step.t_s, v.armed, v.landed_state, mean_of(frac_l, frac), self._d_m)
         j, est = self.judge, self.estimator
+        assert j is not None  # made by _ready
         if step.restart:
             est.restart()
             j.basis.restart()
+        alerts: list[Alert]
+        not_judged: tuple[str, ...]
         alerts, not_judged, degraded = [], (), False
         if gate == "airborne":
             degraded = est.step(profile, step.t_s, step.dt_s, step.y, step.mask, frac, None, step.measured)
-            self.loe_raw = est.filter.loe.copy()
+            filt = est.filter
+            assert filt is not None  # a step leaves one
+            self.loe_raw = filt.loe.copy()
             k = est.consistency(step.t_s, step.measured)
-            fast_std = np.array([s * k for s in est.filter.loe_std_list()])
+            fast_std = np.array([s * k for s in filt.loe_std_list()])
             settled = step.t_s - est.segment_start_s >= self.cfg.settle_s
             alerts, not_judged = j.airborne(step.t_s, self.loe_raw, fast_std, settled)
             if j.basis.identified:
@@ -294,12 +457,14 @@ class HealthMonitor:
             if self.calibration is not None and settled and not degraded \
                     and not (any(j.outputs.bottom_flags()) or any(j.top_recently(step.t_s))):
                 self._calibrate(step, frac)  # not where an output is at an end of its range
-            state = tuple(est.filter.x.tolist())
+            state = tuple(filt.x.tolist())
         else:
             j.landed()
             est.stop()
             v.landed()
-            self.balance.off()
+            balance = self.balance
+            assert balance is not None  # made with the judge
+            balance.off()
             state = tuple(float(x) for x in MAVLINK12.state_from(np.where(step.mask, step.y, 0.0)))
         return [j.estimate(step.t_s, gate, state, est.filter, degraded, not_judged), *alerts]
 
@@ -321,7 +486,9 @@ class HealthMonitor:
             return
         self._validated = True
         nis = est.median_nis(t_s)
-        if nis is None or nis < NIS_LIMIT or any(lv != "ok" for lv in self.judge.levels()):
+        j = self.judge
+        assert j is not None  # checked from _step
+        if nis is None or nis < NIS_LIMIT or any(lv != "ok" for lv in j.levels()):
             return
         self._drop_identified(t_s, f"median NIS per output {nis:.3g} over the {VALIDATE_S:g} s after it, "
                                    f"limit {NIS_LIMIT:g}")
@@ -330,35 +497,23 @@ class HealthMonitor:
         self.notes.append(f"the identified model did not fit the flight after it ({why}; t = {t_s:.1f} s): "
                           "health from the steady basis for the rest of the flight")
         self.estimator.drop_model()
-        self.judge.basis.drop_identified()
+        j = self.judge
+        assert j is not None  # checked from _step
+        j.basis.drop_identified()
 
     def _calibrate(self, step: Step, frac) -> None:
-        result = self.calibration.add(step.t_s, step.dt_s, step.y, step.mask, frac, self.estimator.segments)
+        c = self.calibration
+        assert c is not None  # _step calls it only then
+        result = c.add(step.t_s, step.dt_s, step.y, step.mask, frac, self.estimator.segments)
         if result is None:
             return
         self.identification, self.calibration = result, None
         self.notes.append(result.note())
         if result.ok:
-            self.estimator.use(result.profile, result.q_rates)
-            self.judge.basis.use_identified()
+            identified, j = result.profile, self.judge
+            assert identified is not None and j is not None  # an ok identification has its profile
+            self.estimator.use(identified, result.q_rates)
+            j.basis.use_identified()
             self._divergences_at_id = self.estimator.divergences
         log.info("%s", result.note())
 
-
-# what the monitor's parts know, read through it (the summary, the CLI, the MAVProxy module)
-_READ_THROUGH = {
-    "vehicle": ("sysid", "compid", "vehicle_type", "autopilot", "params", "armed", "landed_state",
-                "battery_v", "profile", "profile_from", "profile_notes", "seen", "ignored", "vehicles_seen",
-                "unsupported", "thrust_curve", "accepts"),
-    "estimator": ("filter", "restarts", "divergences"), "rate": ("too_slow_hz",),
-    "conditioner": ("bad_pwm", "glitches")}
-for _part, _names in _READ_THROUGH.items():
-    for _name in _names:
-        setattr(HealthMonitor, _name, _of(_part, _name))
-HealthMonitor.restamped_servo = _of("conditioner", "restamped")
-HealthMonitor.reboots = property(lambda self: len(self.aligner.reboots), doc="reboots seen (time going back)")
-HealthMonitor.input_gaps = property(lambda self: self.aligner.gaps)
-HealthMonitor.gate_state = property(lambda self: self.gate.current)
-HealthMonitor.basis = property(lambda self: self.judge.basis.basis if self.judge else None)  # fast / steady
-HealthMonitor.steady_raw = property(lambda self: self.judge.basis.steady_raw if self.judge else None)
-HealthMonitor.reported_loe = property(lambda self: self.judge.loe if self.judge else None)

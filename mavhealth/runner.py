@@ -34,12 +34,14 @@ import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from .errors import InputError, UsageError
+from .errors import InputError, Interrupted, UsageError  # Interrupted: raised here, defined there
 from .events import Alert, Estimate, InputMessage, InputStats, Notice, RunInfo
 from .identity import source_uid, vehicle_identity
+from .ingest.records import Raw
 from .ingest.sources import open_log
 from .pipeline import HealthMonitor
 from .sinks import FailedOutput
@@ -55,14 +57,6 @@ CHECKPOINT_EVERY_ESTIMATES = 1000  # estimates between them, at most (a replay r
 # packet thread stays bounded over a long flight (over all of them, a 1-hour flight's took ~10 ms); the
 # final summary takes every sample
 CHECKPOINT_SAMPLES = 2_000
-
-
-class Interrupted(KeyboardInterrupt):
-    """A run ended by a signal after it finished its outputs; ``signal_name`` is ``SIGTERM`` / ``SIGINT``."""
-
-    def __init__(self, signal_name: str):
-        super().__init__(signal_name)
-        self.signal_name = signal_name
 
 
 class StopRequest:
@@ -144,7 +138,7 @@ class Session:
         self.buffer_limit = buffer_limit
         self.sinks: list | None = None
         self.builder: SummaryBuilder | None = None
-        self._pending: list[tuple[float, object]] = []  # (t_s, raw) until the sinks are open
+        self._pending: list[tuple[float, Raw]] = []  # (t_s, raw) until the sinks are open
         self._dropped = 0
         self.summary: dict | None = None
         self.stats = stats
@@ -179,11 +173,15 @@ class Session:
             if self.sinks is None:
                 self._open_sinks()
             if isinstance(ev, Estimate):
-                self.builder.estimate(ev)
+                builder = self.builder
+                assert builder is not None  # made with the sinks
+                builder.estimate(ev)
                 self._each("estimate", ev)
                 self._estimates_since_checkpoint += 1
             elif isinstance(ev, Alert):
-                self.builder.alert(ev)
+                builder = self.builder
+                assert builder is not None  # made with the sinks
+                builder.alert(ev)
                 self._each("alert", ev)
             elif isinstance(ev, Notice):
                 self._each("notice", ev)
@@ -206,21 +204,25 @@ class Session:
 
     def _each(self, method: str, item) -> None:
         """``sink.<method>(item)`` on every sink; one that raises OSError is dropped (see the module doc)."""
-        failed = None
-        for s in self.sinks:
+        failed: list[tuple[Any, OSError]] | None = None
+        sinks = self.sinks
+        assert sinks is not None  # called once the sinks are open
+        for s in sinks:
             if not hasattr(s, method):  # an optional event (a Notice) for a sink that takes none
                 continue
             try:
                 getattr(s, method)(item)
             except OSError as exc:
                 failed = (failed or []) + [(s, exc)]
-        for s, exc in failed or ():
-            self._drop(s, exc)
+        for s, err in failed or ():
+            self._drop(s, err)
 
     def _drop(self, sink, exc: BaseException) -> None:
         """An output that failed: said once, noted in the summary, closed as far as it goes, dropped."""
-        if sink in self.sinks:
-            self.sinks.remove(sink)
+        sinks = self.sinks
+        assert sinks is not None  # called once the sinks are open
+        if sink in sinks:
+            sinks.remove(sink)
         kind, t_s = _output_kind(sink), self.monitor.t_s
         self.output_errors.append({"output": kind, "path": _output_path(sink), "error": str(exc),
                                    "t_s": None if t_s is None else round(float(t_s), 4)})
@@ -238,8 +240,10 @@ class Session:
     def _open_sinks(self) -> None:
         monitor = self.monitor
         self.sinks = list(self.make_sinks(monitor))
-        self.builder = SummaryBuilder(self.source_name, monitor.profile.name, monitor.filter_name,
-                                      monitor.profile.n_motors)
+        profile = monitor.profile
+        assert profile is not None  # the sinks are made once the vehicle is modelled (push)
+        self.builder = SummaryBuilder(self.source_name, profile.name, monitor.filter_name,
+                                      profile.n_motors)
         for s in [s for s in self.sinks if isinstance(s, FailedOutput)]:
             self._drop(s, s.error)
         # a sink says it has no use for input messages with wants_messages = False (the MCAP with
@@ -377,7 +381,9 @@ def _result(builder, total: InputStats, info: RunInfo, source_name: str, sample_
             from .sinks.summary import empty_result
 
             return empty_result(source_name, info.filter_name, total)
-        builder = SummaryBuilder(source_name, info.vehicle, info.filter_name, info.n_motors)
+        n_motors = info.n_motors
+        assert n_motors is not None  # given with the vehicle (HealthMonitor.run_info)
+        builder = SummaryBuilder(source_name, info.vehicle, info.filter_name, n_motors)
     return builder.result(total, sample_limit)
 
 

@@ -39,8 +39,10 @@ import logging
 import math
 import re
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from .errors import InputError, UsageError
 from .estimate.running import WindowMedian
@@ -63,6 +65,10 @@ MAX_BASELINE_DEPTH = 16
 # a healthy flight's is ≤ 0.16.
 BASELINE_LOE_RANGE = (-0.5, 0.5)
 MAX_BASELINE_SIGMA = 0.5
+# the "mavhealth_baseline" version Baseline.to_json writes (1: without identity and outlier), and those
+# Baseline.from_json reads
+BASELINE_FORMAT = 2
+BASELINE_FORMATS_READ = (1, 2)
 _JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"?', re.DOTALL)  # to the end if unterminated: linear
 
 
@@ -151,6 +157,8 @@ class SteadyWindow:
         return self.value
 
 
+# mypyc: a plain Python class (read from a file: its own checks, not mypyc's, refuse bad values)
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class Baseline:
     """A healthy flight of the same vehicle: its steady raw LOE per motor (the reference) and the σ of a
@@ -169,11 +177,8 @@ class Baseline:
     identity: VehicleIdentity | None = None
     outlier: str = ""
 
-    FORMAT = 2  # the "mavhealth_baseline" version of to_json (1: without identity and outlier)
-    FORMATS_READ = (1, 2)
-
     def to_json(self) -> dict:
-        return {"mavhealth_baseline": self.FORMAT, "source": self.source, "vehicle": self.vehicle,
+        return {"mavhealth_baseline": BASELINE_FORMAT, "source": self.source, "vehicle": self.vehicle,
                 "window_s": self.window_s, "windows": self.windows, "loe": list(self.loe),
                 "sigma": list(self.sigma),
                 "identity": self.identity.to_json() if self.identity is not None else None,
@@ -188,9 +193,12 @@ class Baseline:
             return InputError(f"baseline {name}: {field}: expected {expected}, got {got!r}"[:300])
 
         version = d.get("mavhealth_baseline") if isinstance(d, dict) else None
-        if not isinstance(d, dict) or isinstance(version, bool) or version not in cls.FORMATS_READ:
-            raise bad("mavhealth_baseline", f"{' or '.join(map(str, cls.FORMATS_READ))} (a file written by "
-                      "'mavhealth baseline')", version if isinstance(d, dict) else type(d).__name__)
+        if not isinstance(d, dict) or isinstance(version, bool) or version not in BASELINE_FORMATS_READ:
+            raise bad("mavhealth_baseline", f"{' or '.join(map(str, BASELINE_FORMATS_READ))} (a file "
+                      "written by 'mavhealth baseline')",
+                      version if isinstance(d, dict) else type(d).__name__)
+        loe: Any  # the file's values: lists of numbers once checked below
+        sigma: Any
         loe, sigma = d.get("loe"), d.get("sigma")
         for field, v in (("loe", loe), ("sigma", sigma)):
             if not (isinstance(v, list) and 1 <= len(v) <= 16 and all(

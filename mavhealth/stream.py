@@ -74,8 +74,9 @@ class StreamWatch:
         while len(times) > RESUME_N and times[0] < t_ms - WINDOW_S * 1000:
             times.popleft()
         t_s = t_ms / 1000
-        if self._paused_s is not None:
-            return self._maybe_resume(t_s)
+        paused_s = self._paused_s
+        if paused_s is not None:
+            return self._maybe_resume(t_s, paused_s)
         if t_ms - self._first_ms < WINDOW_S * 1000:
             return []  # less than a window of this stream yet
         n = len(times)
@@ -130,9 +131,10 @@ class StreamWatch:
         return [f"ATTITUDE stopped or slowed {self.pauses} times in all ({self.paused_total_s:.1f} s of the "
                 f"pauses that ended); the first {SAID} are said above"]
 
-    def _maybe_resume(self, t_s: float) -> list[Notice]:
+    def _maybe_resume(self, t_s: float, paused_s: float) -> list[Notice]:
+        """``paused_s``: ``self._paused_s`` (not None: paused)."""
         times = self._times
-        recent = [t for t in times if t / 1000 > self._paused_s]
+        recent = [t for t in times if t / 1000 > paused_s]
         if len(recent) < RESUME_N:
             return []
         span_s = (recent[-1] - recent[-RESUME_N]) / 1000
@@ -140,9 +142,9 @@ class StreamWatch:
             return []
         what = "without it" if self._why == "stopped" else "slow"
         if self.pauses <= SAID:
-            self.notes.append(f"ATTITUDE came back at t = {t_s:.2f} s after {t_s - self._paused_s:.1f} s "
+            self.notes.append(f"ATTITUDE came back at t = {t_s:.2f} s after {t_s - paused_s:.1f} s "
                               f"{what}")
-        self.paused_total_s += t_s - self._paused_s
+        self.paused_total_s += t_s - paused_s
         self._paused_s = self._why = None
         return [Notice(t_s, "mavhealth: ATTITUDE back, health resumed")] if self._announced else []
 

@@ -23,12 +23,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from .errors import ConfigError
 
 KINDS = ("linear", "ardupilot", "px4")
 
 
+# mypyc: a plain Python class (built from user input: its own checks, not mypyc's, refuse bad values)
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class ThrustCurve:
     """An expo thrust curve over a spin range; see the module docstring for the formulas."""
@@ -145,6 +148,10 @@ class MotorLag:
     the command unchanged (the paper's T = K·u).
     """
 
+    # the lag state: one of the two is set (the setter sets the array, a frame-by-frame step the list)
+    _state: np.ndarray | None
+    _state_list: list[float] | None
+
     def __init__(self, tau_s: float, initial):
         if not (math.isfinite(tau_s) and tau_s >= 0):
             raise ConfigError("motor_tau_s", "a finite number >= 0", tau_s)
@@ -169,9 +176,12 @@ class MotorLag:
             return command
         decay = math.exp(-dt_s / self.tau_s)
         mean_gain = 1.0 - self.tau_s / dt_s * (1.0 - decay)  # ∫ of (1 − e^{−t/τ}) over the step / dt
-        s = self._state_list
-        if s is None and self._state.ndim == 1:
-            s = self._state.tolist()
+        s: list[float] | None = self._state_list
+        if s is None:
+            state = self._state
+            assert state is not None  # the setter sets the array whenever it drops the list
+            if state.ndim == 1:
+                s = state.tolist()
         if command.ndim == 1 and s is not None and len(s) == len(command):  # one frame: plain floats
             c = command.tolist()
             mean = np.array([si + (ci - si) * mean_gain for ci, si in zip(c, s, strict=True)])

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 from collections import Counter
 from dataclasses import replace
+from typing import Any
 
 from .errors import InputError, MismatchError
 from .ids import (
@@ -136,7 +137,7 @@ class VehicleSetup:
             self.n_motors = n
             self.update_channels()
             if self.profile is not None and self.profile.n_motors != n:
-                raise self._mismatch()
+                raise self._mismatch(self.profile)
         self.armed = hb.armed
 
     def param(self, p: ParamValue, airborne: bool, t_s: float | None) -> None:
@@ -240,9 +241,11 @@ class VehicleSetup:
     def thrust_curve(self) -> ThrustCurve:
         """The profile's curve with what the vehicle's MOT_* parameters say instead, where they say it."""
         if self._thrust is None:
-            base = self.profile.thrust
+            profile = self.profile
+            assert profile is not None, "thrust_curve() before the vehicle's profile is known"
+            base = profile.thrust
             p = self.params
-            over = {}
+            over: dict[str, Any] = {}  # float fields of ThrustCurve (Any: replace() also has a str one)
             if autopilot_of(p, self.autopilot) != "ardupilot":
                 p = {}  # MOT_* of another autopilot (PX4's MOT_ORDERING, …) say nothing of this curve
             for name, key, ok in (("MOT_THST_EXPO", "expo", lambda v: -1 < v <= 1),
@@ -292,11 +295,12 @@ class VehicleSetup:
                 raise InputError(f"no vehicle profile: the vehicle's parameters are needed to build one"
                                  f"{waited}; or pass --vehicle NAME|PATH (built-in: uaf02e, sitl-quad)")
         if self.profile.n_motors != self.n_motors:
-            raise self._mismatch()
+            raise self._mismatch(self.profile)
         return self.profile
 
-    def _mismatch(self) -> MismatchError:
-        return MismatchError(f"vehicle profile {self.profile.name!r} has {self.profile.n_motors} motors, the "
+    def _mismatch(self, profile: VehicleProfile) -> MismatchError:
+        """``profile``: ``self.profile`` (not None)."""
+        return MismatchError(f"vehicle profile {profile.name!r} has {profile.n_motors} motors, the "
                              f"vehicle reports a {self.vehicle_type} ({self.n_motors})")
 
     def why_not(self) -> str | None:

@@ -162,7 +162,7 @@ def test_a_long_flight_s_balance_keeps_a_bounded_number_of_chunks_and_the_same_a
     for t in (merged, unmerged):
         _feed(t, [1.0, 0.8, 1.0, 1.0], n=72_000, rate_hz=10.0, noise=0.03, seed=4)
     a, b = merged.result(), unmerged.result()
-    assert len(merged._chunks) <= BalanceTracker.MAX_CHUNKS < len(unmerged._chunks)
+    assert len(merged._chunks) <= merged.MAX_CHUNKS < len(unmerged._chunks)
     assert a.samples == b.samples == 72_000 - 20  # the first SETTLE_S of frames are not taken
     assert a.loe == pytest.approx(b.loe, abs=2e-3) and a.loe[1] == pytest.approx(0.2, abs=0.01)
     assert a.se == pytest.approx(b.se, rel=0.5)

@@ -8,6 +8,7 @@ import errno
 import json
 import logging
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -15,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+import zstandard
 from mcap.reader import make_reader
 
 # PACED_REPLAY: `mavhealth replay` in a real process, slowed down (a sleep per record) and printing the
@@ -195,22 +197,29 @@ def test_a_signal_finishes_the_outputs_marked_interrupted(sim_tlog, tmp_path, si
 def test_sigterm_during_a_chunk_flush_lets_the_flush_finish(sim_tlog, tmp_path, monkeypatch):
     """The handler only sets a flag during a run: the chunk being written when SIGTERM arrives is in the
     file, and the run ends at the next record with its outputs finished."""
-    flush = McapSink._flush
-    state = {"flushes": 0, "written": 0}
+    real = zstandard.ZstdCompressor
+    state = {"chunks": 0}
 
-    def flush_with_a_signal(self):
-        state["flushes"] += 1
-        if state["flushes"] == 5:
-            os.kill(os.getpid(), signal.SIGTERM)  # delivered in the middle of this flush
-        flush(self)
-        state["written"] = self._writer.message_count
+    class SignallingCompressor:  # the MCAP's chunk compressor: the signal arrives while the 5th is written
+        def __init__(self, **kwargs):
+            self._real = real(**kwargs)
 
-    monkeypatch.setattr(McapSink, "_flush", flush_with_a_signal)
+        def compress(self, data: bytes) -> bytes:
+            state["chunks"] += 1
+            if state["chunks"] == 5:
+                os.kill(os.getpid(), signal.SIGTERM)  # delivered in the middle of this chunk's write
+            return self._real.compress(data)
+
+    # the compressor's module, not the sink: the sink is compiled (mavhealth/_native.py), its methods
+    # cannot be replaced
+    monkeypatch.setattr(zstandard, "ZstdCompressor", SignallingCompressor)
     mcap = tmp_path / "t.mcap"
     assert main(["replay", str(sim_tlog), "--mcap", str(mcap)]) == 143
     with open(mcap, "rb") as f:
-        n = sum(1 for _ in make_reader(f).iter_messages())
-    assert state["flushes"] >= 5 and n >= state["written"] > 0
+        reader = make_reader(f)
+        chunks = len(reader.get_summary().chunk_indexes)
+        n = sum(1 for _ in reader.iter_messages())
+    assert state["chunks"] >= 5 and chunks >= 5 and n > 0  # the 5th chunk, and any after it, are in
     assert json.loads(mcap.with_suffix(".summary.json").read_text())["interrupted"] == "SIGTERM"
 
 
@@ -243,22 +252,14 @@ def test_an_unwritable_summary_is_said_and_exits_2(sim_tlog, tmp_path, capsys):
         assert sum(1 for _ in make_reader(f).iter_messages()) > 0
 
 
-def test_a_full_disk_mid_flight_stops_only_the_recording_on_listen(tmp_path, monkeypatch, caplog):
+def test_a_full_disk_mid_flight_stops_only_the_recording_on_listen(tmp_path, caplog):
+    """A file that can no longer grow mid-flight — a full disk; here the process's file-size limit, a real
+    write error from the kernel (EFBIG; Python ignores SIGXFSZ) — stops the recording only."""
     from loopback import GcsReceiver, free_port
 
-    from mavhealth.sinks.mcap._file import McapFile
-
-    add = McapFile.add_message  # every message the sink writes goes through it (the sink wraps OSError)
-    calls = {"n": 0, "failed_at": None}
-
-    def add_until_the_disk_is_full(self, channel_id, ns, data):
-        calls["n"] += 1
-        if calls["n"] > 400:
-            calls["failed_at"] = calls["failed_at"] or time.monotonic()
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        add(self, channel_id, ns, data)
-
-    monkeypatch.setattr(McapFile, "add_message", add_until_the_disk_is_full)
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    limit = 16_000  # bytes: the MCAP outgrows it ~2 s into the flight; the 3 kB summary does not
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))  # this process's files, from here
     sim_port = free_port()
     mcap = tmp_path / "live.mcap"
     with GcsReceiver(["NAMED_VALUE_FLOAT"]) as gcs:
@@ -271,15 +272,15 @@ def test_a_full_disk_mid_flight_stops_only_the_recording_on_listen(tmp_path, mon
                 rc = main(["listen", f"udpin:127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{gcs.port}",
                            "--duration", "6", "--mcap", str(mcap)])
         finally:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
             sim.terminate()
             sim.wait(timeout=10)
         received = list(gcs.messages)
-    assert calls["failed_at"] is not None
     assert rc == 2  # monitored to the end; the recording is incomplete
     s = json.loads(mcap.with_suffix(".summary.json").read_text())
     assert s["complete"] is True and s["estimates"] > 0
     assert [e["output"] for e in s["output_errors"]] == ["mcap"]
-    assert "No space left" in s["output_errors"][0]["error"]
+    assert os.strerror(errno.EFBIG) in s["output_errors"][0]["error"]
     assert sum("recording stopped" in n for n in s["notes"]) == 1
     assert sum("recording stopped" in r.getMessage() for r in caplog.records) == 1  # said once
     # monitoring went on: the estimates kept coming after the failure, and the GCS kept getting LOE

@@ -381,23 +381,22 @@ def test_a_read_that_fails_mid_file_keeps_what_was_read_and_says_why(sim_tlogs, 
     yielded, the iteration ends normally and ``stats.stopped`` names where and why."""
     path = next(iter(sim_tlogs.values()))
     whole = list(TlogSource(path, reader=reader))
-    src = TlogSource(path, reader=reader)
-    real = src._decoder
     calls = 0
 
-    def failing(ids):
-        decode = real(ids)
+    class Failing(TlogSource):  # a subclass: TlogSource is compiled, its methods cannot be set on an instance
+        def _decoder(self, ids):
+            decode = super()._decoder(ids)
 
-        def wrapped(data, start, end):
-            nonlocal calls
-            calls += 1
-            if calls > 500:
-                raise OSError(5, "Input/output error")
-            return decode(data, start, end)
+            def wrapped(data, start, end):
+                nonlocal calls
+                calls += 1
+                if calls > 500:
+                    raise OSError(5, "Input/output error")
+                return decode(data, start, end)
 
-        return wrapped
+            return wrapped
 
-    monkeypatch.setattr(src, "_decoder", failing)
+    src = Failing(path, reader=reader)
     got = list(src)
     assert 0 < len(got) < len(whole) and [r for r, _ in got] == [r for r, _ in whole[:len(got)]]
     stopped = src.stats.stopped

@@ -255,16 +255,14 @@ def test_an_identified_model_that_does_not_fit_the_flight_after_it_falls_back_to
 
 
 def test_taking_on_the_identified_model_carries_the_filters_state_over(tmp_path):
+    from bench._common import watched_monitor
     from mavhealth.ingest.sources import open_log
-    from mavhealth.monitor import HealthMonitor
     from mavhealth.runner import run
 
     tlog = _anonymous_flight(tmp_path)
-    mon = HealthMonitor()
     seen = []
-    step = mon._step
 
-    def watch(st):
+    def watch(step, st):
         before = mon.estimator.filter
         x_before = None if before is None else np.array(before.x)
         out = step(st)
@@ -273,7 +271,7 @@ def test_taking_on_the_identified_model_carries_the_filters_state_over(tmp_path)
             seen.append((x_before, np.array(after.x), after.steps))
         return out
 
-    mon._step = watch
+    mon = watched_monitor(watch)
     run(open_log(tlog), mon, lambda m: [], tlog)
     assert len(seen) == 1
     x0, x1, steps = seen[0]

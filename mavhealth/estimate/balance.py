@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -88,8 +89,10 @@ class Balance:
     def motor(self, i: int) -> dict | None:
         if not self.ok:
             return None
-        se = self.se[i]
-        return {"eff": round(self.eff[i], 4), "loe": round(self.loe[i], 4),
+        eff, loe, ses = self.eff, self.loe, self.se
+        assert eff is not None and loe is not None and ses is not None  # a balance (ok) has all three
+        se = ses[i]
+        return {"eff": round(eff[i], 4), "loe": round(loe[i], 4),
                 "se": round(se, 4) if math.isfinite(se) else None}
 
 
@@ -110,7 +113,9 @@ class BalanceTracker:
     long, which also bounds what :meth:`result` costs at a checkpoint of a long flight (a 1-hour flight's
     1,800 chunks took ~5 ms)."""
 
-    CHUNK_S = 2.0
+    CHUNK_S: ClassVar[float] = 2.0
+    # not a ClassVar: an instance may set its own (tests/test_balance.py); compiled, an instance attribute's
+    # default (self.MAX_CHUNKS reads it, BalanceTracker.MAX_CHUNKS does not)
     MAX_CHUNKS = 512  # 64 per block at least: a block's boundaries stay within 1/64 of its span
 
     def __init__(self, profile: VehicleProfile, recent_s: float = 10.0):
@@ -252,12 +257,16 @@ def judge_balance(b: Balance, health, airframe_sigma: float | None = None) -> di
         out["motors"] = None
         return out
     motors = []
-    for i in range(len(b.eff)):
-        se = b.se[i] if math.isfinite(b.se[i]) else 0.0
+    eff, loe, ses = b.eff, b.loe, b.se
+    assert eff is not None and loe is not None and ses is not None  # a balance (ok) has all three
+    for i in range(len(eff)):
+        se = ses[i] if math.isfinite(ses[i]) else 0.0
         sigma = math.hypot(sig_air, se)
-        low = b.loe[i] - health.sigma_k * sigma
+        low = loe[i] - health.sigma_k * sigma
         level = "critical" if low >= health.critical else "warning" if low >= health.warning else "healthy"
-        motors.append({**b.motor(i), "sigma": round(sigma, 4), "level": level,
-                       "unclear": level == "healthy" and b.loe[i] >= health.warning})
+        motor = b.motor(i)
+        assert motor is not None  # ok
+        motors.append({**motor, "sigma": round(sigma, 4), "level": level,
+                       "unclear": level == "healthy" and loe[i] >= health.warning})
     out["motors"] = motors
     return out

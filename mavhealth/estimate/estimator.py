@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import cast
 
 import numpy as np
 
 from ..errors import FilterDivergence
 from ..filters import FilterConfig, make_filter
-from ..filters.base import PAPER_Q_X
+from ..filters.base import PAPER_Q_X, RunningFilter
 from ..model import MAVLINK12, ModelParams
 from ..thrust import MotorLag
 from ..vehicle import VehicleProfile
@@ -33,7 +34,7 @@ class Estimator:
     def __init__(self, filter_name: str, q_loe: float):
         self.filter_name = filter_name
         self.q_loe = q_loe
-        self.filter = None
+        self.filter: RunningFilter | None = None
         self.restarts = 0  # input gaps and reboots
         self.divergences = 0
         self.segment_start_s = -math.inf
@@ -42,7 +43,7 @@ class Estimator:
         self._nis = WindowMedian(NIS_WINDOW_S)  # NIS per output of the last NIS_WINDOW_S
         self.segments = 0  # filter (re)starts: the segment a step belongs to
         self.model: VehicleProfile | None = None  # identified from the flight: used instead of the profile
-        self._q_rates: tuple[float, float, float] | None = None
+        self._q_rates: tuple[float, ...] | None = None
         self._swap = False  # the next step makes a new filter on ``model``
         self._need_gap = True  # the next start is after a gap (the state is not carried over)
 
@@ -70,6 +71,7 @@ class Estimator:
         ``y0``: ``y`` with 0 where not measured (None: made here when a start needs it); ``measured``:
         how many outputs ``mask`` measures (None: counted)."""
         if self._swap:  # the new model takes over the state where the old filter had it: no transient
+            old: RunningFilter | None
             old, self.filter, self._swap = self.filter, None, False
             if old is not None and not self._need_gap:
                 self._start(profile, t_s, frac, _y0(y, mask, y0),
@@ -78,7 +80,9 @@ class Estimator:
         if self.filter is None or self._need_reset:
             self._start(profile, t_s, frac, _y0(y, mask, y0))
             return False
-        u = self._lag.advance(frac, dt_s)
+        lag = self._lag
+        assert lag is not None  # made with the filter (_start)
+        u = lag.advance(frac, dt_s)
         full = mask.all() if measured is None else measured == len(mask)
         try:
             self.filter.step(u, dt_s, y, None if full else mask)
@@ -110,7 +114,9 @@ class Estimator:
         its error when the model does not fit (a real vehicle at 10 Hz gives NIS of hundreds). The
         health test uses σ times this, so an inconsistent filter cannot alert on confident-looking
         noise."""
-        self._nis.push(t_s, self.filter.nis / max(n_measured, 1))
+        filt = self.filter
+        assert filt is not None  # asked after a step, which leaves a filter
+        self._nis.push(t_s, filt.nis / max(n_measured, 1))
         return max(1.0, self._nis.median() ** 0.5)
 
     def _start(self, profile: VehicleProfile, t_s: float, frac, y0, carry=None) -> None:
@@ -125,14 +131,14 @@ class Estimator:
             # a profile built from a log, or identified from a flight, is approximate: let the LOE go
             # below 0 (a motor stronger than the model) instead of forcing the imbalance onto the others
             lower = -0.5 if profile.source in ("log", "identified") else 0.0
-            q_x = PAPER_Q_X
+            q_x: tuple[float, ...] = PAPER_Q_X
             if self._q_rates is not None:  # per dt_ref_s of the filter
                 ref = FilterConfig().dt_ref_s
                 q_x = PAPER_Q_X[:9] + tuple(max(q * ref, PAPER_Q_X[9]) for q in self._q_rates)
             p0_x = (1.0,) * 12 if carry is None else tuple(float(v) for v in np.clip(carry[1], 1e-9, 1.0))
             cfg = FilterConfig(q_x=q_x, r=profile.sensor_noise.r_diag(), q_loe=self.q_loe, loe_lower=lower,
                                p0_x=p0_x)
-            self.filter = make_filter(self.filter_name, model, MAVLINK12, cfg, x0)
+            self.filter = cast(RunningFilter, make_filter(self.filter_name, model, MAVLINK12, cfg, x0))
         else:
             self.filter.reset_state(x0)
         self._need_reset = False

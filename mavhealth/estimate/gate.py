@@ -68,8 +68,10 @@ class FlightGate:
         if landed_state is not None and landed_state != 0:
             air = landed_state in (MAV_LANDED_STATE_IN_AIR, MAV_LANDED_STATE_LANDING)
             return "airborne" if air else "ground"
-        high = u_mean >= 0.7 * self.hover_fraction
-        low = u_mean < 0.4 * self.hover_fraction
+        hover = self.hover_fraction
+        assert hover is not None, "FlightGate.update() before configure()"  # the callers configure first
+        high = u_mean >= 0.7 * hover
+        low = u_mean < 0.4 * hover
         self._high_since = (self._high_since if self._high_since is not None else t_s) if high else None
         self._low_since = (self._low_since if self._low_since is not None else t_s) if low else None
         if self.state != "airborne" and self._high_since is not None \

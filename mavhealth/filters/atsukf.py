@@ -16,6 +16,7 @@ The adaptation stays in Python for both implementations of the step (numpy refer
 from __future__ import annotations
 
 from collections import deque
+from typing import ClassVar
 
 import numpy as np
 
@@ -39,12 +40,12 @@ class PaperATSUKF(TwoStageUKF):
       whenever β is, and δ runs away (this variant exists to reproduce that, not to be used).
     """
 
-    name = "atsukf-paper"
+    name: ClassVar[str] = "atsukf-paper"
 
     def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0,
                  core: str | None = None):
         super().__init__(model, meas, config, x0, core)
-        self._sq = deque(maxlen=config.window)  # εᵀε of the window; only traces are needed
+        self._sq: deque[float] = deque(maxlen=config.window)  # εᵀε of the window; only traces are needed
         self.diverging = False
         self._ones = np.ones(self.n_motors)  # δ = 1, returned as one object so that it reads as unchanged
         self._ones.setflags(write=False)
@@ -106,15 +107,16 @@ class RobustATSUKF(TwoStageUKF):
        number; calibrating the profile (or a healthy baseline) is the remedy, not the bound.
     """
 
-    name = "atsukf"
+    name: ClassVar[str] = "atsukf"
 
     def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0,
                  core: str | None = None):
         super().__init__(model, meas, config, x0, core)
         W = config.gate_window
-        self._nu = deque(maxlen=W)  # whitened innovations (their length varies with the mask)
-        self._nis = deque(maxlen=W)
-        self._dims = deque(maxlen=W)
+        # whitened innovations (their length varies with the mask)
+        self._nu: deque[np.ndarray] = deque(maxlen=W)
+        self._nis: deque[float] = deque(maxlen=W)
+        self._dims: deque[int] = deque(maxlen=W)
         # χ² quantile of each total number of outputs the window holds, computed when first needed
         self._gate: dict[int, float] = {}
         self.diverging = False

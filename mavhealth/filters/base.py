@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar, Protocol, cast
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from ..errors import ConfigError
 from ..model import Measurement, ModelParams
@@ -33,6 +35,8 @@ Q_LOE_MATCHED = 1e-2
 Q_LOE_MISMATCHED = 1e-7
 
 
+# mypyc: a plain Python class (built from user input: its own checks, not mypyc's, refuse bad values)
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class FilterConfig:
     """Noise and tuning of a filter. Covariances are diagonals, given per step of ``dt_ref_s``.
@@ -94,10 +98,40 @@ class FilterConfig:
             raise ConfigError("r", f"{meas.dim} variances for measurement {meas.name!r}", len(self.r))
 
 
+class RunningFilter(Protocol):
+    """What a filter made by :func:`mavhealth.filters.make_filter` offers (the interface of the module
+    docstring), for the code that drives one. Not declared on :class:`LoeFilter`: ``x``, ``loe`` and
+    ``P_loe`` are attributes of the two-stage filters but read-only properties of the augmented UKF
+    (``P_x`` a property of both), which no declaration on the base class fits (and an attribute declared
+    there would, compiled with mypyc, be read from the base class's own slot, never the property)."""
+
+    @property
+    def x(self) -> np.ndarray: ...
+    @property
+    def P_x(self) -> np.ndarray: ...
+    @property
+    def loe(self) -> np.ndarray: ...
+    @property
+    def P_loe(self) -> np.ndarray: ...
+    @property
+    def loe_std(self) -> np.ndarray: ...
+    @property
+    def adapt(self) -> float: ...
+    @property
+    def nis(self) -> float: ...
+    @property
+    def steps(self) -> int: ...
+    def step(self, u, dt_s, y, mask=None) -> None: ...
+    def reset_state(self, x0) -> None: ...
+    def loe_std_list(self) -> list[float]: ...
+
+
+# compiled (mavhealth/_native.py); the augmented UKF (filters/ukf.py), in Python, subclasses it
+@mypyc_attr(allow_interpreted_subclasses=True)
 class LoeFilter:
     """Interface and shared bookkeeping of the LOE filters."""
 
-    name = "base"
+    name: ClassVar[str] = "base"
 
     def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0: np.ndarray,
                  core: str | None = None):
@@ -144,4 +178,5 @@ class LoeFilter:
     def loe_std_list(self) -> list[float]:
         """:attr:`loe_std` as a list. Plain floats (every step, four to eight values): the same as
         ``np.sqrt(np.clip(np.diag(P_loe), 0, None))``."""
-        return [math.sqrt(v) if v > 0.0 else (v if v != v else 0.0) for v in self.P_loe.diagonal().tolist()]
+        p_loe = cast(RunningFilter, self).P_loe  # a subclass's (attribute or property: see RunningFilter)
+        return [math.sqrt(v) if v > 0.0 else (v if v != v else 0.0) for v in p_loe.diagonal().tolist()]

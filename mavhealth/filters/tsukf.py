@@ -30,6 +30,8 @@ to Python only the adaptation (:meth:`TwoStageUKF._adapt` of the subclasses).
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 from ..errors import ConfigError
@@ -44,12 +46,12 @@ from .sigma import SigmaPoints, unscented_transform, wrap
 class TwoStageUKF(LoeFilter):
     """TSUKF with a fixed Q^γ. Subclasses adapt Q^γ through :meth:`_adapt`."""
 
-    name = "tsukf"
-    constrain_loe = False  # project γ̂ onto [0, 1] after each update (the robust filter does)
+    name: ClassVar[str] = "tsukf"
 
     def __init__(self, model: ModelParams, meas: Measurement, config: FilterConfig, x0,
                  core: str | None = None):
         super().__init__(model, meas, config, x0, core)
+        self.constrain_loe = False  # project γ̂ onto [0, 1] after each update (the robust filter does)
         n = self.n_motors
         self.x = np.asarray(x0, dtype=float).copy()
         self.P_bar = np.diag(np.asarray(config.p0_x, dtype=float))
@@ -91,6 +93,7 @@ class TwoStageUKF(LoeFilter):
         β, γ̂ and P^γ in place and leaves e, ν, L_S, S, P̄^yy, H (the measured outputs only) and the
         previous P^γ in ``self._out`` for :meth:`_adapt`."""
         core = self._core
+        assert core is not None  # step() calls this only with the compiled core
         res = core.tsukf_step(u, dt_s, y, mask, self.x, self.P_bar, self.beta, self.loe, self.P_loe,
                               self._delta, self._r, self._out.buf, self.constrain_loe, self.cfg.loe_lower)
         if res is None:  # inputs refused: the reference check raises its error, or converts them (a list)
@@ -177,7 +180,7 @@ class TwoStageUKF(LoeFilter):
         """
         P = self.P_loe
         g = self.loe
-        active: list[int] = []
+        active: list[np.intp] = []  # numpy integers (of flatnonzero), not ints
         for _ in range(self.n_motors):
             viol = [i for i in np.flatnonzero((g < lo) | (g > hi)) if i not in active]
             if not viol:

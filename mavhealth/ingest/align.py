@@ -140,6 +140,7 @@ class Aligner:
         cached = self._pwm_of
         if cached is not None and cached[0] is s and cached[1] is self.motor_channels:
             return cached[2]
+        pwm: np.ndarray | None
         try:
             pwm = np.array([s.pwm_us[c] for c in self.motor_channels], dtype=float)
         except IndexError:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterator
+from typing import ClassVar
 
 from ..events import InputStats
 from .decode import USED, BadMessage, decode, raw_of
@@ -31,10 +32,10 @@ class _SeqLoss:
     counter (the sender rebooted: a jump from 49 to 0 is not 206 lost) or cannot be told from one, and
     only the jumps below 128 count."""
 
-    TAU_S = 10.0  # the rate is learnt over about this much of the sender's time
-    REORDER = 8
+    TAU_S: ClassVar[float] = 10.0  # the rate is learnt over about this much of the sender's time
+    REORDER: ClassVar[int] = 8
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.seq: int | None = None
         self.modsum = 0  # Σ jumps since the last ATTITUDE (the loss modulo 256)
         self.plain = 0  # Σ of those jumps below 128
@@ -94,7 +95,8 @@ def decode_stream(msgs, stats: InputStats, senders: dict | None = None,
     use is yielded too, as ``(None, raw)`` (for ``--record all``: every message into the MCAP); it is
     not counted in ``stats.messages``, which counts the messages mavhealth reads."""
     own = senders is None
-    senders = {} if own else senders
+    if senders is None:
+        senders = {}
     received = stats.seq_received
 
     try:

@@ -10,6 +10,8 @@ import struct
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from mypy_extensions import mypyc_attr
+
 from ..dialect import mavlink
 from ..errors import InputError
 from ..events import InputStats
@@ -32,6 +34,8 @@ def _messages(conn) -> Iterator:
         yield msg
 
 
+# compiled (mavhealth/_native.py); a subclass may change how packets are decoded (the tests do)
+@mypyc_attr(allow_interpreted_subclasses=True)
 class TlogSource:
     """A recorded tlog (8-byte big-endian µs timestamp + packet per record), read to its end.
 
@@ -63,7 +67,7 @@ class TlogSource:
         self.stamp_s: float | None = None
         self.keep_unused = False  # also yield (None, raw) of the types the records do not use (record all)
 
-    def __iter__(self) -> Iterator[tuple[Record, Raw]]:
+    def __iter__(self) -> Iterator[tuple[Record | None, Raw]]:
         self._pos = 0
         self.stamp_s = None
         self.stats.stopped = None

@@ -92,7 +92,9 @@ class HealthJudge:
         held_l, vetoed_l = np.asarray(held).tolist(), np.asarray(vetoed).tolist()
         judged_l = np.asarray(judged, dtype=float).tolist()
         std_l = np.asarray(judged_std, dtype=float).tolist()
-        fast_l, fast_std_l = self.fast_loe.tolist(), np.asarray(self.fast_std, dtype=float).tolist()
+        fast_loe = self.fast_loe
+        assert fast_loe is not None  # airborne() set it before asking this
+        fast_l, fast_std_l = fast_loe.tolist(), np.asarray(self.fast_std, dtype=float).tolist()
         lost, steady = self.lost.motor, self.basis.basis == "steady"
         loe, std = [math.nan] * n, [math.nan] * n
         for i in range(n):
@@ -139,7 +141,9 @@ class HealthJudge:
         self.outputs.take(frac, floor_us)
         if not settled:
             return []
-        return self.outputs.anomalies.update(t_s, pwm, frac, self.explained_low(last_step_s))
+        anomalies = self.outputs.anomalies
+        assert anomalies is not None  # take() made it
+        return anomalies.update(t_s, pwm, frac, self.explained_low(last_step_s))
 
     def explained_low(self, last_step_s: float | None) -> list[bool] | None:
         if self.fast_loe is None or self.outputs.frac is None:

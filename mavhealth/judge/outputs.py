@@ -14,6 +14,12 @@ class OutputChecks:
     motors are at their bottom or their top is worked out once per frame (the rules ask it several
     times a step), as plain lists (:meth:`bottom_flags`, :meth:`top_flags`) and as arrays."""
 
+    # set by the ``frac`` setter (None: not worked out yet for this frame, or not checking)
+    _frac: np.ndarray | None
+    _bottom: list[bool] | None
+    _top: list[bool] | None
+    _bottom_array: np.ndarray | None
+
     def __init__(self, n_motors: int):
         self.n_motors = n_motors
         self.anomalies: OutputAnomalies | None = None  # made at the first airborne output frame
@@ -24,7 +30,7 @@ class OutputChecks:
         return self._frac
 
     @frac.setter
-    def frac(self, value) -> None:
+    def frac(self, value: np.ndarray | None) -> None:
         self._frac = value
         self._bottom = self._top = self._bottom_array = None
 
@@ -41,16 +47,21 @@ class OutputChecks:
             self.anomalies = OutputAnomalies(self.n_motors, floor_us=floor_us)
         self.frac = frac
 
-    def _flags(self) -> None:
-        f = self._frac.tolist() if isinstance(self._frac, np.ndarray) else [float(x) for x in self._frac]
-        self._bottom, self._top = self.anomalies.ends(f)
+    def _flags(self) -> tuple[list[bool], list[bool]]:
+        """Works out (and keeps) the frame's ``(bottom, top)`` flags; only while checking (a frame taken)."""
+        frac, anomalies = self._frac, self.anomalies
+        assert frac is not None and anomalies is not None  # take() makes the detector before its frame
+        f = frac.tolist() if isinstance(frac, np.ndarray) else [float(x) for x in frac]
+        flags = anomalies.ends(f)
+        self._bottom, self._top = flags
+        return flags
 
     def bottom_flags(self) -> list[bool]:
         """Per motor: at the bottom of its range (all False while not checking)."""
         if self._frac is None:
             return [False] * self.n_motors
         if self._bottom is None:
-            self._flags()
+            return self._flags()[0]
         return self._bottom
 
     def top_flags(self) -> list[bool] | None:
@@ -58,7 +69,7 @@ class OutputChecks:
         if self._frac is None:
             return None
         if self._top is None:
-            self._flags()
+            return self._flags()[1]
         return self._top
 
     def at_bottom(self) -> np.ndarray:

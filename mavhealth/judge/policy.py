@@ -25,7 +25,7 @@ class TopMemory:
     0.17 s, off it for 0.15 s, back), so "at the top at this very step" would let the confirmation of a
     critical lapse on every swing."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._seen_s: list[float] | None = None
 
     def reset(self) -> None:

@@ -23,7 +23,7 @@ FLUSH_EVERY_LOG_S = 1.0  # log (vehicle) time a chunk spans at most
 FSYNC_EVERY_S = 1.0  # wall time between fsyncs at most (at a flush)
 
 
-def check_periods(**periods: float | None) -> None:
+def check_periods(**periods: object) -> None:
     """Each period (by its keyword name) is a number of seconds > 0, or None (never)."""
     for field_name, value in periods.items():
         if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))

@@ -22,6 +22,7 @@ import struct
 import sys
 import zlib
 from array import array
+from collections.abc import Callable, Sequence
 from typing import BinaryIO
 
 import zstandard
@@ -35,6 +36,7 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
+    McapRecord,
     Metadata,
     MetadataIndex,
     Schema,
@@ -57,7 +59,7 @@ _U64 = struct.Struct("<Q").pack
 _LITTLE = sys.byteorder == "little"
 
 
-def _record(*records) -> bytes:
+def _record(*records: McapRecord) -> bytes:
     builder = RecordBuilder()
     for r in records:
         r.write(builder)
@@ -78,12 +80,14 @@ class McapFile:
             raise ValueError(f"compression: expected one of {COMPRESSIONS}, got {compression!r}")
         self._stream = stream
         tell = getattr(stream, "tell", None)
+        self._pos: int
         try:
             self._pos = tell() if tell is not None else 0
         except OSError:  # a pipe
             self._pos = 0
         self._chunk_size = chunk_size
         self._compression = compression
+        self._compress: Callable[[bytes], bytes] | None
         if compression == "lz4":
             import lz4.frame  # only when asked: mcap's reader needs it for such files, the default does not
 
@@ -171,7 +175,8 @@ class McapFile:
             return
         raw = bytes(self._chunk)
         data = raw if self._compress is None else self._compress(raw)
-        start = end = None
+        start: int | None = None
+        end: int | None = None
         counts = self._message_counts
         for channel_id, index in self._index.items():
             times = index[::2]
@@ -179,6 +184,7 @@ class McapFile:
             start = lo if start is None or lo < start else start
             end = hi if end is None or hi > end else end
             counts[channel_id] = counts.get(channel_id, 0) + len(times)
+        assert start is not None and end is not None  # self._index holds a message
         compression = self._compression.encode()
         body_len = 8 + 8 + 8 + 4 + 4 + len(compression) + 8 + len(data)
         chunk_record = b"".join((_CHUNK_HEAD(Opcode.CHUNK, body_len, start, end, len(raw), zlib.crc32(raw)),
@@ -215,7 +221,7 @@ class McapFile:
         self._finish_chunk()
         self._write(_record(DataEnd(data_section_crc=0)))
         summary_start = self._pos
-        groups = [
+        groups: list[tuple[Opcode, Sequence[McapRecord]]] = [
             (Opcode.SCHEMA, self._schemas),
             (Opcode.CHANNEL, self._channels),
             (Opcode.STATISTICS, [Statistics(

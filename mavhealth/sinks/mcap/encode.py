@@ -126,10 +126,10 @@ class EventEncoder:
             # loeN_not_judged says why; its loeN_step (the filter's own estimate) stays
             keep = [not reasons[i % n] if i < 2 * n else True for i in range(len(loe_values))]
             values = {k: v for k, v, kept in zip(self._loe_value_keys, loe_values, keep, strict=True) if kept}
-            finite = {k: round(v, DISPLAY_DECIMALS) for k, v in values.items() if math.isfinite(v)}
-            self._counts.add("non_finite_omitted", len(values) - len(finite))
+            kept_values = {k: round(v, DISPLAY_DECIMALS) for k, v in values.items() if math.isfinite(v)}
+            self._counts.add("non_finite_omitted", len(values) - len(kept_values))
             loe = encode_strict({
-                "timestamp": {"sec": sec, "nsec": nsec}, **finite,
+                "timestamp": {"sec": sec, "nsec": nsec}, **kept_values,
                 "gate": e.gate, "gate_code": gate_code, "degraded": bool(e.degraded), "basis": e.basis,
                 **{k: not r for k, r in zip(self.keys.judged, reasons, strict=True)},
                 **{k: utf8_safe(r[: self._limits.max_string_chars])
@@ -172,8 +172,9 @@ class EventEncoder:
                "line": 0}
         return ns, encode(msg, self._limits)
 
-    def ns(self, t_s: float) -> int | None:
-        """The log time of an event at ``t_s`` (s of vehicle time), or None (counted) if it has none."""
+    def ns(self, t_s: object) -> int | None:
+        """The log time of an event at ``t_s`` (s of vehicle time), or None (counted) if it has none (not a
+        finite number: anything may come here)."""
         if type(t_s) is float and 0.0 <= t_s < 1.8e10:  # the common case, without a call
             return round(t_s * 1e9)
         ns = time_ns(t_s)

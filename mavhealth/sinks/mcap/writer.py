@@ -30,7 +30,7 @@ import json
 import logging
 import os
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, ClassVar, cast
 
 from mavhealth import __version__
 from mavhealth.errors import ConfigError, OutputError, UsageError
@@ -134,8 +134,9 @@ class McapSink(ClosedOnExit):
         self._encoder = EventEncoder(n_motors, limits, self._counts, self)  # the /mavhealth messages
         self._ns = self._encoder.ns
 
+        self._stream: BinaryIO  # the caller's (anything with write()), or the file opened here
         if hasattr(output, "write"):
-            self._stream = output
+            self._stream = cast(BinaryIO, output)
             self._owns_stream = False
             self.name = str(getattr(output, "name", "<stream>"))
         else:
@@ -171,8 +172,8 @@ class McapSink(ClosedOnExit):
     def __repr__(self) -> str:
         return f"McapSink({self.name!r}, n_motors={self.n_motors})"
 
-    close_failed = "could not finish the file"
-    exit_log = log
+    close_failed: ClassVar[str] = "could not finish the file"
+    exit_log: ClassVar[logging.Logger] = log
 
     def close_after(self, exc_type) -> None:
         self.close(aborted_by=exc_type.__name__)
@@ -219,13 +220,17 @@ class McapSink(ClosedOnExit):
         ``record`` setting records its type (others are left out, not counted: they are in the source)."""
         if self._closed:
             self._raise_closed("message")
+        # read as plain objects: what they are is checked here, by ns() and by the channels, and compiled
+        # code (mypyc) would check a plain read against InputMessage's annotations first (a TypeError)
+        name: object = getattr(m, "name")  # noqa: B009
         recorded = self._recorded
-        if recorded is not None and (type(m.name) is not str or m.name not in recorded):
+        if recorded is not None and (type(name) is not str or name not in recorded):
             return
-        ns = self._ns(m.t_s)  # first: a message we drop must not define its channel's schema
+        # its time first: a message we drop must not define its channel's schema
+        ns = self._ns(getattr(m, "t_s"))  # noqa: B009
         if ns is None:
             return
-        encoded = self._inputs.encode(m.name, m.fields, ns)
+        encoded = self._inputs.encode(name, getattr(m, "fields"), ns)  # noqa: B009
         if encoded is not None:
             self._add(encoded[0], ns, encoded[1])
 
@@ -318,6 +323,7 @@ class McapSink(ClosedOnExit):
     def _write_summary(self, summary: dict) -> None:
         summary_clean = clean(summary, McapLimits(max_fields=10_000, max_array_items=1_000_000,
                                                   max_string_chars=1_000_000))
+        assert isinstance(summary_clean, dict)  # clean() keeps a dict a dict (close() checked it is one)
         self._writer.add_metadata("mavhealth.summary",
                                   {utf8_safe(k): encode_strict(v) for k, v in summary_clean.items()})
         self._writer.add_attachment(

@@ -100,7 +100,7 @@ def not_judged_reasons(e: Estimate, n_motors: int) -> tuple[str, ...]:
     """Per motor why it is not judged in ``e`` ("" where it is): the estimate's own reason, or
     :data:`NOT_JUDGED_NO_VALUE` where its LOE is not finite. Raises ``ValueError`` naming
     ``Estimate.not_judged`` if that has the wrong length or holds something other than strings."""
-    given = e.not_judged
+    given: tuple[object, ...] = e.not_judged  # its items are checked here: not read as str
     if given and len(given) != n_motors:
         raise UsageError(f"Estimate.not_judged: expected {n_motors} reasons (or none), got {len(given)}")
     out = []
@@ -236,7 +236,8 @@ class SummaryBuilder:
         t_s = float(e.t_s)
         if self._estimates == 0:
             self._t_start_s = e.t_s
-        dt = t_s - float(self._t_end_s) if self._estimates else 0.0
+        t_end_s = self._t_end_s  # None only before the first estimate (self._estimates == 0)
+        dt = t_s - float(t_end_s) if self._estimates and t_end_s is not None else 0.0
         self._estimates += 1
         self._t_end_s = e.t_s
         self._loe_final = [None if r else float(v) for r, v in zip(reasons, e.loe, strict=True)]
@@ -260,9 +261,11 @@ class SummaryBuilder:
             if counted:
                 self._judged_s[i] += dt
             self._samples[i].add(v, float(e.loe_std[i]))
-            if self._since_alert[i] is not None:
-                self._since_alert[i].add(v, float(e.loe_std[i]))
-            if loe_max[i] is None or v > loe_max[i]:
+            since = self._since_alert[i]
+            if since is not None:
+                since.add(v, float(e.loe_std[i]))
+            v_max = loe_max[i]
+            if v_max is None or v > v_max:
                 loe_max[i] = v
 
     def _add_reason(self, i: int, reason: str, dt: float) -> None:
@@ -309,7 +312,8 @@ class SummaryBuilder:
         for i in range(self.n_motors):
             since = self._since_alert[i]
             from_alert = since is not None and len(since.loe) > 0
-            loe_flight, ci = (since if from_alert else self._samples[i]).flight(sample_limit)
+            samples = since if from_alert and since is not None else self._samples[i]
+            loe_flight, ci = samples.flight(sample_limit)
             reasons = sorted(self._not_judged_s[i].items(), key=lambda kv: -kv[1])
             motors.append({
                 "motor": i + 1,

@@ -8,6 +8,7 @@ import logging
 import os
 import threading
 from pathlib import Path
+from typing import ClassVar
 
 from mavhealth.errors import OutputError, UsageError
 from mavhealth.events import Alert, Estimate, InputMessage, InputStats
@@ -80,8 +81,8 @@ class SummarySink(ClosedOnExit):
     def __repr__(self) -> str:
         return f"SummarySink({str(self.path)!r})"
 
-    close_failed = "could not write the summary"
-    exit_log = log
+    close_failed: ClassVar[str] = "could not write the summary"
+    exit_log: ClassVar[logging.Logger] = log
 
     @property
     def closed(self) -> bool:
@@ -149,6 +150,7 @@ class SummarySink(ClosedOnExit):
                 if self._stopping:
                     return
                 data, self._pending = self._pending, None
+            assert data is not None  # the wait above ends on a pending checkpoint when not stopping
             self._write_checkpoint(data)
 
     def _stop_writer(self) -> None:
