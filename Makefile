@@ -4,19 +4,28 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# the sources mypyc compiles (MODULES in mavhealth/_native.py): an edit to one rebuilds the install, or the
+# package would run its Python source (mavhealth/_native.py says why)
+NATIVE_SOURCES := $(shell $(PY) -c "import ast; t = ast.parse(open('mavhealth/_native.py').read()); \
+	print(*[m.replace('.', '/') + '.py' for n in t.body if isinstance(n, ast.Assign) \
+	and getattr(n.targets[0], 'id', '') == 'MODULES' for m in ast.literal_eval(n.value)])")
 
-.PHONY: test lint demo bench clean
+.PHONY: test lint typecheck demo bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 
-$(STAMP): $(BIN)/python pyproject.toml setup.py mavhealth/filters/_core.c
+$(STAMP): $(BIN)/python pyproject.toml setup.py mavhealth/filters/_core.c mavhealth/_native.py $(NATIVE_SOURCES)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+
+# what mypyc requires of the modules it compiles (the install runs the same check)
+typecheck: $(STAMP)
+	$(BIN)/python -m mypy $(NATIVE_SOURCES)
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -38,20 +38,27 @@ from bench.replay_speed import in_process
 for _ in range(int(sys.argv[2])):
     wall, steps, _, _ = in_process(Path(sys.argv[1]), Path(tempfile.mkdtemp()))
 print("steps", steps)
+try:
+    from mavhealth import _native
+    print("native", _native.mode)
+except ImportError:  # a checkout from before the compiled modules
+    print("native none")
 """
 
 
-def instructions(tree: Path, tlog: Path, replays: int) -> tuple[int, int]:
-    """(instructions, steps) of a fresh interpreter in ``tree`` running ``replays`` replays of ``tlog``."""
+def instructions(tree: Path, tlog: Path, replays: int, native: str = "auto") -> tuple[int, int, str]:
+    """(instructions, steps, which modules ran: compiled / python / none) of a fresh interpreter in
+    ``tree`` running ``replays`` replays of ``tlog`` (``native``: its ``MAVHEALTH_NATIVE``)."""
     cmd = ["valgrind", "--tool=cachegrind", "--cache-sim=no", "--cachegrind-out-file=/dev/null",
            sys.executable, "-c", DRIVER, str(tlog), str(replays)]
     out = subprocess.run(cmd, cwd=tree, capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": str(tree)})
+                         env={**os.environ, "PYTHONPATH": str(tree), "MAVHEALTH_NATIVE": native})
     refs = re.search(r"I\s+refs:\s+([\d,]+)", out.stderr)
     steps = re.search(r"steps (\d+)", out.stdout)
-    if out.returncode != 0 or refs is None or steps is None:
+    mode = re.search(r"native (\w+)", out.stdout)
+    if out.returncode != 0 or refs is None or steps is None or mode is None:
         raise RuntimeError(f"{tree}: the replay under valgrind failed: {out.stderr[-800:]}")
-    return int(refs.group(1).replace(",", "")), int(steps.group(1))
+    return int(refs.group(1).replace(",", "")), int(steps.group(1)), mode.group(1)
 
 
 def git_head(tree: Path) -> str:
@@ -74,12 +81,14 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tlog = Path(tmp) / "box40.tlog"
         sim_main([*FLIGHT, "--tlog", str(tlog), "-q"])
-        for tree in [*args.tree, REPO]:
+        # the other trees as they are; this one's Python source, then as it runs (its compiled modules)
+        runs = [(tree, "auto") for tree in args.tree] + [(REPO, "python"), (REPO, "auto")]
+        for tree, native in runs:
             tree = tree.resolve()
-            one, steps = instructions(tree, tlog, 1)
-            three, _ = instructions(tree, tlog, 3)
+            one, steps, mode = instructions(tree, tlog, 1, native)
+            three, _, _ = instructions(tree, tlog, 3, native)
             per_replay = (three - one) // 2
-            rows.append({"tree": str(tree), "commit": git_head(tree), "steps": steps,
+            rows.append({"tree": str(tree), "commit": git_head(tree), "modules": mode, "steps": steps,
                          "instructions_per_replay": per_replay,
                          "instructions_per_step": round(per_replay / steps)})
             print(rows[-1], flush=True)
@@ -88,15 +97,17 @@ def main(argv: list[str] | None = None) -> int:
         r["vs_first"] = round(r["instructions_per_replay"] / base - 1.0, 4)
     lines = ["# Replay cost in instructions (valgrind)", "",
              "Produced by `python -m bench.replay_instructions"
-             + "".join(" --tree <a checkout of " + r["commit"] + ">" for r in rows[:-1]) + f"` on "
+             + "".join(" --tree <a checkout of " + r["commit"] + ">" for r in rows[:-2]) + f"` on "
              f"{platform.machine()}, "
              f"Python {platform.python_version()}: one in-process replay (MCAP and summary written) of a "
              "40 s simulator box flight, `valgrind --tool=cachegrind --cache-sim=no`, (3 replays − 1 "
-             "replay) / 2 in fresh interpreters.", "",
-             "| commit | steps | instructions per replay | per filter step | vs the first row |",
-             "|---|---|---|---|---|"]
+             "replay) / 2 in fresh interpreters. Modules: whether the modules of mavhealth/_native.py ran "
+             "compiled (mypyc) or from their Python source (`MAVHEALTH_NATIVE=python`; none: a checkout "
+             "from before them).", "",
+             "| commit | modules | steps | instructions per replay | per filter step | vs the first row |",
+             "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['commit']} | {r['steps']} | {r['instructions_per_replay']:,} | "
+        lines.append(f"| {r['commit']} | {r['modules']} | {r['steps']} | {r['instructions_per_replay']:,} | "
                      f"{r['instructions_per_step']:,} | {100 * r['vs_first']:+.1f} % |")
     write_results(args.out, "replay_instructions", {"flight": FLIGHT, "rows": rows,
                                                      "machine": platform.machine(),

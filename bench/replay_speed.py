@@ -11,7 +11,9 @@ Rows per flight:
 - ``in-process replay``: the same pipeline in this process (no imports), MCAP and summary.
 Each of the three is the best of ``RUNS`` runs, taken in turn; ``ratio`` is each run's wall time over
 pymavlink's decode measured just before it, the median over the runs. The stage table splits the
-in-process replay by timers around the stages' entry points (decode: the source's iteration; align;
+in-process replay of the Python source (``MAVHEALTH_NATIVE=python``: between the compiled modules of
+mavhealth/_native.py, which call one another in C, no timer can be put) by timers around the stages' entry
+points (decode: the source's iteration; align;
 filter: the estimator's step; health: the rest of the monitor's work per record; recording: the MCAP
 sink; summary: the summary builder and sink; session: what is left of the run loop). Timers cost
 ~0.2 µs a call.
@@ -37,7 +39,7 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from bench._common import add_out, parser, start  # noqa: E402
+from bench._common import REPO, add_out, parser, start  # noqa: E402
 
 RUNS = 3  # each timing row: the best of this many runs, taken in turn
 IMPORTS = ("import mavhealth.cli, mavhealth.cli.commands, mavhealth.runner, mavhealth.monitor, "
@@ -166,6 +168,18 @@ def stage_table(path: Path, out_dir: Path) -> tuple[dict, float, int]:
     return {k: v / steps * 1e6 for k, v in rows.items()}, wall, steps
 
 
+def stage_table_of_source(path: Path, out_dir: Path) -> dict:
+    """:func:`stage_table` of the Python source (``MAVHEALTH_NATIVE=python``), in a new process: timers
+    cannot be put between the compiled modules (mavhealth/_native.py), whose calls to one another are C
+    calls that a patched class attribute does not see."""
+    code = ("import json, sys\nfrom pathlib import Path\nfrom threadpoolctl import threadpool_limits\n"
+            "threadpool_limits(1)\nfrom bench.replay_speed import stage_table\n"
+            "print(json.dumps(stage_table(Path(sys.argv[1]), Path(sys.argv[2]))[0]))")
+    proc = subprocess.run([sys.executable, "-c", code, str(path), str(out_dir)], capture_output=True,
+                          text=True, env={**os.environ, "MAVHEALTH_NATIVE": "python"}, cwd=REPO, check=True)
+    return json.loads(proc.stdout.splitlines()[-1])
+
+
 def _median_ratio(runs: list[tuple], decodes: list[tuple]) -> float:
     """The median over the runs of each run's time over the decode measured just before it."""
     return round(statistics.median(r[0] / d[0] for r, d in zip(runs, decodes, strict=True)), 2)
@@ -231,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     minutes_list = (2,) if args.quick else (1, 5, 10)
     rows, stages = [], {}
-    same = None
+    same = same_py = None
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for minutes in minutes_list:
@@ -265,18 +279,24 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
             print(row, flush=True)
             if minutes == minutes_list[-1]:
-                stages, st_wall, _ = stage_table(tlog, tmp)
-                stages = {k: round(v, 1) for k, v in stages.items()}
-                print("stages µs/step:", stages, flush=True)
+                stages = {k: round(v, 1) for k, v in stage_table_of_source(tlog, tmp).items()}
+                print("stages µs/step (Python source):", stages, flush=True)
                 np_s, np_summary = cli_replay(tlog, tmp / "numpy", {"MAVHEALTH_CORE": "numpy"})
                 same = _comparable(np_summary) == _comparable(cli_summary)
                 rows[-1]["numpy_reference_replay_s"] = round(np_s, 3)
+                py_s, py_summary = cli_replay(tlog, tmp / "python", {"MAVHEALTH_NATIVE": "python"})
+                same_py = _comparable(py_summary) == _comparable(cli_summary)
+                rows[-1]["python_source_replay_s"] = round(py_s, 3)
     imp, imp_uncached = import_s(), import_s(cached=False)
+    from mavhealth import _native
+
+    native = {"mode": _native.mode, "reason": _native.reason}  # this process's; the CLI runs take the same
     print(f"imports {imp:.3f} s ({imp_uncached:.3f} s without the bytecode cache); numpy reference gives the "
-          f"same summary: {same}")
-    result = {"rows": rows, "stages_us_per_step": stages, "imports_s": round(imp, 3),
-              "imports_uncached_s": round(imp_uncached, 3),
-              "numpy_reference_same_summary": same, "machine": platform.machine(), "cores": os.cpu_count(),
+          f"same summary: {same}; the Python source: {same_py}; compiled modules: {native}")
+    result = {"rows": rows, "stages_us_per_step": stages, "stages_of": "python source",
+              "imports_s": round(imp, 3), "imports_uncached_s": round(imp_uncached, 3),
+              "numpy_reference_same_summary": same, "python_source_same_summary": same_py,
+              "compiled_modules": native, "machine": platform.machine(), "cores": os.cpu_count(),
               "python": platform.python_version()}
     stem = "replay_speed_quick" if args.quick else "replay_speed"
     args.out.mkdir(parents=True, exist_ok=True)
@@ -297,15 +317,19 @@ def main(argv: list[str] | None = None) -> int:
                      f"{r['pymavlink_decode_s']} | {r['mavhealth_replay_s']} | {r['ratio_cli']} | "
                      f"{r['in_process_s']} | {r['ratio_in_process']} | {r['us_per_step']} | "
                      f"{r['vehicle_s_per_wall_s']} | {r['mcap_mb']} |")
-    lines += ["", f"Stages of the {minutes_list[-1]}-minute in-process replay, µs per filter step "
-              "(timers around each stage's entry points):", "",
+    lines[2] += (f" The compiled modules (mavhealth/_native.py): {native['mode']} ({native['reason']}).")
+    lines += ["", f"Stages of the {minutes_list[-1]}-minute in-process replay of the **Python source** "
+              "(`MAVHEALTH_NATIVE=python`: the compiled modules call one another in C, where no timer can be "
+              "put), µs per filter step (timers around each stage's entry points, which add their own):", "",
               "| " + " | ".join(stages) + " |", "|" + "---|" * len(stages),
               "| " + " | ".join(str(v) for v in stages.values()) + " |", "",
               f"Imports (`{IMPORTS}` minus a bare interpreter, best of 15): **{imp:.3f} s** with Python's "
               f"bytecode cache (as an installed package has it), {imp_uncached:.3f} s compiling every module "
               "at each start (PYTHONDONTWRITEBYTECODE=1).", "",
               f"Numpy reference (`MAVHEALTH_CORE=numpy`, {rows[-1].get('numpy_reference_replay_s')} s): "
-              f"same summary as the compiled core: **{same}**."]
+              f"same summary as the compiled core: **{same}**. Python source of the compiled modules "
+              f"(`MAVHEALTH_NATIVE=python`, {rows[-1].get('python_source_replay_s')} s): same summary: "
+              f"**{same_py}**."]
     (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     return 0
 

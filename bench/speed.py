@@ -142,8 +142,11 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     stem = "speed_quick" if args.quick else "speed"
     steps = len(run.t_s) - 1
+    from mavhealth import _native
+
+    native = {"mode": _native.mode, "reason": _native.reason}  # the filters' Python side: compiled by mypyc?
     (args.out / f"{stem}.json").write_text(json.dumps(
-        {"steps": steps, "import_ms": imports, "rows": rows}, indent=1) + "\n")
+        {"steps": steps, "import_ms": imports, "rows": rows, "compiled_modules": native}, indent=1) + "\n")
     import filterpy
 
     by = {(r["filter"], r["core"], r["outputs"]): r["us_per_step"] for r in rows}
@@ -154,8 +157,9 @@ def main(argv: list[str] | None = None) -> int:
              f"{steps} steps of a sitl_stub hover with a step fault; median µs per step (compiled: the "
              f"best of {COMPILED_RUNS} runs' medians, in rounds over all filters; each run's in the JSON). "
              "`compiled`: the filter's step in the C extension `mavhealth.filters._core`; `numpy`: the "
-             "reference implementation (`MAVHEALTH_CORE=numpy`). Load average when it started: "
-             f"{load:.1f} (a shared machine: other processes slow both columns alike).", "",
+             "reference implementation (`MAVHEALTH_CORE=numpy`). The filters' Python side (mavhealth/"
+             f"_native.py's modules, mypyc): {native['mode']} ({native['reason']}). Load average when it "
+             f"started: {load:.1f} (a shared machine: other processes slow both columns alike).", "",
              "| filter | outputs | compiled µs/step | numpy µs/step | numpy / compiled |",
              "|---|---|---|---|---|"]
     for meas in (MAVLINK12, PAPER6):

@@ -2,6 +2,10 @@
 
 __version__ = "0.1.0"
 
+from . import _native
+
+_native.select()  # before any compiled module is imported: which of them may load (mavhealth/_native.py)
+
 
 def init(mpstate, **kwargs):
     """MAVProxy's entry point for ``module load mavhealth`` (and ``--load-module mavhealth``): MAVProxy

@@ -1,9 +1,9 @@
-"""`mavhealth --version` says the version and which filter core runs."""
+"""`mavhealth --version` says the version, which filter core runs and whether the modules are compiled."""
 
 import subprocess
 import sys
 
-from mavhealth import __version__
+from mavhealth import __version__, _native
 from mavhealth.filters.compiled import available
 
 
@@ -13,6 +13,9 @@ def test_version_names_the_release_and_the_filter_core():
     assert out.returncode == 0
     assert out.stdout.startswith(f"mavhealth {__version__} (")
     assert ("compiled filter core" in out.stdout) == available()
+    assert ("; compiled modules)" in out.stdout) == (_native.mode == "compiled")
+    if _native.mode != "compiled":
+        assert _native.reason in out.stdout
 
 
 def test_pymavlinks_mavlink1_all_dialect_is_not_loaded_by_a_run_but_still_there_when_used():

@@ -169,11 +169,12 @@ def _accept_outlier(p: argparse.ArgumentParser) -> None:
 
 
 def _version() -> str:
-    from .. import __version__
+    from .. import __version__, _native
     from ..filters.compiled import available
 
     core = "compiled filter core" if available() else "numpy filter core (the extension is not built)"
-    return f"mavhealth {__version__} ({core})"
+    modules = "compiled modules" if _native.mode == "compiled" else f"Python modules: {_native.reason}"
+    return f"mavhealth {__version__} ({core}; {modules})"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -181,7 +182,8 @@ def build_parser() -> argparse.ArgumentParser:
                                  epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     _say_options(ap, top=True)
     ap.add_argument("--version", action="version", version=_version(),
-                    help="the version, and which filter core runs (compiled, or the numpy reference)")
+                    help="the version, which filter core runs (compiled, or the numpy reference) and whether "
+                    "the per-step modules run compiled")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND",
                             help="one of these; 'mavhealth COMMAND -h' for its options")
     listen = sub.add_parser("listen", help="a live MAVLink link",
