@@ -94,6 +94,20 @@ def write_results(out: Path, stem: str, payload, lines: list[str]) -> None:
     (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
 
 
+def comparable_summary(summary: dict) -> dict:
+    """A summary without what differs between two runs of the same input (times, paths)."""
+    drop = {"wall_s", "written", "generated", "mcap", "summary", "outputs", "elapsed_s", "created"}
+
+    def clean(v):
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items() if k not in drop}
+        if isinstance(v, list):
+            return [clean(x) for x in v]
+        return v
+
+    return clean(summary)
+
+
 def watched_monitor(watch: Callable, *args, **kwargs):
     """A :class:`~mavhealth.pipeline.HealthMonitor` (made with ``args``/``kwargs``) whose every filter step
     goes through ``watch(step, st)``, ``step`` being the monitor's own: for a bench or a test that looks at

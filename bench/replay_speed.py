@@ -39,7 +39,7 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from bench._common import REPO, add_out, parser, start  # noqa: E402
+from bench._common import REPO, add_out, comparable_summary, parser, start  # noqa: E402
 
 RUNS = 3  # each timing row: the best of this many runs, taken in turn
 IMPORTS = ("import mavhealth.cli, mavhealth.cli.commands, mavhealth.runner, mavhealth.monitor, "
@@ -219,20 +219,6 @@ def import_s(repeat: int = 15, cached: bool = True) -> float:
     return best(IMPORTS) - best("pass")
 
 
-def _comparable(summary: dict) -> dict:
-    """A summary without what differs between two runs of the same input (times, paths)."""
-    drop = {"wall_s", "written", "generated", "mcap", "summary", "outputs", "elapsed_s", "created"}
-
-    def clean(v):
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items() if k not in drop}
-        if isinstance(v, list):
-            return [clean(x) for x in v]
-        return v
-
-    return clean(summary)
-
-
 def main(argv: list[str] | None = None) -> int:
     from threadpoolctl import threadpool_limits
 
@@ -282,10 +268,10 @@ def main(argv: list[str] | None = None) -> int:
                 stages = {k: round(v, 1) for k, v in stage_table_of_source(tlog, tmp).items()}
                 print("stages µs/step (Python source):", stages, flush=True)
                 np_s, np_summary = cli_replay(tlog, tmp / "numpy", {"MAVHEALTH_CORE": "numpy"})
-                same = _comparable(np_summary) == _comparable(cli_summary)
+                same = comparable_summary(np_summary) == comparable_summary(cli_summary)
                 rows[-1]["numpy_reference_replay_s"] = round(np_s, 3)
                 py_s, py_summary = cli_replay(tlog, tmp / "python", {"MAVHEALTH_NATIVE": "python"})
-                same_py = _comparable(py_summary) == _comparable(cli_summary)
+                same_py = comparable_summary(py_summary) == comparable_summary(cli_summary)
                 rows[-1]["python_source_replay_s"] = round(py_s, 3)
     imp, imp_uncached = import_s(), import_s(cached=False)
     from mavhealth import _native

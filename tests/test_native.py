@@ -33,19 +33,11 @@ from threadpoolctl import threadpool_limits
 threadpool_limits(1)
 from mcap.reader import make_reader
 from mavhealth import _native
+from bench._common import comparable_summary
 from mavhealth.ingest.sources import open_log
 from mavhealth.monitor import HealthMonitor
 from mavhealth.runner import run
 from mavhealth.sinks import run_sinks
-
-DROP = {"wall_s", "written", "generated", "mcap", "summary", "outputs", "elapsed_s", "created"}
-
-def clean(v):
-    if isinstance(v, dict):
-        return {k: clean(x) for k, x in v.items() if k not in DROP}
-    if isinstance(v, list):
-        return [clean(x) for x in v]
-    return v
 
 out = {}
 for path in sys.argv[1:]:
@@ -59,7 +51,8 @@ for path in sys.argv[1:]:
         for _schema, channel, msg in make_reader(fh).iter_messages():
             mcap.update(f"{channel.topic} {msg.log_time} ".encode() + msg.data)
             n += 1
-    out[path] = {"events": events, "summary": repr(clean(summary)), "mcap": [n, mcap.hexdigest()]}
+    out[path] = {"events": events, "summary": repr(comparable_summary(summary)),
+                 "mcap": [n, mcap.hexdigest()]}
 out["_status"] = sorted(set(_native.status().values()))
 print(json.dumps(out))
 """
@@ -68,7 +61,7 @@ print(json.dumps(out))
 def _replay(mode: str, paths: list[Path]) -> dict:
     env = {**os.environ, _native.ENV: mode}
     proc = subprocess.run([sys.executable, "-c", DRIVER, *map(str, paths)], capture_output=True, text=True,
-                          env=env, timeout=600)
+                          env=env, cwd=ROOT.parent, timeout=600)  # cwd: the repository (bench)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout)
 
