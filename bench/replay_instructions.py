@@ -38,10 +38,11 @@ from bench.replay_speed import in_process
 for _ in range(int(sys.argv[2])):
     wall, steps, _, _ = in_process(Path(sys.argv[1]), Path(tempfile.mkdtemp()))
 print("steps", steps)
-try:
+import mavhealth
+if (Path(mavhealth.__file__).parent / "_native.py").exists():
     from mavhealth import _native
     print("native", _native.mode)
-except ImportError:  # a checkout from before the compiled modules
+else:  # a checkout from before the compiled modules
     print("native none")
 """
 
