@@ -81,8 +81,11 @@ class FoxgloveClient:
     def _handle(self, frame):
         if isinstance(frame, str):
             msg = json.loads(frame)
-            if msg["op"] == "advertise":
+            if msg["op"] == "advertise":  # a topic advertised again (a newer channel): the newer one
                 self.channels.update((ch["topic"], ch) for ch in msg["channels"])
+            elif msg["op"] == "unadvertise":  # a channel gone (an earlier run's, in this process)
+                gone = set(msg["channelIds"])
+                self.channels = {t: ch for t, ch in self.channels.items() if ch["id"] not in gone}
             return None
         opcode, sub_id, log_ns = struct.unpack_from("<BIQ", frame)
         assert opcode == 1  # message data
