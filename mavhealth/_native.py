@@ -103,11 +103,10 @@ def _built() -> dict[str, str] | None:
     return modules if isinstance(modules, dict) else None
 
 
-def _decide(choice: str) -> tuple[str, str]:
-    """(mode, reason) for a ``MAVHEALTH_NATIVE`` value."""
+def _decide(choice: str, built: dict[str, str] | None) -> tuple[str, str]:
+    """(mode, reason) for a ``MAVHEALTH_NATIVE`` value and the build's record (:func:`_built`)."""
     if choice == "python":
         return "python", f"{ENV}=python"
-    built = _built()
     if built is None:
         return "python", "this install has no compiled modules"
     try:
@@ -147,13 +146,14 @@ def select() -> None:
     choice = os.environ.get(ENV, "").strip().lower() or "auto"
     if choice not in CHOICES:
         raise ValueError(f"{ENV}={os.environ[ENV]!r}: expected one of {', '.join(CHOICES)}")
-    mode, reason = _decide(choice)
+    built = None if choice == "python" else _built()
+    mode, reason = _decide(choice, built)
     if mode == "python":
         if _FINDER not in sys.meta_path:
             sys.meta_path.insert(0, _FINDER)
         if choice == "compiled":
             raise ImportError(f"{ENV}=compiled: cannot run the compiled modules: {reason}")
-        if choice == "auto" and _built() is not None:
+        if choice == "auto" and built is not None:  # built, but not from these sources
             log.warning("mavhealth: %s; running the Python source (slower, same results)", reason)
 
 

@@ -141,28 +141,35 @@ def _record(root: Path, hashes: dict) -> None:
 
 
 def test_no_build_runs_the_source(package):
-    assert _native._decide("auto") == ("python", "this install has no compiled modules")
+    assert _native._decide("auto", _native._built()) == ("python", "this install has no compiled modules")
 
 
 def test_a_build_of_these_sources_runs_compiled(package):
     _record(package, _native.source_hashes(package))
-    assert _native._decide("auto")[0] == "compiled"
-    assert _native._decide("python") == ("python", f"{_native.ENV}=python")
+    assert _native._decide("auto", _native._built())[0] == "compiled"
+    assert _native._decide("python", _native._built()) == ("python", f"{_native.ENV}=python")
 
 
 def test_a_source_edited_after_the_build_runs_every_module_from_source(package):
     _record(package, _native.source_hashes(package))
     edited = _native.source_path("mavhealth.judge.policy", package)
     edited.write_text(edited.read_text() + "\n# edited\n")
-    mode, reason = _native._decide("auto")
+    mode, reason = _native._decide("auto", _native._built())
     assert mode == "python"
     assert "judge.policy changed" in reason and "pip install -e ." in reason
 
 
-def test_an_unreadable_build_file_runs_the_source_and_says_so(package, caplog):
+def test_an_unreadable_build_file_runs_the_source_and_says_so_once(package, caplog, monkeypatch):
     (package / _native.BUILD_FILE).write_text("{not json")
-    assert _native._decide("auto") == ("python", "this install has no compiled modules")
-    assert _native.BUILD_FILE in caplog.text
+    monkeypatch.setattr(sys, "meta_path", list(sys.meta_path))  # select() adds its finder
+    monkeypatch.setattr(_native, "mode", _native.mode)
+    monkeypatch.setattr(_native, "reason", _native.reason)
+    monkeypatch.setenv(_native.ENV, "auto")
+    _native.select()
+    assert (_native.mode, _native.reason) == ("python", "this install has no compiled modules")
+    assert [r.getMessage() for r in caplog.records if _native.BUILD_FILE in r.getMessage()] == \
+        [f"{_native.BUILD_FILE}: unreadable (Expecting property name enclosed in double quotes: line 1 "
+         "column 2 (char 1)): running the Python source"]
 
 
 def test_bad_or_unmet_choices_are_errors_naming_the_variable(monkeypatch, package):
