@@ -18,8 +18,7 @@ The build records the SHA-256 of each compiled module's source (mavhealth/_nativ
 an editable checkout edited after its build runs the source instead of stale compiled code.
 """
 
-import ast
-import hashlib
+import importlib.util
 import json
 import os
 import sys
@@ -28,57 +27,57 @@ from pathlib import Path
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
-UNIX_FLAGS = ["-O3", "-fno-math-errno", "-ffp-contract=off"]
+FP_FLAGS = ["-fno-math-errno", "-ffp-contract=off"]
+UNIX_FLAGS = ["-O3", *FP_FLAGS]
 HERE = Path(__file__).resolve().parent
-NATIVE = HERE / "mavhealth" / "_native.py"
 # the setup.py commands that build extensions (pip's metadata steps run egg_info / dist_info only: mypyc's
 # type check and code generation, ~30 s, run only when something is built)
 BUILDS = {"build", "build_ext", "bdist_wheel", "editable_wheel", "install", "develop"}
 
 
-def _native_constants() -> dict:
-    """MODULES, GROUP and BUILD_FILE of mavhealth/_native.py, read without importing the package."""
-    tree = ast.parse(NATIVE.read_text())
-    wanted = {"MODULES", "GROUP", "BUILD_FILE"}
-    return {t.id: ast.literal_eval(node.value) for node in tree.body if isinstance(node, ast.Assign)
-            for t in node.targets if isinstance(t, ast.Name) and t.id in wanted}
+def _native():
+    """mavhealth/_native.py, loaded from its file without importing the package (it needs only the
+    standard library): the module list, and the source hashes the package compares at import."""
+    spec = importlib.util.spec_from_file_location("mavhealth_native", HERE / "mavhealth" / "_native.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-def _source(module: str) -> Path:
-    return HERE.joinpath(*module.split(".")).with_suffix(".py")
+NATIVE = _native()
+SHARED_LIB = NATIVE.GROUP + "__mypyc"  # the extension mypyc makes of the group
 
 
-def _compiled_modules(consts: dict) -> list:
+def _compiled_modules() -> list:
     from mypyc.build import mypycify
 
-    paths = [str(_source(m).relative_to(HERE)) for m in consts["MODULES"]]
-    extensions = mypycify(paths, opt_level="3", group_name=consts["GROUP"])
+    paths = [str(NATIVE.source_path(m).relative_to(HERE)) for m in NATIVE.MODULES]
+    extensions = mypycify(paths, opt_level="3", group_name=NATIVE.GROUP)
     if sys.platform != "win32":
         for ext in extensions:
-            ext.extra_compile_args = [*ext.extra_compile_args, "-fno-math-errno", "-ffp-contract=off"]
+            ext.extra_compile_args = [*ext.extra_compile_args, *FP_FLAGS]
     return extensions
 
 
 class BuildExt(build_ext):
     """Builds the extensions, then records the sources the compiled modules were built from."""
 
+    def _record(self) -> Path | None:
+        """Where the record of the sources goes (None: no compiled modules in this build)."""
+        if not any(ext.name == SHARED_LIB for ext in self.extensions):
+            return None
+        return (HERE if self.inplace else Path(self.build_lib)) / "mavhealth" / NATIVE.BUILD_FILE
+
     def run(self):
         super().run()
-        consts = _native_constants()
-        if not any(ext.name == consts["GROUP"] + "__mypyc" for ext in self.extensions):
-            return
-        hashes = {m: hashlib.sha256(_source(m).read_bytes()).hexdigest() for m in consts["MODULES"]}
-        root = HERE if self.inplace else Path(self.build_lib)
-        out = root / "mavhealth" / consts["BUILD_FILE"]
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"modules": hashes}, indent=1, sort_keys=True) + "\n")
+        out = self._record()
+        if out is not None:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(json.dumps({"modules": NATIVE.source_hashes()}, indent=1, sort_keys=True) + "\n")
 
     def get_outputs(self):
-        consts = _native_constants()
-        outputs = super().get_outputs()
-        if not self.inplace and any(ext.name == consts["GROUP"] + "__mypyc" for ext in self.extensions):
-            outputs.append(str(Path(self.build_lib) / "mavhealth" / consts["BUILD_FILE"]))
-        return outputs
+        out = None if self.inplace else self._record()
+        return super().get_outputs() + ([str(out)] if out is not None else [])
 
 
 ext_modules = [
@@ -90,6 +89,6 @@ ext_modules = [
     )
 ]
 if os.environ.get("MAVHEALTH_BUILD_NATIVE", "1") != "0" and BUILDS.intersection(sys.argv[1:]):
-    ext_modules += _compiled_modules(_native_constants())
+    ext_modules += _compiled_modules()
 
 setup(ext_modules=ext_modules, cmdclass={"build_ext": BuildExt})

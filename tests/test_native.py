@@ -185,15 +185,18 @@ def test_bad_or_unmet_choices_are_errors_naming_the_variable(monkeypatch, packag
         _native.select()
 
 
-def test_setup_reads_the_module_list_as_the_package_has_it():
+def test_setup_reads_the_module_list_and_hashes_as_the_package_has_them():
     setup = (ROOT.parent / "setup.py").read_text()
     namespace: dict = {"__file__": str(ROOT.parent / "setup.py")}
-    tree = ast.parse(setup)
-    names = ("HERE", "NATIVE")
+    tree = ast.parse(setup)  # its definitions, without the call to setup()
+    names = ("HERE", "NATIVE", "SHARED_LIB")
     keep = [n for n in tree.body if isinstance(n, ast.Import | ast.ImportFrom)
             or (isinstance(n, ast.Assign) and any(getattr(t, "id", "") in names for t in n.targets))
-            or (isinstance(n, ast.FunctionDef) and n.name == "_native_constants")]
+            or (isinstance(n, ast.FunctionDef) and n.name == "_native")]
     exec(compile(ast.Module(keep, []), "setup.py", "exec"), namespace)  # noqa: S102 - the project's own file
-    consts = namespace["_native_constants"]()
-    assert consts == {"MODULES": _native.MODULES, "GROUP": _native.GROUP, "BUILD_FILE": _native.BUILD_FILE}
+    native = namespace["NATIVE"]
+    assert (native.MODULES, native.GROUP, native.BUILD_FILE) == (_native.MODULES, _native.GROUP,
+                                                                 _native.BUILD_FILE)
+    assert native.source_hashes() == _native.source_hashes()  # what the build records, the import checks
+    assert namespace["SHARED_LIB"] == "mavhealth._compiled__mypyc"
     assert all(_native.source_path(m).is_file() for m in _native.MODULES)
