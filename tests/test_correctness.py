@@ -4,15 +4,9 @@ motor named first. Seeds here are not the ones anything was tuned on."""
 import json
 
 import pytest
+from tlogs import sim_tlog
 
 from mavhealth.cli import main
-from sitl_stub.__main__ import main as sim_main
-
-
-def _tlog(tmp_path_factory, name, *args):
-    path = tmp_path_factory.mktemp("tlogs") / f"{name}.tlog"
-    assert sim_main(["--fast", "--tlog", str(path), "-q", *args]) == 0
-    return path
 
 
 def _alerts(path, tmp_path, *extra):
@@ -26,7 +20,7 @@ def _alerts(path, tmp_path, *extra):
 def test_a_step_on_one_motor_in_a_still_hover_names_only_that_motor(tmp_path_factory, tmp_path, motor):
     """Every motor sat at the same integer PWM before the fault: that was called OUTPUT FROZEN on a
     healthy motor 0.04 s after the fault, and the run's worst alert named it."""
-    path = _tlog(tmp_path_factory, f"step{motor}", "--duration", "45", "--fault", f"{motor}:step:0.35@30",
+    path = sim_tlog(tmp_path_factory, f"step{motor}", "--duration", "45", "--fault", f"{motor}:step:0.35@30",
                  "--seed", "31")
     alerts = _alerts(path, tmp_path)
     assert alerts, "the fault was not seen"

@@ -17,10 +17,10 @@ from pathlib import Path
 
 import pytest
 from conftest import REAL_DATA
+from tlogs import sim_tlog
 
 import mavhealth
 from mavhealth import _native
-from sitl_stub.__main__ import main as sim_main
 
 ROOT = Path(mavhealth.__file__).resolve().parent
 
@@ -66,26 +66,20 @@ def _replay(mode: str, paths: list[Path]) -> dict:
     return json.loads(proc.stdout)
 
 
-def _sim(tmp_path_factory, name: str, *args: str) -> Path:
-    path = tmp_path_factory.mktemp("native") / f"{name}.tlog"
-    assert sim_main(["--fast", "--tlog", str(path), "-q", *args]) == 0
-    return path
-
-
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory) -> list[Path]:
     """Simulated flights unlike one another (a fault mid-flight, an anonymous airframe identified from
     its flight with a loss from take-off, a hexa losing a motor, a slow 10 Hz stream) and real logs of
     each reader (a Phoenix tlog, an ArduPilot DataFlash log of a motor cut, a PX4 ULog of a fault)."""
     paths = [
-        _sim(tmp_path_factory, "box_fault", "--mission", "box", "--duration", "40", "--seed", "21",
+        sim_tlog(tmp_path_factory, "box_fault", "--mission", "box", "--duration", "40", "--seed", "21",
              "--fault", "2:step:0.3@20"),
-        _sim(tmp_path_factory, "anonymous", "--mission", "takeoff-hover-land", "--duration", "40",
+        sim_tlog(tmp_path_factory, "anonymous", "--mission", "takeoff-hover-land", "--duration", "40",
              "--seed", "22", "--anonymous", "--airframe", "mass=1.2,arm=0.9", "--fault", "3:step:0.25@0"),
-        _sim(tmp_path_factory, "hexa", "--mission", "takeoff-hover-land", "--duration", "30", "--frame",
+        sim_tlog(tmp_path_factory, "hexa", "--mission", "takeoff-hover-land", "--duration", "30", "--frame",
              "hexa", "--seed", "23", "--fault", "4:off@18"),
-        _sim(tmp_path_factory, "slow", "--mission", "takeoff-hover-land", "--duration", "30", "--seed", "24",
-             "--rates", "att=10,pos=10,servo=10", "--fault", "1:ramp:0.04@12:0.4"),
+        sim_tlog(tmp_path_factory, "slow", "--mission", "takeoff-hover-land", "--duration", "30", "--seed",
+                 "24", "--rates", "att=10,pos=10,servo=10", "--fault", "1:ramp:0.04@12:0.4"),
     ]
     real = [REAL_DATA / "phoenix" / "mission1_2018-09-17_16-44-06.tlog",
             REAL_DATA / "rrc_ftc" / "prototype" / "Hover_25_mm_cut_hover_25_mm_cut_hover_1.BIN",

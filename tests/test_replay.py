@@ -8,32 +8,26 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from tlogs import sim_tlog
 
 from mavhealth.cli import main
-from sitl_stub.__main__ import main as sim_main
-
-
-def _tlog(tmp_path_factory, name, *args):
-    path = tmp_path_factory.mktemp("tlogs") / f"{name}.tlog"
-    assert sim_main(["--fast", "--tlog", str(path), "-q", *args]) == 0
-    return path
 
 
 @pytest.fixture(scope="module")
 def fault_tlog(tmp_path_factory):
-    return _tlog(tmp_path_factory, "fault", "--mission", "takeoff-hover-land", "--duration", "45",
+    return sim_tlog(tmp_path_factory, "fault", "--mission", "takeoff-hover-land", "--duration", "45",
                  "--fault", "1:step:0.4@30", "--seed", "11")
 
 
 @pytest.fixture(scope="module")
 def clean_tlog(tmp_path_factory):
-    return _tlog(tmp_path_factory, "clean", "--mission", "takeoff-hover-land", "--duration", "40",
+    return sim_tlog(tmp_path_factory, "clean", "--mission", "takeoff-hover-land", "--duration", "40",
                  "--seed", "12")
 
 
 @pytest.fixture(scope="module")
 def clean_tlog_2(tmp_path_factory):
-    return _tlog(tmp_path_factory, "clean2", "--mission", "takeoff-hover-land", "--duration", "45",
+    return sim_tlog(tmp_path_factory, "clean2", "--mission", "takeoff-hover-land", "--duration", "45",
                  "--seed", "13")
 
 
@@ -207,7 +201,7 @@ def test_with_a_baseline_flight_the_steady_basis_finds_the_fault_and_only_it(fau
 
 @pytest.mark.slow
 def test_a_simulated_hexa_is_built_from_its_parameters_not_given_the_quad_profile(tmp_path_factory, tmp_path):
-    tlog = _tlog(tmp_path_factory, "hexa", "--mission", "takeoff-hover-land", "--duration", "20",
+    tlog = sim_tlog(tmp_path_factory, "hexa", "--mission", "takeoff-hover-land", "--duration", "20",
                  "--frame", "hexa", "--seed", "5")
     rc, _, s = _replay(tlog, tmp_path)
     assert rc == 0 and s["vehicle"] == "from-log" and len(s["motors"]) == 6 and s["estimates"] > 100
@@ -216,12 +210,12 @@ def test_a_simulated_hexa_is_built_from_its_parameters_not_given_the_quad_profil
 @pytest.mark.slow
 def test_a_baseline_too_short_or_of_another_frame_is_refused_in_one_line(tmp_path_factory, tmp_path, capsys,
                                                                            fault_tlog):
-    short = _tlog(tmp_path_factory, "short", "--mission", "takeoff-hover-land", "--duration", "14",
+    short = sim_tlog(tmp_path_factory, "short", "--mission", "takeoff-hover-land", "--duration", "14",
                   "--seed", "6")
     rc, _, _ = _replay(fault_tlog, tmp_path, "--baseline", str(short))
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "baseline" in err[0] and "at least 15 s" in err[0]
-    hexa = _tlog(tmp_path_factory, "hexa-base", "--mission", "takeoff-hover-land", "--duration", "30",
+    hexa = sim_tlog(tmp_path_factory, "hexa-base", "--mission", "takeoff-hover-land", "--duration", "30",
                  "--frame", "hexa", "--seed", "7")
     rc, _, _ = _replay(fault_tlog, tmp_path, "--baseline", str(hexa))
     err = capsys.readouterr().err.strip().splitlines()
@@ -233,8 +227,8 @@ def test_a_baseline_too_short_or_of_another_frame_is_refused_in_one_line(tmp_pat
 def test_a_quad_that_loses_a_motor_names_that_motor_and_no_other(tmp_path_factory, tmp_path, motor, seed):
     # the opposite motor is driven to its floor (its LOE unobservable) and the vehicle tumbles: neither
     # may be taken for a second failure
-    tlog = _tlog(tmp_path_factory, f"off{motor}", "--mission", "box", "--duration", "50", "--seed", str(seed),
-                 "--fault", f"{motor}:off@40")
+    tlog = sim_tlog(tmp_path_factory, f"off{motor}", "--mission", "box", "--duration", "50", "--seed",
+                    str(seed), "--fault", f"{motor}:off@40")
     rc, _, s = _replay(tlog, tmp_path)
     named = [a for a in s["alerts"] if a["level"] != "ok"]
     assert rc == 1 and named and {a["motor"] for a in named} == {motor}
