@@ -30,11 +30,11 @@ import json
 import logging
 import os
 from pathlib import Path
-from typing import BinaryIO, ClassVar, cast
+from typing import Any, BinaryIO, ClassVar, cast
 
 from mavhealth import __version__
 from mavhealth.errors import ConfigError, OutputError, UsageError
-from mavhealth.events import Alert, Estimate, InputMessage, Notice
+from mavhealth.events import Alert, Estimate, Notice
 from mavhealth.sinks.closing import ClosedOnExit
 from mavhealth.sinks.mcap._chunks import (
     FLUSH_EVERY_LOG_S,
@@ -214,23 +214,22 @@ class McapSink(ClosedOnExit):
         if encoded is not None:
             self._add(self._alert_channel, *encoded)
 
-    def message(self, m: InputMessage) -> None:
-        """Writes an input message on ``/<input_kind>/<name>`` (``/mavlink/ATTITUDE``,
-        ``/dataflash/ATT``, ``/ulog/vehicle_attitude``), creating the channel on first sight, if the
-        ``record`` setting records its type (others are left out, not counted: they are in the source)."""
+    def message(self, m: Any) -> None:
+        """Writes an input message (an :class:`~mavhealth.events.InputMessage`) on ``/<input_kind>/<name>``
+        (``/mavlink/ATTITUDE``, ``/dataflash/ATT``, ``/ulog/vehicle_attitude``), creating the channel on
+        first sight, if the ``record`` setting records its type (others are left out, not counted: they
+        are in the source). Typed ``Any``: what its fields are is checked here, by ns() and by the
+        channels — compiled (mypyc), a parameter typed InputMessage would have its fields checked against
+        InputMessage's annotations first, as a bare TypeError."""
         if self._closed:
             self._raise_closed("message")
-        # read as plain objects: what they are is checked here, by ns() and by the channels, and compiled
-        # code (mypyc) would check a plain read against InputMessage's annotations first (a TypeError)
-        name: object = getattr(m, "name")  # noqa: B009
         recorded = self._recorded
-        if recorded is not None and (type(name) is not str or name not in recorded):
+        if recorded is not None and (type(m.name) is not str or m.name not in recorded):
             return
-        # its time first: a message we drop must not define its channel's schema
-        ns = self._ns(getattr(m, "t_s"))  # noqa: B009
+        ns = self._ns(m.t_s)  # first: a message we drop must not define its channel's schema
         if ns is None:
             return
-        encoded = self._inputs.encode(name, getattr(m, "fields"), ns)  # noqa: B009
+        encoded = self._inputs.encode(m.name, m.fields, ns)
         if encoded is not None:
             self._add(encoded[0], ns, encoded[1])
 
