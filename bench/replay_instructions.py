@@ -11,6 +11,12 @@ motor 1 at 20 s) is replayed in process, the CLI's outputs (MCAP and summary) in
 difference over two is one replay without the imports and first-call costs. Needs valgrind on the
 PATH; another ``--tree`` needs its compiled filter core built (``pip install -e`` there, or the .so
 copied into its ``mavhealth/filters``), and must have ``bench.replay_speed.in_process``.
+
+The stage table: the compiled modules call one another in C, where no timer can be put, so the stages of
+this tree's compiled build are counted by ``valgrind --tool=callgrind``: the inclusive instructions of
+each stage's compiled entry points (:data:`STAGES`; health = the monitor's ``feed`` less the aligner and
+the filter it calls), (3 replays − 1 replay) / 2 like the totals, and turned into µs at the mean speed of
+the same replay timed outside valgrind (an estimate: stages differ in instructions per cycle).
 """
 
 from __future__ import annotations
@@ -62,6 +68,76 @@ def instructions(tree: Path, tlog: Path, replays: int, native: str = "auto") -> 
     return int(refs.group(1).replace(",", "")), int(steps.group(1)), mode.group(1)
 
 
+# Each stage's compiled entry points (mypyc's C names: CPyDef_<module>___<Class>___<method>), counted
+# inclusively; none of them calls another of the same stage, so their sums do not count anything twice.
+STAGES = {
+    "decode": [r"CPyDef_tlog_____iter__\w*TlogSource_gen_____mypyc_generator_helper__"],
+    "monitor": [r"CPyDef_monitor___HealthMonitor___feed"],
+    "align": [r"CPyDef_align___Aligner___push"],
+    "filter": [r"CPyDef_estimator___Estimator___step"],
+    "recording": [r"CPyDef_writer___McapSink___(estimate|alert|notice|message)"],
+    "summary": [r"CPyDef_builder___SummaryBuilder___(estimate|alert)",
+                r"CPyDef_sink___SummarySink___(estimate|alert|message)"],
+    "checkpoints": [r"CPyDef_runner___Session___checkpoint"],
+    "close": [r"CPyDef_runner___Session___close"],
+    "run": [r"CPyDef_runner___run"],
+}
+_INCLUSIVE = re.compile(r"^\s*([\d,]+) \([ \d.]+%\)\s+\S*?:(\w+) \[")
+
+
+def callgrind_stages(tlog: Path, replays: int) -> tuple[dict[str, int], dict[str, int]]:
+    """Inclusive instructions of :data:`STAGES`' functions in a fresh interpreter of this tree running
+    ``replays`` replays of ``tlog`` under callgrind (compiled modules only), and the checkpoint count
+    (``calls``)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out_file = Path(tmp) / "callgrind.out"
+        cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out_file}", sys.executable, "-c",
+               DRIVER, str(tlog), str(replays)]
+        run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
+                             env={**os.environ, "PYTHONPATH": str(REPO), "MAVHEALTH_NATIVE": "compiled"})
+        if run.returncode != 0:
+            raise RuntimeError(f"the replay under callgrind failed: {run.stderr[-800:]}")
+        annotate = ["callgrind_annotate", "--inclusive=yes", "--auto=no", "--threshold=100"]
+        flat = subprocess.run([*annotate, str(out_file)], capture_output=True, text=True, check=True).stdout
+        tree = subprocess.run([*annotate, "--tree=calling", str(out_file)], capture_output=True, text=True,
+                              check=True).stdout
+    cost: dict[str, int] = {}
+    for line in flat.splitlines():
+        m = _INCLUSIVE.match(line)
+        if m is not None:
+            cost.setdefault(m.group(2), int(m.group(1).replace(",", "")))
+    stages = {}
+    for stage, patterns in STAGES.items():
+        names = [f for f in cost if any(re.fullmatch(p, f) for p in patterns)]
+        if not names:
+            raise RuntimeError(f"callgrind: no compiled function of stage {stage!r} ({patterns}); renamed?")
+        stages[stage] = sum(cost[f] for f in names)
+    calls = re.findall(r"CPyDef_runner___Session___checkpoint \((\d[\d,]*)x\)", tree)
+    return stages, {"checkpoints": sum(int(c.replace(",", "")) for c in calls)}
+
+
+def stage_table(tlog: Path, steps: int) -> dict:
+    """Instructions and estimated µs per filter step of each stage of this tree's compiled build."""
+    from bench.replay_speed import in_process
+
+    one, calls_one = callgrind_stages(tlog, 1)
+    three, calls_three = callgrind_stages(tlog, 3)
+    per = {k: (three[k] - one[k]) / 2 / steps for k in three}
+    per["health"] = per.pop("monitor") - per["align"] - per["filter"]
+    per["session"] = per["run"] - sum(v for k, v in per.items() if k != "run")
+    walls = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(5):
+            walls.append(in_process(tlog, Path(tmp) / str(i))[0])
+    ns_per_instruction = min(walls) / (per["run"] * steps) * 1e9
+    order = ["decode", "align", "filter", "health", "recording", "summary", "checkpoints", "session"]
+    return {"instructions_per_step": {k: round(per[k]) for k in [*order, "close", "run"]},
+            "us_per_step": {k: round(per[k] * ns_per_instruction / 1e3, 1) for k in [*order, "close", "run"]},
+            "instructions_per_us": round(1e3 / ns_per_instruction, 1), "wall_s": walls,
+            "checkpoints_per_replay": (calls_three["checkpoints"] - calls_one["checkpoints"]) / 2,
+            "order": order}
+
+
 def git_head(tree: Path) -> str:
     out = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"], capture_output=True,
                          text=True)
@@ -93,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                          "instructions_per_replay": per_replay,
                          "instructions_per_step": round(per_replay / steps)})
             print(rows[-1], flush=True)
+        stages = stage_table(tlog, rows[-1]["steps"]) if rows[-1]["modules"] == "compiled" else None
     base = rows[0]["instructions_per_replay"]
     for r in rows:
         r["vs_first"] = round(r["instructions_per_replay"] / base - 1.0, 4)
@@ -110,7 +187,27 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         lines.append(f"| {r['commit']} | {r['modules']} | {r['steps']} | {r['instructions_per_replay']:,} | "
                      f"{r['instructions_per_step']:,} | {100 * r['vs_first']:+.1f} % |")
-    write_results(args.out, "replay_instructions", {"flight": FLIGHT, "rows": rows,
+    if stages is None:
+        lines += ["", "No stage table: this tree's compiled modules did not run (not built, or stale)."]
+    else:
+        order = stages["order"]
+        ins, us = stages["instructions_per_step"], stages["us_per_step"]
+        lines += ["", "Stages of this tree's compiled build per filter step (`valgrind --tool=callgrind`, "
+                  "inclusive instructions of each stage's compiled entry points, bench/replay_instructions."
+                  "STAGES; health: the monitor less the aligner and the filter it calls), and µs at the "
+                  f"replay's mean speed outside valgrind ({stages['instructions_per_us']} instructions/µs, "
+                  f"the best of {len(stages['wall_s'])} in-process replays): an estimate, stages differ in "
+                  "instructions per cycle. Checkpoints: the summary so far, rewritten every 1,000 "
+                  "estimates or 2 s of wall time — under valgrind's slowdown "
+                  f"{stages['checkpoints_per_replay']:g} a replay, against ~2 outside it, so this column "
+                  "overstates them; close: finishing both files, once per replay.", "",
+                  "| | " + " | ".join(order) + " | all | close (per replay) |",
+                  "|---" * (len(order) + 3) + "|",
+                  "| instructions | " + " | ".join(f"{ins[k]:,}" for k in order)
+                  + f" | {ins['run']:,} | {ins['close'] * rows[-1]['steps']:,} |",
+                  "| µs (estimate) | " + " | ".join(f"{us[k]}" for k in order)
+                  + f" | {us['run']} | {round(us['close'] * rows[-1]['steps'] / 1e3, 1)} ms |"]
+    write_results(args.out, "replay_instructions", {"flight": FLIGHT, "rows": rows, "stages": stages,
                                                      "machine": platform.machine(),
                                                      "python": platform.python_version()}, lines)
     return 0
