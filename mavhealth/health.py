@@ -81,11 +81,20 @@ class HealthTracker:
         """``rise_to``: per motor, the highest level this step's evidence may raise it to (None: any);
         a motor already above it is not lowered by that, only by its LOE falling."""
         cfg = self.cfg
-        out = []
-        loe = loe.tolist() if isinstance(loe, np.ndarray) else [float(g) for g in loe]
-        loe_std = loe_std.tolist() if isinstance(loe_std, np.ndarray) else [float(s) for s in loe_std]
-        k, warning = cfg.sigma_k, cfg.warning
-        for i, (m, g, s) in enumerate(zip(self.motors, loe, loe_std, strict=True)):
+        out: list[Alert] = []
+        g_l: list[float] = loe.tolist() if isinstance(loe, np.ndarray) else [float(g) for g in loe]
+        s_l: list[float] = (loe_std.tolist() if isinstance(loe_std, np.ndarray)
+                            else [float(s) for s in loe_std])
+        k: float = cfg.sigma_k
+        warning: float = cfg.warning
+        persistence: float = cfg.persistence_s - 1e-9
+        interval: float = cfg.min_interval_s - 1e-9
+        motors = self.motors
+        if not len(motors) == len(g_l) == len(s_l):
+            raise ValueError(f"HealthTracker.update: {len(motors)} motors, {len(g_l)} LOE, {len(s_l)} σ")
+        i: int
+        for i in range(len(motors)):
+            m, g, s = motors[i], g_l[i], s_l[i]
             # _target inlined (every step, every motor): the common step is a healthy motor staying so
             level = m.level
             if not (g - g == 0.0 and s - s == 0.0):  # NaN or inf: no evidence this step, hold
@@ -96,10 +105,9 @@ class HealthTracker:
                 target = self._target(level, g, s, 2 if rise_to is None else int(rise_to[i]))
             if target != m.candidate:
                 m.candidate, m.since_s = target, t_s
-            if m.candidate != m.level and t_s - m.since_s >= cfg.persistence_s - 1e-9:
+            if m.candidate != m.level and t_s - m.since_s >= persistence:
                 m.level = m.candidate
-            if m.level != m.announced and (m.level > m.announced or
-                                           t_s - m.last_sent_s >= cfg.min_interval_s - 1e-9):
+            if m.level != m.announced and (m.level > m.announced or t_s - m.last_sent_s >= interval):
                 m.announced, m.last_sent_s = m.level, t_s
                 name = LEVELS[m.level]
                 out.append(Alert(t_s, i + 1, name, g, alert_text(i + 1, g, name)))
@@ -184,41 +192,57 @@ class OutputAnomalies:
     def ends(self, frac: list[float]) -> tuple[list[bool], list[bool]]:
         """Per motor, of a frame's thrust fractions (plain floats): ``(at the bottom of its range — no
         thrust to speak of —, at its top)``; NaN is neither, as numpy compares it."""
-        bottom_f, top_f = self.bottom_fraction, self.top_fraction
+        bottom_f: float = self.bottom_fraction
+        top_f: float = self.top_fraction
         return [f <= bottom_f for f in frac], [f >= top_f for f in frac]
 
     def update(self, t_s: float, pwm_us, fraction, explained=None) -> list[Alert]:
-        # plain floats: a frame is 4-8 motors, where numpy's per-call cost is most of the work
-        n = self.n
-        pwm = pwm_us.tolist() if isinstance(pwm_us, np.ndarray) else [float(p) for p in pwm_us]
-        frac = fraction.tolist() if isinstance(fraction, np.ndarray) else [float(f) for f in fraction]
-        expl = [False] * n if explained is None else [bool(e) for e in explained]
+        # plain floats, typed (compiled, mavhealth/_native.py: unboxed): a frame is 4-8 motors, where
+        # numpy's per-call cost was most of the work
+        n: int = self.n
+        pwm: list[float] = pwm_us.tolist() if isinstance(pwm_us, np.ndarray) else [float(p) for p in pwm_us]
+        frac: list[float] = (fraction.tolist() if isinstance(fraction, np.ndarray)
+                             else [float(f) for f in fraction])
+        expl: list[bool] = [False] * n if explained is None else [bool(e) for e in explained]
         win, changes = self._window, self._changes
+        i: int
+        changed: list[bool]
         if win:
-            prev = win[-1][1]
-            changed = [a != b for a, b in zip(pwm, prev, strict=True)]
+            prev: list[float] = win[-1][1]
+            changed = [pwm[i] != prev[i] for i in range(n)]
             for i in range(n):
-                changes[i] += changed[i]
+                if changed[i]:
+                    changes[i] += 1
         else:
             changed = [False] * n
         win.append((t_s, pwm, changed))
-        hold_frozen = self.hold["frozen"]
+        hold_frozen: float = self.hold["frozen"]
         while win[0][0] < t_s - hold_frozen - 1e-6:  # keeps the samples of the last frozen_s, both ends
             win.popleft()
-            head_changed = win[0][2]  # the pair (popped, new head) leaves the window
+            head_changed: list[bool] = win[0][2]  # the pair (popped, new head) leaves the window
             for i in range(n):
-                changes[i] -= head_changed[i]
-        span_s = t_s - win[0][0]
+                if head_changed[i]:
+                    changes[i] -= 1
+        first_s: float = win[0][0]
+        span_s = t_s - first_s
         bottom, top = self.ends(frac)
-        self._ceiling_us = max(self._ceiling_us, max(pwm))
-        ceiling = self._ceiling_us
-        inside = [not top[i] and not bottom[i] and pwm[i] < ceiling for i in range(n)]
-        pairs = len(win) - 1
+        top_pwm = pwm[0]  # max(pwm), as the builtin compares: a later value replaces only if greater
+        for i in range(1, n):
+            if pwm[i] > top_pwm:
+                top_pwm = pwm[i]
+        ceiling: float = self._ceiling_us
+        if top_pwm > ceiling:
+            ceiling = self._ceiling_us = top_pwm
+        inside: list[bool] = [not top[i] and not bottom[i] and pwm[i] < ceiling for i in range(n)]
+        pairs: int = len(win) - 1
         long_enough = span_s >= hold_frozen - 1e-6 and len(win) >= self.frozen_samples
-        n_top, n_bottom = sum(top), sum(bottom)
+        n_top, n_bottom = 0, 0
+        for i in range(n):
+            n_top += top[i]
+            n_bottom += bottom[i]
         floor_us = self.floor_us
-        ranges = None  # each motor's PWM span over the window: only asked of a frozen candidate
-        out = []
+        ranges: list[float] | None = None  # each motor's PWM span over the window (for a frozen candidate)
+        out: list[Alert] = []
         for i in range(n):
             c_floor = not expl[i] and floor_us is not None and pwm[i] <= floor_us + 10.0
             c_bottom = not expl[i] and bottom[i] and n_bottom == 1 and "floor" not in self.active[i]
@@ -226,7 +250,7 @@ class OutputAnomalies:
             c_frozen = False
             if long_enough and changes[i] == 0 and inside[i]:  # no change in the window: its span is 0
                 if ranges is None:
-                    ranges = [max(p[j] for _, p, _ in win) - min(p[j] for _, p, _ in win) for j in range(n)]
+                    ranges = self._ranges(n)
                 others_inside = [j for j in range(n) if j != i and inside[j]]
                 c_frozen = (max(ranges[j] for j in range(n) if j != i) > self.moving_us
                             and all(changes[j] / pairs >= 0.5 for j in others_inside)
@@ -252,3 +276,17 @@ class OutputAnomalies:
                 elif since[k] is None:
                     self.active[i].discard(kind)
         return out
+
+    def _ranges(self, n: int) -> list[float]:
+        """Each motor's PWM span over the window."""
+        first: list[float] = self._window[0][1]
+        lo, hi = list(first), list(first)  # then as min() and max() compare
+        for _, p, _ in self._window:
+            pwm: list[float] = p
+            for j in range(n):
+                v = pwm[j]
+                if v < lo[j]:
+                    lo[j] = v
+                if v > hi[j]:
+                    hi[j] = v
+        return [hi[j] - lo[j] for j in range(n)]

@@ -310,7 +310,7 @@ class HealthMonitor:
 
     @property
     def reported_loe(self) -> np.ndarray | None:
-        return self.judge.loe if self.judge else None
+        return np.array(self.judge.loe) if self.judge else None
 
     def _calibration_watch(self, events: list) -> list:
         """What the vehicle is identified from must be healthy: an alert before it ends the calibration."""

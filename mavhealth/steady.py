@@ -72,6 +72,16 @@ BASELINE_FORMATS_READ = (1, 2)
 _JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"?', re.DOTALL)  # to the end if unterminated: linear
 
 
+def _relative_floats(loe_raw: list[float]) -> list[float]:
+    """The fast basis' relative LOE in plain floats, typed: ``clip(1 − (1 − γ), 0, 1)`` as numpy does it
+    (NaN stays NaN: ``max``/``min`` keep their first argument when a comparison is false)."""
+    out: list[float] = []
+    g: float
+    for g in loe_raw:
+        out.append(min(max(1.0 - (1.0 - g), 0.0), 1.0))
+    return out
+
+
 def relative_loe(loe_raw, base_loe=None, to_strongest: bool = True) -> np.ndarray:
     """The LOE to report from the filter's raw LOE (last axis = motors).
 
@@ -82,7 +92,7 @@ def relative_loe(loe_raw, base_loe=None, to_strongest: bool = True) -> np.ndarra
     """
     if base_loe is None and not to_strongest and isinstance(loe_raw, np.ndarray) and loe_raw.ndim == 1:
         # the fast basis on a known vehicle, every step: the same two operations in plain floats
-        return np.array([min(max(1.0 - (1.0 - g), 0.0), 1.0) for g in loe_raw.tolist()])
+        return np.array(_relative_floats(loe_raw.tolist()))
     eff = 1.0 - np.asarray(loe_raw, dtype=float)
     if base_loe is not None:
         eff = eff / (1.0 - np.asarray(base_loe, dtype=float))

@@ -107,14 +107,20 @@ class ThrustCurve:
         pwm = pwm_us.tolist() if isinstance(pwm_us, np.ndarray) else [float(p) for p in pwm_us]
         return self._fraction_floats(pwm, batt_volts)
 
-    def _fraction_floats(self, pwm_us: list, batt_volts: float | None) -> list[float]:
+    def _fraction_floats(self, pwm_us: list[float], batt_volts: float | None) -> list[float]:
         """:meth:`fraction` of one output frame in plain floats (the same operations in the same order,
-        so the same values): numpy's per-call cost is most of the work on four to eight motors."""
-        lo, span = self.pwm_min_us, self.pwm_max_us - self.pwm_min_us
-        s_lo, s_span = self.spin_min, self.spin_max - self.spin_min
-        e = self.expo
-        lin, lift = 1.0 - e, self.lift_max(batt_volts)
-        out = []
+        so the same values): numpy's per-call cost is most of the work on four to eight motors. Typed
+        (compiled: unboxed floats)."""
+        lo: float = self.pwm_min_us
+        span: float = self.pwm_max_us - lo
+        s_lo: float = self.spin_min
+        s_span: float = self.spin_max - s_lo
+        e: float = self.expo
+        lin: float = 1.0 - e
+        lift: float = self.lift_max(batt_volts)
+        out: list[float] = []
+        p: float
+        y: float
         for p in pwm_us:
             y = ((p - lo) / span - s_lo) / s_span
             y = 0.0 if y < 0.0 else 1.0 if y > 1.0 else y  # NaN passes through, as np.clip

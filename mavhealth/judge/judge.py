@@ -27,7 +27,7 @@ from ..health import HealthTracker
 from ..vehicle import VehicleProfile
 from .basis import HealthBasis
 from .outputs import OutputChecks
-from .policy import LostQuad, TopMemory, explained_low, observable
+from .policy import LostQuad, TopMemory, explained_low, floats, observable
 
 
 class HealthJudge:
@@ -43,8 +43,9 @@ class HealthJudge:
         self.outputs = OutputChecks(n)
         self.top = TopMemory()
         self.lost = LostQuad(n, notes)
-        self.loe = np.zeros(n)
-        self.loe_std = np.zeros(n)
+        # what is reported (plain floats: the Estimate's own tuples)
+        self.loe: tuple[float, ...] = (0.0,) * n
+        self.loe_std: tuple[float, ...] = (0.0,) * n
         self.fast_loe: np.ndarray | None = None
         self.fast_std: np.ndarray | None = None
         self.loe_is_steady = False  # the reported LOE is the steady window's (else the filter's)
@@ -64,7 +65,8 @@ class HealthJudge:
         """One airborne step: ``(alerts, reasons not judged)``."""
         self.fast_loe = self.basis.relative(loe_raw)
         self.fast_std = fast_std
-        self.loe, self.loe_std, self.loe_is_steady, judged, judged_std = self.basis.judge_on(
+        # what the basis would report is replaced by what the levels judge (_report)
+        _, _, self.loe_is_steady, judged, judged_std = self.basis.judge_on(
             t_s, loe_raw, self.fast_loe, self.fast_std, lambda: self.top_recently(t_s))
         held = self.basis.held(t_s, judged)
         h = self.cfg.health
@@ -85,18 +87,22 @@ class HealthJudge:
         """Sets the reported LOE and σ to what the health levels judge — the fast estimate of a motor
         held critical — and NaN with a reason for every motor not judged at this step (a 0.00 there
         would read as healthy). Returns the reasons ("" where judged; empty when all are).
-        (Plain floats: on four to eight motors numpy's per-call cost was most of the work.)"""
-        n = self.n
-        reasons = [""] * n
-        low = self.outputs.bottom_flags()
-        held_l, vetoed_l = np.asarray(held).tolist(), np.asarray(vetoed).tolist()
-        judged_l = np.asarray(judged, dtype=float).tolist()
-        std_l = np.asarray(judged_std, dtype=float).tolist()
+        (Plain floats, typed: on four to eight motors numpy's per-call cost was most of the work.)"""
+        n: int = self.n
+        reasons: list[str] = [""] * n
+        low: list[bool] = self.outputs.bottom_flags()
+        held_l: list[bool] = floats(held)
+        vetoed_l: list[bool] = floats(vetoed)
+        judged_l: list[float] = floats(judged)
+        std_l: list[float] = floats(judged_std)
         fast_loe = self.fast_loe
         assert fast_loe is not None  # airborne() set it before asking this
-        fast_l, fast_std_l = fast_loe.tolist(), np.asarray(self.fast_std, dtype=float).tolist()
+        fast_l: list[float] = fast_loe.tolist()
+        fast_std_l: list[float] = floats(self.fast_std)
         lost, steady = self.lost.motor, self.basis.basis == "steady"
-        loe, std = [math.nan] * n, [math.nan] * n
+        loe: list[float] = [math.nan] * n
+        std: list[float] = [math.nan] * n
+        i: int
         for i in range(n):
             if lost is not None and i != lost:
                 reasons[i] = NOT_JUDGED_LOST if n == 4 else NOT_JUDGED_LOST_SHARE
@@ -108,21 +114,25 @@ class HealthJudge:
                 reasons[i] = NOT_JUDGED_BALANCE
             elif not held_l[i] and not math.isfinite(judged_l[i]):
                 reasons[i] = NOT_JUDGED_WINDOW if steady else NOT_JUDGED_SETTLING
+            elif held_l[i]:
+                loe[i], std[i] = fast_l[i], fast_std_l[i]
             else:
-                loe[i], std[i] = (fast_l[i], fast_std_l[i]) if held_l[i] else (judged_l[i], std_l[i])
-        self.loe = np.array(loe)
-        self.loe_std = np.array(std)
-        return () if not any(reasons) else tuple(reasons)
+                loe[i], std[i] = judged_l[i], std_l[i]
+        self.loe = tuple(loe)
+        self.loe_std = tuple(std)
+        for r in reasons:
+            if r:
+                return tuple(reasons)
+        return ()
 
     def estimate(self, t_s: float, gate: str, state: tuple, filt, degraded: bool,
                  not_judged: tuple[str, ...]) -> Estimate:
         """The step's :class:`Estimate`: what is reported, and the filter's own per-step LOE."""
-        step_loe = self.loe if self.fast_loe is None else self.fast_loe
-        return Estimate(t_s, tuple(self.loe.tolist()), tuple(self.loe_std.tolist()),
+        step_loe = self.loe if self.fast_loe is None else tuple(floats(self.fast_loe))
+        return Estimate(t_s, self.loe, self.loe_std,
                         float(filt.adapt) if filt is not None else 1.0, gate, state,
                         float(filt.nis) if filt is not None else 0.0, degraded,
-                        "steady" if self.loe_is_steady else "fast",
-                        tuple(np.asarray(step_loe, dtype=float).tolist()), not_judged)
+                        "steady" if self.loe_is_steady else "fast", step_loe, not_judged)
 
     def landed(self) -> None:
         """The gate closed: the reported LOE rolls back ``rollback_s`` (the last of it may have touched

@@ -41,12 +41,13 @@ class TopMemory:
             for i, top in enumerate(at_top_now):
                 if top:
                     seen[i] = t_s
-        limit = TOP_MEMORY_S + 1e-9
+        limit: float = TOP_MEMORY_S + 1e-9
         return [t_s - s <= limit for s in seen]
 
 
-def _floats(values) -> list:
-    """Four to eight values as a plain list (numpy's per-call cost is most of the work on so few)."""
+def floats(values) -> list:
+    """Four to eight values (an array, a sequence) as a plain list (numpy's per-call cost is most of the
+    work on so few): an array's ``tolist()``, so Python floats and bools."""
     return values.tolist() if isinstance(values, np.ndarray) else list(values)
 
 
@@ -57,11 +58,20 @@ def explained_low(fast_loe, critical_levels, floor, top, warning: float, critica
     at the top within TOP_MEMORY_S), or whose level is critical. A motor at its floor cannot explain
     another one: its own LOE is unobservable there (the filter often reads 1.0 on it), and a motor
     switched off drives its opposite to the floor too."""
-    # plain floats: every output frame, four to eight motors
-    weak = [bool(c) or ((g >= critical or (g >= warning and t)) and not f)
-            for g, c, f, t in zip(_floats(fast_loe), _floats(critical_levels), _floats(floor), _floats(top),
-                                  strict=True)]
-    n_weak = sum(weak)
+    # plain floats, typed: every output frame, four to eight motors
+    g_l: list[float] = floats(fast_loe)
+    c_l, f_l, t_l = floats(critical_levels), floats(floor), floats(top)
+    n: int = len(g_l)
+    if not len(c_l) == len(f_l) == len(t_l) == n:
+        raise ValueError(f"explained_low: {n} LOE, {len(c_l)} levels, {len(f_l)} floor, {len(t_l)} top flags")
+    weak: list[bool] = []
+    n_weak: int = 0
+    i: int
+    for i in range(n):
+        g = g_l[i]
+        w = bool(c_l[i]) or ((g >= critical or (g >= warning and bool(t_l[i]))) and not f_l[i])
+        weak.append(w)
+        n_weak += w
     return [n_weak - w > 0 for w in weak]  # another motor than this one is weak
 
 
@@ -103,9 +113,11 @@ class LostQuad:
                     return loe
                 # in plain floats (NaN compares False: not over): numpy's per-call cost on four values
                 # was most of the work
-                over = [i for i, (g, s) in enumerate(zip(np.asarray(loe, dtype=float).tolist(),
-                                                         np.asarray(std, dtype=float).tolist(), strict=True))
-                        if g - sigma_k * s >= critical]
+                g_l: list[float] = floats(loe)
+                s_l: list[float] = floats(std)
+                if len(g_l) != len(s_l):
+                    raise ValueError(f"LostQuad.judged: {len(g_l)} LOE, {len(s_l)} σ")
+                over = [i for i in range(len(g_l)) if g_l[i] - sigma_k * s_l[i] >= critical]
                 if len(over) > 1:
                     low = np.asarray(loe, dtype=float) - sigma_k * np.asarray(std, dtype=float)
                     loe = np.array(loe, dtype=float)
