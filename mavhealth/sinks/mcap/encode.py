@@ -11,8 +11,10 @@ during the flight is byte for byte what the file keeps. Each output has its own 
 
 from __future__ import annotations
 
+import json
 import logging
 import math
+from typing import Final
 
 from mavhealth.errors import ConfigError, UsageError
 from mavhealth.events import GATE_STATES, Alert, Estimate, Notice
@@ -22,7 +24,6 @@ from mavhealth.sinks.mcap.sanitise import (
     McapLimits,
     encode,
     encode_strict,
-    printf_template,
     stamp,
     time_ns,
     utf8_safe,
@@ -40,6 +41,82 @@ from mavhealth.sinks.mcap.schemas import (
 from mavhealth.sinks.summary import JudgedTracker
 
 log = logging.getLogger("mavhealth.sinks.mcap_log")  # the MCAP sink's logger: the CLI prints it
+
+
+_SCALE: Final = 1_000_000  # 10**DISPLAY_DECIMALS (Final: a C constant in the compiled module)
+# Below this magnitude v·10⁶ < 2³³, so the double nearest it is within 2⁻²¹ (< 5e-7) of the exact value
+FIXED_FAST_LIMIT: Final = 8192.0
+
+
+_DIGITS3: Final = tuple(f"{i:03d}" for i in range(1000))  # three decimals, zero-padded
+_WHOLE: Final = tuple(str(i) for i in range(1000))  # the whole part of the common values
+
+
+def fixed(v: float) -> str:
+    """``'%.6f' % v`` (DISPLAY_DECIMALS), the same string (see :func:`append_fixed`)."""
+    parts: list[str] = []
+    append_fixed(parts, v)
+    return "".join(parts)
+
+
+def append_fixed(parts: list[str], v: float) -> None:
+    """Appends the pieces of ``'%.6f' % v`` (DISPLAY_DECIMALS) to ``parts``: the same string once
+    joined, without the C library's exact decimal conversion for the values these messages carry (that
+    was ~40 % of a step's recording).
+
+    ``v·10⁶`` in floating point is within 2⁻²¹ of the exact product where ``|v| < 8192``; rounded to the
+    nearest integer it is the exact product rounded — which is what ``'%.6f'`` prints — unless it lies
+    within 10⁻⁴ of a half (a tie, or a near one, where that error could cross it): those, the larger
+    values and NaN/inf take ``'%.6f'`` itself. The sign is kept as ``'%.6f'`` keeps it (``-0.000000``).
+    Typed for the compiled module (mavhealth/_native.py): float and int operations in C, and the digits
+    from tables instead of new strings."""
+    if not -FIXED_FAST_LIMIT < v < FIXED_FAST_LIMIT:  # NaN too
+        parts.append("%.6f" % v)  # noqa: UP031 - the conversion this matches
+        return
+    x: float = v * 1e6
+    n: int = round(x)
+    if abs(x - n) > 0.4999:  # at or near a tie: the exact conversion decides
+        parts.append("%.6f" % v)  # noqa: UP031
+        return
+    if v < 0.0 or (v == 0.0 and math.copysign(1.0, v) < 0.0):
+        parts.append("-")
+    m: int = -n if n < 0 else n
+    whole: int = m // _SCALE
+    decimals: int = m - whole * _SCALE
+    high: int = decimals // 1000
+    parts.append(_WHOLE[whole] if whole < 1000 else str(whole))
+    parts.append(".")
+    parts.append(_DIGITS3[high])
+    parts.append(_DIGITS3[decimals - high * 1000])
+
+
+class FixedLayout:
+    """A message of fixed layout: ``{"timestamp":{"sec":S,"nsec":N},"<key>":<number>,…<tail>}``, each
+    number :func:`fixed` (so the JSON number of ``round(value, 6)`` for a finite one: non-finite
+    values take the json path, where they are left out)."""
+
+    __slots__ = ("keys", "_heads")
+
+    def __init__(self, float_keys: tuple[str, ...]):
+        self.keys = float_keys
+        self._heads = tuple("," + json.dumps(key) + ":" for key in float_keys)
+
+    def message(self, sec: int, nsec: int, values: tuple, tail: str = "") -> str:
+        """The message of ``values`` (one per key; real numbers) with ``tail`` (a JSON fragment of
+        further ``"key":value`` members, or "") after them."""
+        heads = self._heads
+        if len(values) != len(heads):
+            raise ValueError(f"{len(heads)} values expected, got {len(values)}")
+        parts = ['{"timestamp":{"sec":', str(sec), ',"nsec":', str(nsec), "}"]
+        i: int
+        for i in range(len(heads)):
+            parts.append(heads[i])
+            append_fixed(parts, values[i])
+        if tail:
+            parts.append(",")
+            parts.append(tail)
+        parts.append("}")
+        return "".join(parts)
 
 
 def check_n_motors(n_motors: object) -> None:
@@ -63,15 +140,14 @@ class EventEncoder:
         self._counts = counts
         self._owner = owner
         self.keys = keys = LoeKeys(n_motors)
-        # Fixed-layout messages are printf'd, their display values rounded: '%.6f' of a finite float is
-        # the JSON number of round(value, 6). Non-finite values take the json path (left out).
+        # Fixed-layout messages (FixedLayout), their display values rounded: '%.6f' of a finite float
+        # is the JSON number of round(value, 6). Non-finite values take the json path (left out).
         self._loe_value_keys = (*keys.loe, *keys.std, *keys.step, "adapt", "nis")
         self._judged = JudgedTracker(n_motors)
-        display = f"%.{DISPLAY_DECIMALS}f"
-        self._loe_template = printf_template(self._loe_value_keys,
-                                             '"gate":"%s","gate_code":%d,"degraded":%s,"basis":"%s",'
-                                             + ",".join(f'"{k}":true' for k in keys.judged), display)
-        self._state_template = printf_template(STATE_FIELDS, float_format=display)
+        self._loe_layout = FixedLayout(self._loe_value_keys)
+        self._state_layout = FixedLayout(STATE_FIELDS)
+        self._all_judged = ",".join(f'"{k}":true' for k in keys.judged)
+        self._loe_tails: dict[tuple[str, bool, str], str] = {}  # (gate, degraded, basis) → the tail
 
     def loe_schema(self) -> dict:
         return loe_schema(self.keys, self._limits.max_string_chars)
@@ -114,10 +190,11 @@ class EventEncoder:
         if ns is None:
             return None
         sec, nsec = divmod(ns, 1_000_000_000)
-        degraded = "true" if e.degraded else "false"
+        degraded = bool(e.degraded)
         if reasons is None or (finite and not any(reasons)):
             try:
-                loe = self._loe_template % (sec, nsec, *loe_values, e.gate, gate_code, degraded, e.basis)
+                tail = self._loe_tail(e.gate, degraded, e.basis)
+                loe = self._loe_layout.message(sec, nsec, loe_values, tail)
             except (TypeError, ValueError, OverflowError) as exc:  # a complex number, an int too large
                 raise self._not_numbers(exc) from None
         else:
@@ -137,13 +214,25 @@ class EventEncoder:
             })
         if state_finite:
             try:
-                state = self._state_template % (sec, nsec, *state_values)
+                state = self._state_layout.message(sec, nsec, tuple(state_values))
             except (TypeError, ValueError, OverflowError) as exc:
                 raise self._not_numbers(exc) from None
         else:
             state = encode_strict({"timestamp": {"sec": sec, "nsec": nsec},
                                    **self._finite_only(STATE_FIELDS, self._floats(state_values))})
         return ns, loe.encode(), state.encode()
+
+    def _loe_tail(self, gate: str, degraded: bool, basis: str) -> str:
+        """The members of /mavhealth/loe after its numbers when every motor is judged (checked values:
+        a few combinations a run, each made once)."""
+        key = (gate, degraded, basis)
+        tail = self._loe_tails.get(key)
+        if tail is None:
+            tail = self._loe_tails[key] = (
+                f'"gate":{json.dumps(gate)},"gate_code":{GATE_CODES[gate]},'
+                f'"degraded":{"true" if degraded else "false"},"basis":{json.dumps(basis)},'
+                + self._all_judged)
+        return tail
 
     def alert(self, a: Alert) -> tuple[int, bytes] | None:
         """(ns, the foxglove.Log message on /mavhealth/alert) of an alert, named ``mavhealth/motor<N>``."""

@@ -69,14 +69,6 @@ def time_ns(t_s: object) -> int | None:
     return 0 if ns < 0 else (MAX_NS if ns > MAX_NS else ns)
 
 
-def printf_template(float_keys: tuple[str, ...], tail: str = "", float_format: str = "%r") -> str:
-    """A printf template for {"timestamp":{"sec":%d,"nsec":%d},"<key>":<float_format>,…<tail>}: '%r' of
-    a finite float is exactly what json writes; '%.6f' is that float rounded to 6 decimals (a finite
-    float gives a valid JSON number either way)."""
-    body = ",".join(json.dumps(key).replace("%", "%%") + ":" + float_format for key in float_keys)
-    return '{"timestamp":{"sec":%d,"nsec":%d},' + body + ("," + tail if tail else "") + "}"
-
-
 def utf8_safe(text: str) -> str:
     """``text`` that encodes as UTF-8 (MCAP strings are UTF-8): lone surrogates become escapes."""
     return text.encode("utf-8", "backslashreplace").decode("utf-8")

@@ -1,0 +1,106 @@
+"""The display numbers of /mavhealth/loe and /mavhealth/state: mavhealth.sinks.mcap.encode.fixed must give
+exactly the string ``'%.6f'`` gives (the conversion it replaced for speed), and the encoder's messages
+the bytes the printf template made."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import struct
+
+from hypothesis import given
+from hypothesis import strategies as st
+
+from mavhealth.events import Estimate
+from mavhealth.sinks import McapLimits
+from mavhealth.sinks.mcap import STATE_FIELDS
+from mavhealth.sinks.mcap.encode import FIXED_FAST_LIMIT, EventEncoder, FixedLayout, fixed
+from mavhealth.sinks.mcap.sanitise import Counts
+
+
+def _printf(v) -> str:
+    return "%.6f" % v  # noqa: UP031 - the reference
+
+
+@given(st.floats(allow_nan=True, allow_infinity=True))
+def test_any_float_as_printf(v):
+    assert fixed(v) == _printf(v)
+
+
+@given(st.floats(-FIXED_FAST_LIMIT * 1.01, FIXED_FAST_LIMIT * 1.01))
+def test_floats_of_the_fast_range_as_printf(v):
+    assert fixed(v) == _printf(v)
+
+
+def test_ties_near_ties_signs_and_ends():
+    """Halves of the last digit, the doubles either side of them, dyadic values that are exact ties
+    (1/128 = 0.0078125), negative zero and tiny negatives (printed -0.000000), the fast range's ends."""
+    rnd = random.Random(7)
+    values = [0.0, -0.0, 1e-9, -1e-9, 5e-7, -5e-7, 1 / 128, -1 / 128, 3 / 128, 0.5, -2.5e-6,
+              FIXED_FAST_LIMIT, -FIXED_FAST_LIMIT, math.nextafter(FIXED_FAST_LIMIT, 0.0),
+              math.nextafter(-FIXED_FAST_LIMIT, 0.0), 1e300, -1e-300, math.nan, math.inf, -math.inf]
+    for _ in range(20_000):
+        tie = (rnd.randint(-8_192_000_000, 8_192_000_000) + 0.5) / 1e6
+        values += [tie, math.nextafter(tie, math.inf), math.nextafter(tie, -math.inf),
+                   rnd.randint(-2**20, 2**20) / 2 ** rnd.randint(0, 30),
+                   struct.unpack("<d", struct.pack("<Q", rnd.getrandbits(64)))[0]]
+    mismatched = [v for v in values if fixed(v) != _printf(v)]
+    assert mismatched == []
+
+
+def test_numbers_that_are_not_floats():
+    """What '%.6f' takes the encoder takes: ints, bools, numpy scalars; and what it refuses it refuses."""
+    import numpy as np
+
+    for v in (0, 7, -3, True, np.float64(0.1234565), np.float32(0.25), np.int64(-4)):
+        assert fixed(v) == _printf(v)
+    for bad in (1j, 10**400):
+        for f in (fixed, _printf):
+            try:
+                f(bad)
+            except (TypeError, OverflowError):
+                continue
+            raise AssertionError(f"{f.__name__}({bad!r}) did not refuse it")
+
+
+def _printf_message(keys, sec, nsec, values, tail=""):
+    """The template the encoder used before FixedLayout, as it was."""
+    body = ",".join(json.dumps(k) + ":%.6f" for k in keys)
+    template = '{"timestamp":{"sec":%d,"nsec":%d},' + body + ("," + tail if tail else "") + "}"
+    return template % (sec, nsec, *values)
+
+
+def test_layout_is_the_printf_template():
+    rnd = random.Random(3)
+    layout = FixedLayout(STATE_FIELDS)
+    for _ in range(2_000):
+        values = tuple(rnd.uniform(-300.0, 300.0) for _ in STATE_FIELDS)
+        sec, nsec = rnd.randint(0, 10**6), rnd.randint(0, 999_999_999)
+        assert layout.message(sec, nsec, values) == _printf_message(STATE_FIELDS, sec, nsec, values)
+    assert layout.message(1, 2, values, '"a":true') == _printf_message(STATE_FIELDS, 1, 2, values, '"a":true')
+
+
+def test_estimate_messages_are_the_printf_template():
+    """The common step (every motor judged in flight, finite numbers): the bytes of both messages."""
+    rnd = random.Random(5)
+    enc = EventEncoder(4, McapLimits(), Counts(), "test")
+    keys = [*(f"loe{i}" for i in range(1, 5)), *(f"loe{i}_std" for i in range(1, 5)),
+            *(f"loe{i}_step" for i in range(1, 5)), "adapt", "nis"]
+    for k in range(500):
+        loe = tuple(rnd.random() for _ in range(4))
+        std = tuple(rnd.random() * 0.1 for _ in range(4))
+        step = tuple(rnd.random() for _ in range(4))
+        state = tuple(rnd.gauss(0.0, 50.0) for _ in STATE_FIELDS)
+        gate = "airborne" if k > 0 else "ground"
+        e = Estimate(10.0 + k * 0.02, loe, std, rnd.random() * 3, gate, state, rnd.random() * 40,
+                     k % 7 == 0, "steady" if k % 3 else "fast", step)
+        ns, loe_msg, state_msg = enc.estimate(e)
+        sec, nsec = divmod(ns, 10**9)
+        tail = (f'"gate":"{gate}","gate_code":{ {"ground": 1, "airborne": 2}[gate]},'
+                f'"degraded":{"true" if e.degraded else "false"},"basis":"{e.basis}",'
+                + ",".join(f'"loe{i}_judged":true' for i in range(1, 5)))
+        if k > 0:  # the first (on the ground) is not judged in flight yet: the json path
+            assert loe_msg.decode() == _printf_message(keys, sec, nsec, (*loe, *std, *step, e.adapt, e.nis),
+                                                       tail)
+        assert state_msg.decode() == _printf_message(STATE_FIELDS, sec, nsec, state)
