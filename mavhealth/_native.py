@@ -44,6 +44,7 @@ MODULES = (
     "mavhealth.estimate.estimator",
     "mavhealth.estimate.gate",
     "mavhealth.estimate.running",
+    "mavhealth.events",
     "mavhealth.filters.atsukf",
     "mavhealth.filters.base",
     "mavhealth.filters.tsukf",
