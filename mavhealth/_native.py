@@ -53,6 +53,7 @@ MODULES = (
     "mavhealth.ingest.conditioning",
     "mavhealth.ingest.decode",
     "mavhealth.ingest.loss",
+    "mavhealth.ingest.raw",
     "mavhealth.ingest.tlog",
     "mavhealth.judge.basis",
     "mavhealth.judge.judge",

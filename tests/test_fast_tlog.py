@@ -20,7 +20,7 @@ from conftest import REAL_DATA, needs_real_data
 
 from mavhealth.dialect import mavlink
 from mavhealth.ingest.fastdecode import USED_IDS, FastDecoder, FastMessage, Undecoded
-from mavhealth.ingest.records import Attitude
+from mavhealth.ingest.records import Attitude, Raw
 from mavhealth.ingest.tlog import TlogSource
 from sitl_stub.__main__ import main as sim_main
 
@@ -41,6 +41,8 @@ def same(a, b) -> bool:
         return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, dict):
         return list(a) == list(b) and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, Raw):  # not a dataclass (mavhealth.ingest.raw): its type and fields
+        return same(a.type, b.type) and same(a.fields, b.fields)
     if dataclasses.is_dataclass(a):
         return all(same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
     return a == b

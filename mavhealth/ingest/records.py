@@ -9,6 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+# what each record was made of (its own module: compiled with the per-step ones, one made per message)
+from .raw import MessageRaw, Raw  # noqa: F401 - re-exported
+
 
 @dataclass(frozen=True, slots=True)
 class Attitude:
@@ -89,37 +92,3 @@ class Battery:
 
 Record = Attitude | LocalPosition | ServoOutput | Heartbeat | ParamValue | LandedState | Battery
 
-
-@dataclass(frozen=True, slots=True)
-class Raw:
-    """What a record was made of, for the log: every source yields ``(record, Raw)``. ``type`` is the
-    message's type name (a MAVLink message, a DataFlash message type, a ULog topic or ``parameter``;
-    ``HEARTBEAT`` for the heartbeats a log reader makes), ``fields`` its fields as plain Python values,
-    in the message's order (a MAVLink message's ``to_dict()`` less ``mavpackettype``)."""
-
-    type: str
-    fields: dict
-
-
-class MessageRaw(Raw):
-    """A :class:`Raw` of a decoded message whose fields are taken (``to_dict()`` less ``mavpackettype``)
-    only when asked for: a run that records no inputs never asks, and that was a dict per message."""
-
-    __slots__ = ("_msg", "_fields")
-
-    def __init__(self, msg):  # noqa: D107 — Raw is frozen: its attributes are set through object
-        object.__setattr__(self, "type", msg.get_type())
-        object.__setattr__(self, "_msg", msg)
-        object.__setattr__(self, "_fields", None)
-
-    @property
-    def fields(self) -> dict:
-        fields = self._fields
-        if fields is None:
-            fields = self._msg.to_dict()
-            fields.pop("mavpackettype", None)
-            object.__setattr__(self, "_fields", fields)
-        return fields
-
-    def __repr__(self) -> str:
-        return f"Raw(type={self.type!r}, fields={self.fields!r})"
