@@ -180,8 +180,8 @@ class MotorLag:
         if self.tau_s <= 0.0:
             self.state = command.copy()
             return command
-        decay = math.exp(-dt_s / self.tau_s)
-        mean_gain = 1.0 - self.tau_s / dt_s * (1.0 - decay)  # ∫ of (1 − e^{−t/τ}) over the step / dt
+        decay: float = math.exp(-dt_s / self.tau_s)
+        mean_gain: float = 1.0 - self.tau_s / dt_s * (1.0 - decay)  # ∫ of (1 − e^{−t/τ}) over the step / dt
         s: list[float] | None = self._state_list
         if s is None:
             state = self._state
@@ -189,11 +189,17 @@ class MotorLag:
             if state.ndim == 1:
                 s = state.tolist()
         if command.ndim == 1 and s is not None and len(s) == len(command):  # one frame: plain floats
-            c = command.tolist()
-            mean = np.array([si + (ci - si) * mean_gain for ci, si in zip(c, s, strict=True)])
-            self._state_list = [ci + (si - ci) * decay for ci, si in zip(c, s, strict=True)]
+            c: list[float] = command.tolist()
+            mean_l: list[float] = []
+            after: list[float] = []
+            i: int
+            for i in range(len(c)):  # typed (compiled: unboxed), the same operations in the same order
+                ci, si = c[i], s[i]
+                mean_l.append(si + (ci - si) * mean_gain)
+                after.append(ci + (si - ci) * decay)
+            self._state_list = after
             self._state = None
-            return mean
+            return np.array(mean_l)
         mean = self.state + (command - self.state) * mean_gain
         self.state = command + (self.state - command) * decay
         return mean

@@ -67,12 +67,19 @@ class OutputConditioner:
         pwm = self._aligner.motor_pwm(s)
         if pwm is None:
             return True
+        lo: float
+        hi: float
         if v.profile is not None:
             curve = v.thrust_curve()
             lo, hi = curve.pwm_min_us - PWM_MARGIN_US, curve.pwm_max_us + PWM_MARGIN_US
         else:
             lo, hi = 800.0, 2200.0
-        if all(lo <= x <= hi and x not in (0, 65535) for x in pwm.tolist()):
+        values: list[float] = pwm.tolist()
+        x: float
+        for x in values:  # typed (compiled: unboxed floats)
+            if not (lo <= x <= hi and x != 0.0 and x != 65535.0):
+                break
+        else:
             return True
         self.bad_pwm += 1
         if self.bad_pwm == 1:
