@@ -59,10 +59,11 @@ def fixed(v: float) -> str:
     return "".join(parts)
 
 
-def append_fixed(parts: list[str], v: float) -> None:
-    """Appends the pieces of ``'%.6f' % v`` (DISPLAY_DECIMALS) to ``parts``: the same string once
-    joined, without the C library's exact decimal conversion for the values these messages carry (that
-    was ~40 % of a step's recording).
+def append_fixed(parts: list[str], v: float, head: str = "", head_zero: str = "0.") -> None:
+    """Appends ``head`` and the pieces of ``'%.6f' % v`` (DISPLAY_DECIMALS) to ``parts`` (``head_zero``:
+    ``head + "0."``, one piece for the common values in [0, 1)): the same string once joined, without the
+    C library's exact decimal conversion for the values these messages carry (that was ~40 % of a step's
+    recording).
 
     ``v·10⁶`` in floating point is within 2⁻²¹ of the exact product where ``|v| < 8192``; rounded to the
     nearest integer it is the exact product rounded — which is what ``'%.6f'`` prints — unless it lies
@@ -71,21 +72,28 @@ def append_fixed(parts: list[str], v: float) -> None:
     Typed for the compiled module (mavhealth/_native.py): float and int operations in C, and the digits
     from tables instead of new strings."""
     if not -FIXED_FAST_LIMIT < v < FIXED_FAST_LIMIT:  # NaN too
+        parts.append(head)
         parts.append("%.6f" % v)  # noqa: UP031 - the conversion this matches
         return
     x: float = v * 1e6
     n: int = round(x)
     if abs(x - n) > 0.4999:  # at or near a tie: the exact conversion decides
+        parts.append(head)
         parts.append("%.6f" % v)  # noqa: UP031
         return
-    if v < 0.0 or (v == 0.0 and math.copysign(1.0, v) < 0.0):
-        parts.append("-")
+    negative = v < 0.0 or (v == 0.0 and math.copysign(1.0, v) < 0.0)
     m: int = -n if n < 0 else n
     whole: int = m // _SCALE
     decimals: int = m - whole * _SCALE
     high: int = decimals // 1000
-    parts.append(_WHOLE[whole] if whole < 1000 else str(whole))
-    parts.append(".")
+    if whole == 0 and not negative:
+        parts.append(head_zero)
+    else:
+        parts.append(head)
+        if negative:
+            parts.append("-")
+        parts.append(_WHOLE[whole] if whole < 1000 else str(whole))
+        parts.append(".")
     parts.append(_DIGITS3[high])
     parts.append(_DIGITS3[decimals - high * 1000])
 
@@ -95,23 +103,23 @@ class FixedLayout:
     number :func:`fixed` (so the JSON number of ``round(value, 6)`` for a finite one: non-finite
     values take the json path, where they are left out)."""
 
-    __slots__ = ("keys", "_heads")
+    __slots__ = ("keys", "_heads", "_heads_zero")
 
     def __init__(self, float_keys: tuple[str, ...]):
         self.keys = float_keys
         self._heads = tuple("," + json.dumps(key) + ":" for key in float_keys)
+        self._heads_zero = tuple(head + "0." for head in self._heads)
 
     def message(self, sec: int, nsec: int, values: tuple, tail: str = "") -> str:
         """The message of ``values`` (one per key; real numbers) with ``tail`` (a JSON fragment of
         further ``"key":value`` members, or "") after them."""
-        heads = self._heads
+        heads, heads_zero = self._heads, self._heads_zero
         if len(values) != len(heads):
             raise ValueError(f"{len(heads)} values expected, got {len(values)}")
         parts = ['{"timestamp":{"sec":', str(sec), ',"nsec":', str(nsec), "}"]
         i: int
         for i in range(len(heads)):
-            parts.append(heads[i])
-            append_fixed(parts, values[i])
+            append_fixed(parts, values[i], heads[i], heads_zero[i])
         if tail:
             parts.append(",")
             parts.append(tail)
