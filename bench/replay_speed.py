@@ -12,7 +12,8 @@ Rows per flight:
 Each of the three is the best of ``RUNS`` runs, taken in turn; ``ratio`` is each run's wall time over
 pymavlink's decode measured just before it, the median over the runs. The stage table splits the
 in-process replay of the Python source (``MAVHEALTH_NATIVE=python``: between the compiled modules of
-mavhealth/_native.py, which call one another in C, no timer can be put) by timers around the stages' entry
+mavhealth/_native.py, which call one another in C, no timer can be put; the compiled build's stages, in
+instructions, are ``bench.replay_instructions``' table) by timers around the stages' entry
 points (decode: the source's iteration; align;
 filter: the estimator's step; health: the rest of the monitor's work per record; recording: the MCAP
 sink; summary: the summary builder and sink; session: what is left of the run loop). Timers cost
@@ -306,7 +307,8 @@ def main(argv: list[str] | None = None) -> int:
     lines[2] += (f" The compiled modules (mavhealth/_native.py): {native['mode']} ({native['reason']}).")
     lines += ["", f"Stages of the {minutes_list[-1]}-minute in-process replay of the **Python source** "
               "(`MAVHEALTH_NATIVE=python`: the compiled modules call one another in C, where no timer can be "
-              "put), µs per filter step (timers around each stage's entry points, which add their own):", "",
+              "put; the compiled build's stages: `bench/results/replay_instructions.md`), µs per filter "
+              "step (timers around each stage's entry points, which add their own):", "",
               "| " + " | ".join(stages) + " |", "|" + "---|" * len(stages),
               "| " + " | ".join(str(v) for v in stages.values()) + " |", "",
               f"Imports (`{IMPORTS}` minus a bare interpreter, best of 15): **{imp:.3f} s** with Python's "
