@@ -43,6 +43,9 @@ from mavhealth.sinks.summary import JudgedTracker
 log = logging.getLogger("mavhealth.sinks.mcap_log")  # the MCAP sink's logger: the CLI prints it
 
 
+if DISPLAY_DECIMALS != 6:  # append_fixed's scale, digit tables and error bound are written for six
+    raise ImportError(f"mavhealth.sinks.mcap.encode: append_fixed is written for 6 decimals, the schema "
+                      f"says {DISPLAY_DECIMALS}")
 _SCALE: Final = 1_000_000  # 10**DISPLAY_DECIMALS (Final: a C constant in the compiled module)
 # Below this magnitude v·10⁶ < 2³³, so the double nearest it is within 2⁻²¹ (< 5e-7) of the exact value
 FIXED_FAST_LIMIT: Final = 8192.0
@@ -103,10 +106,9 @@ class FixedLayout:
     number :func:`fixed` (so the JSON number of ``round(value, 6)`` for a finite one: non-finite
     values take the json path, where they are left out)."""
 
-    __slots__ = ("keys", "_heads", "_heads_zero")
+    __slots__ = ("_heads", "_heads_zero")
 
     def __init__(self, float_keys: tuple[str, ...]):
-        self.keys = float_keys
         self._heads = tuple("," + json.dumps(key) + ":" for key in float_keys)
         self._heads_zero = tuple(head + "0." for head in self._heads)
 
@@ -215,7 +217,7 @@ class EventEncoder:
             self._counts.add("non_finite_omitted", len(values) - len(kept_values))
             loe = encode_strict({
                 "timestamp": {"sec": sec, "nsec": nsec}, **kept_values,
-                "gate": e.gate, "gate_code": gate_code, "degraded": bool(e.degraded), "basis": e.basis,
+                "gate": e.gate, "gate_code": gate_code, "degraded": degraded, "basis": e.basis,
                 **{k: not r for k, r in zip(self.keys.judged, reasons, strict=True)},
                 **{k: utf8_safe(r[: self._limits.max_string_chars])
                    for k, r in zip(self.keys.reason, reasons, strict=True) if r},
