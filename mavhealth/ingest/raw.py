@@ -37,7 +37,7 @@ class Raw:
         return fields
 
     def __eq__(self, other: object) -> bool:
-        if not isinstance(other, Raw):
+        if type(other) is not type(self):  # as the dataclass compared: a MessageRaw is not a Raw
             return NotImplemented
         return self.type == other.type and self.fields == other.fields
 
