@@ -68,12 +68,12 @@ def replay(path: Path, baseline=None, window_s: float = STEADY_WINDOW_S) -> dict
         if isinstance(ev, Alert):
             alerts_seen.append((ev.t_s, ev.motor, ev.level, alert_basis.pop(id(ev), m.basis)))
         if isinstance(ev, Estimate) and ev.gate == "airborne" and m.loe_raw is not None:
-            trace.append((ev.t_s, np.asarray(ev.loe), m.loe_raw.copy()))
+            trace.append((ev.t_s, np.asarray(ev.loe), np.array(m.loe_raw)))
             if m.steady_raw is not None:
                 steady.append(np.asarray(ev.loe))
             t_air["t"] = t_air["t"] if t_air["t"] is not None else ev.t_s
             if ev.t_s - t_air["t"] >= 5.0:
-                raw.append(m.loe_raw.copy())
+                raw.append(np.array(m.loe_raw))
                 rep.append(np.asarray(ev.loe))
 
     def on_record(rec, m):

@@ -60,6 +60,7 @@ MODULES = (
     "mavhealth.judge.outputs",
     "mavhealth.judge.policy",
     "mavhealth.monitor",
+    "mavhealth.plain",
     "mavhealth.runner",
     "mavhealth.sinks.closing",
     "mavhealth.sinks.mcap._chunks",

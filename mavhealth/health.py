@@ -15,11 +15,11 @@ from collections import deque
 from dataclasses import dataclass
 from typing import ClassVar
 
-import numpy as np
 from mypy_extensions import mypyc_attr
 
 from .errors import ConfigError, UsageError
 from .events import LEVELS, Alert
+from .plain import float_list
 
 STATUSTEXT_MAX = 50
 
@@ -71,8 +71,13 @@ class HealthTracker:
     level (no evidence this step)."""
 
     def __init__(self, n_motors: int, config: HealthConfig | None = None):
-        self.cfg = config or HealthConfig()
+        cfg = self.cfg = config or HealthConfig()
         self.motors = [_MotorHealth() for _ in range(n_motors)]
+        # what update() reads of the (frozen) configuration every step, read once
+        self._k: float = cfg.sigma_k
+        self._warning: float = cfg.warning
+        self._persistence: float = cfg.persistence_s - 1e-9
+        self._interval: float = cfg.min_interval_s - 1e-9
 
     def levels(self) -> list[str]:
         return [LEVELS[m.level] for m in self.motors]
@@ -80,15 +85,10 @@ class HealthTracker:
     def update(self, t_s: float, loe, loe_std, rise_to=None) -> list[Alert]:
         """``rise_to``: per motor, the highest level this step's evidence may raise it to (None: any);
         a motor already above it is not lowered by that, only by its LOE falling."""
-        cfg = self.cfg
         out: list[Alert] = []
-        g_l: list[float] = loe.tolist() if isinstance(loe, np.ndarray) else [float(g) for g in loe]
-        s_l: list[float] = (loe_std.tolist() if isinstance(loe_std, np.ndarray)
-                            else [float(s) for s in loe_std])
-        k: float = cfg.sigma_k
-        warning: float = cfg.warning
-        persistence: float = cfg.persistence_s - 1e-9
-        interval: float = cfg.min_interval_s - 1e-9
+        g_l = float_list(loe)
+        s_l = float_list(loe_std)
+        k, warning, persistence, interval = self._k, self._warning, self._persistence, self._interval
         motors = self.motors
         if not len(motors) == len(g_l) == len(s_l):
             raise ValueError(f"HealthTracker.update: {len(motors)} motors, {len(g_l)} LOE, {len(s_l)} σ")
@@ -200,9 +200,8 @@ class OutputAnomalies:
         # plain floats, typed (compiled, mavhealth/_native.py: unboxed): a frame is 4-8 motors, where
         # numpy's per-call cost was most of the work
         n: int = self.n
-        pwm: list[float] = pwm_us.tolist() if isinstance(pwm_us, np.ndarray) else [float(p) for p in pwm_us]
-        frac: list[float] = (fraction.tolist() if isinstance(fraction, np.ndarray)
-                             else [float(f) for f in fraction])
+        pwm = float_list(pwm_us)
+        frac = float_list(fraction)
         expl: list[bool] = [False] * n if explained is None else [bool(e) for e in explained]
         win, changes = self._window, self._changes
         i: int

@@ -11,6 +11,7 @@ module are thin shells over it (:mod:`mavhealth.runner`).
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
@@ -45,12 +46,26 @@ NIS_LIMIT = 50.0
 VALIDATE_S = 5.0  # of flight after the identification the model is checked on
 
 
-def mean_of(values: list[float], array: np.ndarray) -> float:
-    """``float(array.sum()) / len(array)`` of a frame's values, also given as the list ``values``: in
-    plain floats below 8 values, where numpy adds them one by one too (the same value, without its
-    per-call cost); numpy's own sum from 8 on (it adds pairwise there)."""
+def mean_of(values: list[float]) -> float:
+    """``float(np.array(values).sum()) / len(values)`` of a frame's values: in plain floats below 8
+    values, where numpy adds them one by one too (the same value, without its per-call cost); numpy's
+    own sum from 8 on (it adds pairwise there)."""
     n = len(values)
-    return sum(values) / n if n < 8 else float(array.sum()) / n
+    return sum(values) / n if n < 8 else float(np.array(values).sum()) / n
+
+
+def landed_state(y: list[float], mask: list[bool]) -> tuple[float, ...]:
+    """``MAVLINK12.state_from(np.where(mask, y, 0.0))`` as a tuple, in plain floats (every step on the
+    ground; the same operations in the same order, so the same values — tests/test_monitor_lean.py):
+    the state reported while the filter does not run."""
+    v: list[float] = [y[i] if mask[i] else 0.0 for i in range(12)]
+    if not all(math.isfinite(x) for x in v):  # math.tan(inf) raises where numpy gives NaN
+        return tuple(MAVLINK12.state_from(np.array(v)).tolist())
+    phi, th = v[3], v[4]
+    p_, q, r = v[9], v[10], v[11]
+    sphi, cphi, tth, cth = math.sin(phi), math.cos(phi), math.tan(th), math.cos(th)
+    return (v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8],
+            p_ + sphi * tth * q + cphi * tth * r, cphi * q - sphi * r, (sphi * q + cphi * r) / cth)
 
 
 # compiled (mavhealth/_native.py); a subclass may watch its steps (tests, bench/real_logs.py)
@@ -78,7 +93,7 @@ class HealthMonitor:
         self._divergences_at_id = 0  # the filter's divergences when the identified model was taken on
         self.filter_name = cfg.filter_name
         self.t_s: float | None = None  # the last step's time
-        self.loe_raw: np.ndarray | None = None  # the filter's LOE at the last airborne step
+        self.loe_raw: list[float] | None = None  # the filter's LOE at the last airborne step
         self.last_accepted = False  # the last record fed was the vehicle's
         self._last_att_ms: int | None = None
         self._notices: list[Notice] = []  # for the next events returned
@@ -344,17 +359,17 @@ class HealthMonitor:
             if self.judge is not None:
                 self.judge.outputs.off()
             return []
-        pwm = self.aligner.motor_pwm(s)
+        pwm = self.aligner.motor_pwm_list(s)  # plain floats through the output checks
         if pwm is None:
             return []
-        curve = self.vehicle.thrust_curve()
-        frac = curve.fraction(pwm, self.vehicle.battery_v)
+        fractions = self.vehicle.fractions()
+        frac = fractions.of(pwm, self.vehicle.battery_v)
         if self.balance is not None and len(frac) == self.balance.n:
             self.balance.add(t_s, frac)
         settled = t_s - self.estimator.segment_start_s >= self.cfg.settle_s
         j = self.judge
         assert j is not None  # made by the time the gate can be airborne
-        return j.output_frame(t_s, pwm, frac, curve.pwm_min_us, settled, self.t_s)
+        return j.output_frame(t_s, pwm, frac, fractions.curve.pwm_min_us, settled, self.t_s)
 
     def _low_rate_frame(self, s: ServoOutput) -> list[Notice]:
         """An output frame of a stream too slow for the filter: the flight gate and the balance only
@@ -430,11 +445,11 @@ class HealthMonitor:
         if len(step.pwm_us) != profile.n_motors:
             return []
         self.t_s = step.t_s
-        frac_l = v.thrust_curve().fraction_list(step.pwm_us, v.battery_v)
-        frac = np.array(frac_l)
+        # plain floats from here to the judge (numpy's per-call cost is most of the work on so few)
+        frac = v.fractions().of(step.pwm_us, v.battery_v)
         if step.measured == 12:  # the position is measured: D is
             self._d_m = float(step.y[2])
-        gate = self.gate.update(step.t_s, v.armed, v.landed_state, mean_of(frac_l, frac), self._d_m)
+        gate = self.gate.update(step.t_s, v.armed, v.landed_state, mean_of(frac), self._d_m)
         j, est = self.judge, self.estimator
         assert j is not None  # made by _ready
         if step.restart:
@@ -447,16 +462,16 @@ class HealthMonitor:
             degraded = est.step(profile, step.t_s, step.dt_s, step.y, step.mask, frac, None, step.measured)
             filt = est.filter
             assert filt is not None  # a step leaves one
-            self.loe_raw = filt.loe.copy()
+            self.loe_raw = filt.loe.tolist()
             k = est.consistency(step.t_s, step.measured)
-            fast_std = np.array([s * k for s in filt.loe_std_list()])
+            fast_std = [s * k for s in filt.loe_std_list()]
             settled = step.t_s - est.segment_start_s >= self.cfg.settle_s
             alerts, not_judged = j.airborne(step.t_s, self.loe_raw, fast_std, settled)
             if j.basis.identified:
                 self._still_fits(step.t_s)
             if self.calibration is not None and settled and not degraded \
                     and not (any(j.outputs.bottom_flags()) or any(j.top_recently(step.t_s))):
-                self._calibrate(step, frac)  # not where an output is at an end of its range
+                self._calibrate(step, np.array(frac))  # not where an output is at an end of its range
             state = tuple(filt.x.tolist())
         else:
             j.landed()
@@ -465,7 +480,7 @@ class HealthMonitor:
             balance = self.balance
             assert balance is not None  # made with the judge
             balance.off()
-            state = tuple(float(x) for x in MAVLINK12.state_from(np.where(step.mask, step.y, 0.0)))
+            state = landed_state(step.y.tolist(), step.mask.tolist())
         return [j.estimate(step.t_s, gate, state, est.filter, degraded, not_judged), *alerts]
 
     def _still_fits(self, t_s: float) -> None:

@@ -72,7 +72,7 @@ BASELINE_FORMATS_READ = (1, 2)
 _JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"?', re.DOTALL)  # to the end if unterminated: linear
 
 
-def _relative_floats(loe_raw: list[float]) -> list[float]:
+def relative_floats(loe_raw: list[float]) -> list[float]:
     """The fast basis' relative LOE in plain floats, typed: ``clip(1 − (1 − γ), 0, 1)`` as numpy does it
     (NaN stays NaN: ``max``/``min`` keep their first argument when a comparison is false)."""
     out: list[float] = []
@@ -92,7 +92,7 @@ def relative_loe(loe_raw, base_loe=None, to_strongest: bool = True) -> np.ndarra
     """
     if base_loe is None and not to_strongest and isinstance(loe_raw, np.ndarray) and loe_raw.ndim == 1:
         # the fast basis on a known vehicle, every step: the same two operations in plain floats
-        return np.array(_relative_floats(loe_raw.tolist()))
+        return np.array(relative_floats(loe_raw.tolist()))
     eff = 1.0 - np.asarray(loe_raw, dtype=float)
     if base_loe is not None:
         eff = eff / (1.0 - np.asarray(base_loe, dtype=float))

@@ -26,6 +26,7 @@ import numpy as np
 from mypy_extensions import mypyc_attr
 
 from .errors import ConfigError
+from .plain import float_list
 
 KINDS = ("linear", "ardupilot", "px4")
 
@@ -89,43 +90,18 @@ class ThrustCurve:
 
     def lift_max(self, batt_volts: float | None) -> float:
         """ArduPilot's battery-sag factor (1.0 without compensation or without a voltage)."""
-        if batt_volts is None or self.batt_volt_max <= 0 or not math.isfinite(batt_volts):
-            return 1.0
-        lo = self.batt_volt_min if self.batt_volt_min > 0 else 0.0
-        v = min(max(batt_volts, lo), self.batt_volt_max) / self.batt_volt_max
-        return v * (1.0 - self.expo) + self.expo * v * v
+        return Fractions(self).lift_max(batt_volts)
 
     def fraction(self, pwm_us, batt_volts: float | None = None):
         """PWM → thrust as a fraction of the motor's maximum thrust K."""
         if isinstance(pwm_us, np.ndarray) and pwm_us.ndim == 1 and len(pwm_us) <= 16:
-            return np.array(self._fraction_floats(pwm_us.tolist(), batt_volts))
+            return np.array(Fractions(self).of(pwm_us.tolist(), batt_volts))
         y = self.command(pwm_us)
         return ((1.0 - self.expo) * y + self.expo * y * y) * self.lift_max(batt_volts)
 
     def fraction_list(self, pwm_us, batt_volts: float | None = None) -> list[float]:
         """:meth:`fraction` of one output frame (a 1-D array or a sequence of PWM) as a list of floats."""
-        pwm = pwm_us.tolist() if isinstance(pwm_us, np.ndarray) else [float(p) for p in pwm_us]
-        return self._fraction_floats(pwm, batt_volts)
-
-    def _fraction_floats(self, pwm_us: list[float], batt_volts: float | None) -> list[float]:
-        """:meth:`fraction` of one output frame in plain floats (the same operations in the same order,
-        so the same values): numpy's per-call cost is most of the work on four to eight motors. Typed
-        (compiled: unboxed floats)."""
-        lo: float = self.pwm_min_us
-        span: float = self.pwm_max_us - lo
-        s_lo: float = self.spin_min
-        s_span: float = self.spin_max - s_lo
-        e: float = self.expo
-        lin: float = 1.0 - e
-        lift: float = self.lift_max(batt_volts)
-        out: list[float] = []
-        p: float
-        y: float
-        for p in pwm_us:
-            y = ((p - lo) / span - s_lo) / s_span
-            y = 0.0 if y < 0.0 else 1.0 if y > 1.0 else y  # NaN passes through, as np.clip
-            out.append((lin * y + e * y * y) * lift)
-        return out
+        return Fractions(self).of(float_list(pwm_us), batt_volts)
 
     def thrust_n(self, pwm_us, max_thrust_n: float, batt_volts: float | None = None):
         return max_thrust_n * self.fraction(pwm_us, batt_volts)
@@ -143,6 +119,47 @@ class ThrustCurve:
             y = np.divide(2.0 * f, den, out=np.zeros_like(den), where=den > 0)  # den = 0: e = 1, f = 0
         a = self.spin_min + y * (self.spin_max - self.spin_min)
         return self.pwm_min_us + a * (self.pwm_max_us - self.pwm_min_us)
+
+
+class Fractions:
+    """:meth:`ThrustCurve.fraction` of one output frame in plain floats (the same operations in the same
+    order, so the same values), the curve's numbers read once: every step and output frame, four to eight
+    motors, where numpy's per-call cost was most of the work (compiled: a native class, unboxed floats;
+    the curve stays a plain class, built from user input with its own checks)."""
+
+    def __init__(self, curve: ThrustCurve):
+        self.curve = curve
+        self.lo: float = curve.pwm_min_us
+        self.span: float = curve.pwm_max_us - curve.pwm_min_us
+        self.s_lo: float = curve.spin_min
+        self.s_span: float = curve.spin_max - curve.spin_min
+        self.e: float = curve.expo
+        self.v_max: float = curve.batt_volt_max
+        self.v_min: float = curve.batt_volt_min
+
+    def lift_max(self, batt_volts: float | None) -> float:
+        """:meth:`ThrustCurve.lift_max`: ArduPilot's battery-sag factor (1.0 without compensation or
+        without a voltage)."""
+        v_max = self.v_max
+        if batt_volts is None or v_max <= 0 or not math.isfinite(batt_volts):
+            return 1.0
+        lo = self.v_min if self.v_min > 0 else 0.0
+        v = min(max(batt_volts, lo), v_max) / v_max
+        return v * (1.0 - self.e) + self.e * v * v
+
+    def of(self, pwm_us: list[float], batt_volts: float | None) -> list[float]:
+        """Each PWM's thrust fraction."""
+        lo, span, s_lo, s_span, e = self.lo, self.span, self.s_lo, self.s_span, self.e
+        lin: float = 1.0 - e
+        lift: float = self.lift_max(batt_volts)
+        out: list[float] = []
+        p: float
+        y: float
+        for p in pwm_us:
+            y = ((p - lo) / span - s_lo) / s_span
+            y = 0.0 if y < 0.0 else 1.0 if y > 1.0 else y  # NaN passes through, as np.clip
+            out.append((lin * y + e * y * y) * lift)
+        return out
 
 
 class MotorLag:
@@ -176,8 +193,18 @@ class MotorLag:
         self._state, self._state_list = value, None
 
     def advance(self, command, dt_s: float) -> np.ndarray:
-        command = np.asarray(command, dtype=float)
+        """``command``: an array, or one frame as a list of floats (the monitor's)."""
+        c: list[float] | None = None
+        if isinstance(command, list):
+            c = command  # one frame, already plain floats (every element checked): no array made of it
+            for v in command:
+                if type(v) is not float:
+                    c = None
+                    break
+        if c is None:
+            command = np.asarray(command, dtype=float)
         if self.tau_s <= 0.0:
+            command = np.array(command, dtype=float)
             self.state = command.copy()
             return command
         decay: float = math.exp(-dt_s / self.tau_s)
@@ -188,8 +215,9 @@ class MotorLag:
             assert state is not None  # the setter sets the array whenever it drops the list
             if state.ndim == 1:
                 s = state.tolist()
-        if command.ndim == 1 and s is not None and len(s) == len(command):  # one frame: plain floats
-            c: list[float] = command.tolist()
+        if c is None and command.ndim == 1:
+            c = command.tolist()
+        if c is not None and s is not None and len(s) == len(c):  # one frame: plain floats
             mean_l: list[float] = []
             after: list[float] = []
             i: int
@@ -200,6 +228,7 @@ class MotorLag:
             self._state_list = after
             self._state = None
             return np.array(mean_l)
+        command = np.asarray(command, dtype=float)
         mean = self.state + (command - self.state) * mean_gain
         self.state = command + (self.state - command) * decay
         return mean

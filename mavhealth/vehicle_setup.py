@@ -28,7 +28,7 @@ from .ids import (
 from .ingest.align import PortMerge
 from .ingest.records import Heartbeat, ParamValue, ServoOutput
 from .log_vehicle import autopilot_of, profile_from_params
-from .thrust import ThrustCurve
+from .thrust import Fractions, ThrustCurve
 from .vehicle import VehicleProfile, load_profile
 
 log = logging.getLogger(__name__)
@@ -58,7 +58,7 @@ class VehicleSetup:
         self.armed = False
         self.landed_state: int | None = None
         self.battery_v: float | None = None
-        self.seen: Counter = Counter()  # records of the vehicle, by type
+        self._seen: dict[type, int] = {}  # records of the vehicle, by type (the property: by name)
         self.ignored: Counter = Counter()  # (compid, record type) of the vehicle's other components
         self.vehicles_seen: dict[int, int] = {}  # sysid → MAV_TYPE of every autopilot heartbeat
         self.unsupported: str | None = None  # why this vehicle's outputs cannot be read (no estimation)
@@ -68,6 +68,7 @@ class VehicleSetup:
         self._output_function: dict[int, int] = {}  # 0-based output → motor (SERVOn_FUNCTION 33..40)
         self._deferred: dict[str, float] = {}  # model parameters changed in flight: applied on landing
         self._thrust: ThrustCurve | None = None
+        self._fractions: Fractions | None = None  # of _thrust
         self._wait_from_s: float | None = None
         self._params_seen_s: float | None = None
 
@@ -84,7 +85,8 @@ class VehicleSetup:
         another component of the same system — is counted (:meth:`link_notes`) and not used."""
         if rec.compid == self.compid and rec.sysid == self.sysid and not isinstance(rec, Heartbeat) \
                 and rec.compid != self.cfg.own_compid:  # the vehicle's streams: the common record
-            self.seen[type(rec).__name__] += 1
+            kind = type(rec)
+            self._seen[kind] = self._seen.get(kind, 0) + 1
             return True
         if self._is_autopilot(rec) and rec.sysid not in self.vehicles_seen:
             self.vehicles_seen[rec.sysid] = rec.mav_type
@@ -101,8 +103,17 @@ class VehicleSetup:
         if rec.compid != self.compid:
             self.ignored[(rec.compid, type(rec).__name__)] += 1
             return False
-        self.seen[type(rec).__name__] += 1
+        kind = type(rec)
+        self._seen[kind] = self._seen.get(kind, 0) + 1
         return True
+
+    @property
+    def seen(self) -> Counter:
+        """The vehicle's records used, by type name."""
+        out: Counter = Counter()
+        for kind, n in self._seen.items():
+            out[kind.__name__] += n
+        return out
 
     def link_notes(self) -> list[str]:
         """Other vehicles on the link, and other components' records of this one."""
@@ -266,6 +277,14 @@ class VehicleSetup:
                 log.warning("ignoring the vehicle's MOT_* parameters: %s", exc)
                 self._thrust = base
         return self._thrust
+
+    def fractions(self) -> Fractions:
+        """:meth:`thrust_curve`'s thrust fraction of one frame in plain floats (every step and frame)."""
+        curve = self.thrust_curve()
+        f = self._fractions
+        if f is None or f.curve is not curve:
+            f = self._fractions = Fractions(curve)
+        return f
 
     def waiting_for_params(self, t_s: float) -> bool:
         """On a live link the vehicle may fly before its parameters arrive: drop steps until they have

@@ -37,7 +37,7 @@ def _judge_mid_flight(fast_loe, frac):
 
     judge = HealthJudge(MonitorConfig(), load_profile("sitl-quad"), [], identity=lambda: None)
     judge.outputs.take(np.asarray(frac, dtype=float), floor_us=1000.0)
-    judge.fast_loe = np.asarray(fast_loe, dtype=float)
+    judge.fast_loe = [float(v) for v in fast_loe]
     return judge
 
 
@@ -62,5 +62,5 @@ def test_a_critical_is_confirmed_by_the_output_at_its_top_within_half_a_second()
     0.15 s off it): the confirmation must not lapse on every swing."""
     judge = _judge_mid_flight([0.9, 0.0, 0.0, 0.0], [1.0, 0.1, 0.5, 0.5])
     assert judge.top_recently(50.0)[0]
-    judge.outputs.frac = judge.outputs.frac * 0.5
+    judge.outputs.frac = [f * 0.5 for f in judge.outputs.frac]
     assert judge.top_recently(50.4)[0] and not judge.top_recently(50.6)[0]

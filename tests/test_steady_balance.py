@@ -76,7 +76,7 @@ def _fly(judge, balance, loe_raw, eff, seconds=20.0):
         s = k / RATE_HZ
         judge.outputs.take(f, floor_us=1000.0)
         balance.add(s, f)
-        a, reasons = judge.airborne(s, np.asarray(loe_raw, dtype=float), np.full(4, 0.05), settled=True)
+        a, reasons = judge.airborne(s, [float(v) for v in loe_raw], [0.05] * 4, settled=True)
         alerts += a
     return alerts, reasons
 

@@ -4,7 +4,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from mavhealth.errors import ConfigError
-from mavhealth.thrust import ThrustCurve
+from mavhealth.thrust import Fractions, ThrustCurve
 
 CURVES = [
     ThrustCurve.linear(),
@@ -88,3 +88,5 @@ def test_one_frame_in_plain_floats_is_the_array_formula_exactly(expo, spin_min, 
     reference = curve.fraction(frame[None, :], batt)[0]  # 2-D: the array formula
     np.testing.assert_array_equal(fast, reference)
     assert fast.shape == frame.shape
+    np.testing.assert_array_equal(np.array(Fractions(curve).of(list(pwm), batt)), reference)
+    np.testing.assert_array_equal(np.array(curve.fraction_list(pwm, batt)), reference)

@@ -34,6 +34,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ..plain import float_list
 from ..vehicle import VehicleProfile
 
 BLOCKS = 8  # batch means for the standard error
@@ -170,7 +171,7 @@ class BalanceTracker:
             self._last_t = None
             return
         # plain floats: this runs on every output frame, where numpy's per-call cost was most of the work
-        f = np.asarray(frac, dtype=float).tolist() if not isinstance(frac, list) else [float(v) for v in frac]
+        f = float_list(frac)
         hi = 1.0 - EDGE
         if len(f) != self.n or not all(EDGE < v < hi for v in f):  # NaN fails both comparisons
             self._keep_recent(t_s, None)

@@ -18,7 +18,7 @@ next step carries ``restart=True`` and its predecessors' timing is forgotten.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -29,15 +29,24 @@ _ATTITUDE_ONLY = ~POS_MASK  # the outputs an ATTITUDE alone measures
 _ALL_MEASURED = np.ones(12, dtype=bool)
 
 
-@dataclass(frozen=True, slots=True)
 class Step:
-    t_s: float
-    dt_s: float  # since the previous step (0 on a restart)
-    y: np.ndarray  # 12 outputs [N, E, D, φ, θ, ψ, vN, vE, vD, p, q, r]; NaN where not measured
-    mask: np.ndarray  # which of the 12 are measured at this step
-    pwm_us: np.ndarray  # per motor, applied over the step (held)
-    restart: bool
-    measured: int  # how many of the 12 are measured (mask's True count: 12, or 6 without a position)
+    """One filter step (read-only by convention: the aligner makes it, the monitor reads it). A native
+    class, not a frozen dataclass: a frozen dataclass's generated ``__init__`` stays interpreted in a
+    compiled module, one ``object.__setattr__`` per field (~10k instructions every step)."""
+
+    def __init__(self, t_s: float, dt_s: float, y: np.ndarray, mask: np.ndarray, pwm_us: list[float],
+                 restart: bool, measured: int) -> None:
+        self.t_s = t_s
+        self.dt_s = dt_s  # since the previous step (0 on a restart)
+        self.y = y  # 12 outputs [N, E, D, φ, θ, ψ, vN, vE, vD, p, q, r]; NaN where not measured
+        self.mask = mask  # which of the 12 are measured at this step
+        self.pwm_us = pwm_us  # per motor, applied over the step (held; the frame's list: not to be changed)
+        self.restart = restart
+        self.measured = measured  # how many of the 12 are measured (mask's True count: 12, or 6: no position)
+
+    def __repr__(self) -> str:
+        return (f"Step(t_s={self.t_s!r}, dt_s={self.dt_s!r}, y={self.y!r}, mask={self.mask!r}, "
+                f"pwm_us={self.pwm_us!r}, restart={self.restart!r}, measured={self.measured!r})")
 
 
 class Aligner:
@@ -57,7 +66,8 @@ class Aligner:
         self._pos_new = False
         self._servo: list[ServoOutput] = []  # the last two, by time
         self._restart = True
-        self._pwm_of: tuple | None = None  # (record, channels, its motor_pwm): asked 2-3 times a frame
+        # (record, channels, its PWM as a list, as an array or None until asked): asked 2-3 times a frame
+        self._pwm_of: tuple | None = None
 
     def set_motor_channels(self, channels: list[int]) -> None:
         self.motor_channels = list(channels)
@@ -121,7 +131,7 @@ class Aligner:
         self._restart = False
         return Step(t_ms / 1000.0, dt_s, y, mask, pwm, restart, measured)
 
-    def _pwm_before(self, t_us: int) -> np.ndarray | None:
+    def _pwm_before(self, t_us: int) -> list[float] | None:
         """PWM of the latest servo sample strictly before t (else the oldest kept, if any); None when
         that sample is more than ``gap_s`` older than t — outputs that stopped (or whose time stopped
         advancing) are not held as if still applied: a SERVO time stuck at 0 held one PWM for the rest
@@ -131,23 +141,38 @@ class Aligner:
                 if t_us - s.t_boot_us > self.gap_s * 1e6:
                     self.stale_pwm += 1
                     return None
-                return self.motor_pwm(s)
-        return self.motor_pwm(self._servo[0]) if self._servo else None
+                return self.motor_pwm_list(s)
+        return self.motor_pwm_list(self._servo[0]) if self._servo else None
 
     def motor_pwm(self, s: ServoOutput) -> np.ndarray | None:
         """Each motor's PWM in ``s`` (µs, float), by ``motor_channels``; None when ``s`` lacks a channel.
         The same record gives the same array (read-only: it is shared by the checks of a frame)."""
         cached = self._pwm_of
+        if cached is None or cached[0] is not s or cached[1] is not self.motor_channels:
+            self.motor_pwm_list(s)
+            cached = self._pwm_of
+            assert cached is not None  # motor_pwm_list sets it
+        if cached[3] is None and cached[2] is not None:
+            pwm = np.array(cached[2])
+            pwm.setflags(write=False)
+            self._pwm_of = cached = (cached[0], cached[1], cached[2], pwm)
+        return cached[3]
+
+    def motor_pwm_list(self, s: ServoOutput) -> list[float] | None:
+        """:meth:`motor_pwm` as a list of floats (the same list for the same record: not to be changed)."""
+        cached = self._pwm_of
         if cached is not None and cached[0] is s and cached[1] is self.motor_channels:
             return cached[2]
-        pwm: np.ndarray | None
-        try:
-            pwm = np.array([s.pwm_us[c] for c in self.motor_channels], dtype=float)
-        except IndexError:
-            pwm = None
-        else:
-            pwm.setflags(write=False)
-        self._pwm_of = (s, self.motor_channels, pwm)
+        pwm: list[float] | None
+        pwm_us = s.pwm_us
+        n = len(pwm_us)
+        pwm = []
+        for c in self.motor_channels:
+            if not -n <= c < n:
+                pwm = None
+                break
+            pwm.append(float(pwm_us[c]))
+        self._pwm_of = (s, self.motor_channels, pwm, None)
         return pwm
 
     def notes(self) -> list[str]:

@@ -9,8 +9,13 @@ from __future__ import annotations
 
 import logging
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from .records import ServoOutput
+
+if TYPE_CHECKING:  # typed for the compiled build's direct calls; imported by the monitor, which has both
+    from ..vehicle_setup import VehicleSetup
+    from .align import Aligner
 
 log = logging.getLogger(__name__)
 UINT32_US = 1 << 32  # SERVO_OUTPUT_RAW.time_usec is a uint32: it wraps after 4,294.97 s of uptime
@@ -26,7 +31,7 @@ class OutputConditioner:
     """``unwrapped``, ``plausible``, ``deglitched`` in that order on each output frame of the vehicle.
     ``motor_pwm(s)`` / ``motor_channels`` come from the aligner (each motor's PWM in a frame)."""
 
-    def __init__(self, aligner, vehicle, gap_s: float):
+    def __init__(self, aligner: Aligner, vehicle: VehicleSetup, gap_s: float):
         self._aligner = aligner
         self._vehicle = vehicle
         self.gap_s = gap_s
@@ -64,8 +69,8 @@ class OutputConditioner:
         v = self._vehicle
         if s.port != 0 or not v.armed:
             return True
-        pwm = self._aligner.motor_pwm(s)
-        if pwm is None:
+        values = self._aligner.motor_pwm_list(s)
+        if values is None:
             return True
         lo: float
         hi: float
@@ -74,7 +79,6 @@ class OutputConditioner:
             lo, hi = curve.pwm_min_us - PWM_MARGIN_US, curve.pwm_max_us + PWM_MARGIN_US
         else:
             lo, hi = 800.0, 2200.0
-        values: list[float] = pwm.tolist()
         x: float
         for x in values:  # typed (compiled: unboxed floats)
             if not (lo <= x <= hi and x != 0.0 and x != 65535.0):
@@ -84,7 +88,7 @@ class OutputConditioner:
         self.bad_pwm += 1
         if self.bad_pwm == 1:
             log.warning("SERVO_OUTPUT_RAW with motor PWM %s outside %.0f-%.0f us: dropped as bad input",
-                        pwm.astype(int).tolist(), lo, hi)
+                        [int(p) for p in values], lo, hi)
         return False
 
     def deglitched(self, s: ServoOutput) -> ServoOutput:
@@ -102,11 +106,11 @@ class OutputConditioner:
         if s.port != 0 or not v.armed:
             self._glitch = None
             return s
-        pwm = self._aligner.motor_pwm(s)
-        if pwm is None:
+        frame = self._aligner.motor_pwm_list(s)
+        if frame is None:
             return s
         t_s = s.t_boot_us / 1e6
-        pwm = pwm.tolist()  # plain floats: numpy's per-call cost on a frame of four was most of the work
+        pwm = list(frame)  # plain floats (numpy's per-call cost on a frame of four was most of the work)
         g = self._glitch
         if g is None or len(g["pwm"]) != len(pwm):
             self._glitch = {"pwm": pwm, "since": None}

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import MismatchError
 from ..identity import check_baseline
-from ..steady import AIRFRAME_SIGMA, SteadyWindow, relative_loe, steady_judgement
+from ..steady import AIRFRAME_SIGMA, SteadyWindow, relative_floats, relative_loe, steady_judgement
 from ..vehicle import VehicleProfile
 
 
@@ -26,8 +26,7 @@ class HealthBasis:
         n = profile.n_motors
         self.rise_to: np.ndarray | None = None  # the highest level each motor may rise to this step
         self.vetoed = np.zeros(n, dtype=bool)  # not judged this step: the balance disagrees
-        self._none = np.zeros(n, dtype=bool)  # no motor (read-only: handed out every step)
-        self._none.setflags(write=False)
+        self._none = (False,) * n  # no motor (handed out every step: a tuple, so read-only)
         self.steady = SteadyWindow(cfg.steady_window_s)
         self.steady_raw: np.ndarray | None = None  # the steady window's median raw LOE (None: not yet)
         basis = cfg.health_basis
@@ -74,15 +73,27 @@ class HealthBasis:
         self.steady.reset()
         self.steady_raw = None
 
-    def relative(self, loe: np.ndarray) -> np.ndarray:
-        """The LOE to report (:func:`mavhealth.steady.relative_loe`): against the baseline if there is
-        one; relative to the strongest motor where the profile is only approximate (built from a log)
-        or a baseline is used."""
-        base = self.cfg.baseline
+    def _to_strongest(self) -> bool:
+        """The LOE is reported relative to the strongest motor: where the profile is only approximate
+        (built from a log) or a baseline is used, unless the configuration says."""
         rel = self.cfg.relative_to_strongest
         if rel is None:
-            rel = base is not None or (self.profile.source == "log" and not self.identified)
-        return relative_loe(loe, None if base is None else base.loe, rel)
+            rel = self.cfg.baseline is not None or (self.profile.source == "log" and not self.identified)
+        return bool(rel)
+
+    def relative(self, loe: np.ndarray) -> np.ndarray:
+        """The LOE to report (:func:`mavhealth.steady.relative_loe`): against the baseline if there is
+        one; relative to the strongest motor where :meth:`_to_strongest`."""
+        base = self.cfg.baseline
+        return relative_loe(loe, None if base is None else base.loe, self._to_strongest())
+
+    def relative_list(self, loe: list[float]) -> list[float]:
+        """:meth:`relative` of one step's LOE as plain floats (every step: four to eight values)."""
+        base = self.cfg.baseline
+        to_strongest = self._to_strongest()
+        if base is None and not to_strongest:
+            return relative_floats(loe)
+        return relative_loe(np.array(loe), None if base is None else base.loe, to_strongest).tolist()
 
     def judge_on(self, t_s: float, loe_raw, fast_loe, fast_std, top_recently):
         """``(reported LOE, its σ, reported is steady, LOE judged on, its σ)`` at an airborne step
@@ -127,13 +138,13 @@ class HealthBasis:
             return none  # the balance cannot speak (a motor near an end of its range, too few frames)
         return warn & (recent < h.warning)
 
-    def held(self, t_s: float, judged: np.ndarray) -> np.ndarray:
+    def held(self, t_s: float, judged) -> tuple[bool, ...] | np.ndarray:
         """Motors whose level the steady basis holds after a confirmed critical (judged: critical)."""
         if self.basis != "steady":
-            return self._none if len(judged) == len(self._none) else np.zeros(len(judged), dtype=bool)
+            return self._none if len(judged) == len(self._none) else (False,) * len(judged)
         return (t_s < self.hold_until) & ~np.isfinite(judged) & ~self.vetoed
 
-    def step_rules(self) -> tuple[np.ndarray | None, np.ndarray]:
+    def step_rules(self) -> tuple[np.ndarray | None, tuple[bool, ...] | np.ndarray]:
         """``(rise_to, vetoed)`` of the last :meth:`judge_on`: the highest level each motor may rise to
         (None: any) and the motors not judged because the balance disagrees."""
         if self.basis != "steady":

@@ -11,8 +11,6 @@ from __future__ import annotations
 import math
 from collections import deque
 
-import numpy as np
-
 from ..events import (
     NOT_JUDGED_BALANCE,
     NOT_JUDGED_FLOOR,
@@ -24,10 +22,11 @@ from ..events import (
     Estimate,
 )
 from ..health import HealthTracker
+from ..plain import values_list
 from ..vehicle import VehicleProfile
 from .basis import HealthBasis
 from .outputs import OutputChecks
-from .policy import LostQuad, TopMemory, explained_low, floats, observable
+from .policy import LostQuad, TopMemory, explained_low, observable
 
 
 class HealthJudge:
@@ -46,8 +45,8 @@ class HealthJudge:
         # what is reported (plain floats: the Estimate's own tuples)
         self.loe: tuple[float, ...] = (0.0,) * n
         self.loe_std: tuple[float, ...] = (0.0,) * n
-        self.fast_loe: np.ndarray | None = None
-        self.fast_std: np.ndarray | None = None
+        self.fast_loe: list[float] | None = None
+        self.fast_std: list[float] | None = None
         self.loe_is_steady = False  # the reported LOE is the steady window's (else the filter's)
         self._history: deque = deque()
 
@@ -60,10 +59,11 @@ class HealthJudge:
     def top_recently(self, t_s: float) -> list[bool]:
         return self.top.recently(t_s, self.n, self.outputs.top_flags())
 
-    def airborne(self, t_s: float, loe_raw: np.ndarray, fast_std: np.ndarray, settled: bool
+    def airborne(self, t_s: float, loe_raw: list[float], fast_std: list[float], settled: bool
                  ) -> tuple[list[Alert], tuple[str, ...]]:
-        """One airborne step: ``(alerts, reasons not judged)``."""
-        self.fast_loe = self.basis.relative(loe_raw)
+        """One airborne step: ``(alerts, reasons not judged)``; the filter's raw LOE and its σ as plain
+        floats (four to eight values, every step: numpy's per-call cost was most of the work)."""
+        self.fast_loe = self.basis.relative_list(loe_raw)
         self.fast_std = fast_std
         # what the basis would report is replaced by what the levels judge (_report)
         _, _, self.loe_is_steady, judged, judged_std = self.basis.judge_on(
@@ -91,14 +91,15 @@ class HealthJudge:
         n: int = self.n
         reasons: list[str] = [""] * n
         low: list[bool] = self.outputs.bottom_flags()
-        held_l: list[bool] = floats(held)
-        vetoed_l: list[bool] = floats(vetoed)
-        judged_l: list[float] = floats(judged)
-        std_l: list[float] = floats(judged_std)
+        held_l: list[bool] = values_list(held)
+        vetoed_l: list[bool] = values_list(vetoed)
+        judged_l: list[float] = values_list(judged)
+        std_l: list[float] = values_list(judged_std)
         fast_loe = self.fast_loe
         assert fast_loe is not None  # airborne() set it before asking this
-        fast_l: list[float] = fast_loe.tolist()
-        fast_std_l: list[float] = floats(self.fast_std)
+        fast_l: list[float] = fast_loe
+        fast_std_l = self.fast_std
+        assert fast_std_l is not None  # set with fast_loe
         lost, steady = self.lost.motor, self.basis.basis == "steady"
         loe: list[float] = [math.nan] * n
         std: list[float] = [math.nan] * n
@@ -128,7 +129,7 @@ class HealthJudge:
     def estimate(self, t_s: float, gate: str, state: tuple, filt, degraded: bool,
                  not_judged: tuple[str, ...]) -> Estimate:
         """The step's :class:`Estimate`: what is reported, and the filter's own per-step LOE."""
-        step_loe = self.loe if self.fast_loe is None else tuple(floats(self.fast_loe))
+        step_loe = self.loe if self.fast_loe is None else tuple(self.fast_loe)
         return Estimate(t_s, self.loe, self.loe_std,
                         float(filt.adapt) if filt is not None else 1.0, gate, state,
                         float(filt.nis) if filt is not None else 0.0, degraded,
@@ -144,10 +145,11 @@ class HealthJudge:
         self.lost.reset()
         self.top.reset()
 
-    def output_frame(self, t_s: float, pwm: np.ndarray, frac: np.ndarray, floor_us: float, settled: bool,
+    def output_frame(self, t_s: float, pwm: list[float], frac: list[float], floor_us: float, settled: bool,
                      last_step_s: float | None) -> list[Alert]:
-        """An airborne output frame through the anomaly checks (``settled``: the filter's segment is
-        older than ``settle_s``; ``last_step_s``: the time of the last filter step)."""
+        """An airborne output frame (its motors' PWM and thrust fractions, plain floats) through the
+        anomaly checks (``settled``: the filter's segment is older than ``settle_s``; ``last_step_s``:
+        the time of the last filter step)."""
         self.outputs.take(frac, floor_us)
         if not settled:
             return []

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..health import OutputAnomalies
+from ..plain import float_list
 
 
 class OutputChecks:
@@ -15,7 +16,7 @@ class OutputChecks:
     times a step), as plain lists (:meth:`bottom_flags`, :meth:`top_flags`) and as arrays."""
 
     # set by the ``frac`` setter (None: not worked out yet for this frame, or not checking)
-    _frac: np.ndarray | None
+    _frac: list[float] | None
     _bottom: list[bool] | None
     _top: list[bool] | None
     _bottom_array: np.ndarray | None
@@ -26,12 +27,13 @@ class OutputChecks:
         self.frac = None
 
     @property
-    def frac(self) -> np.ndarray | None:
+    def frac(self) -> list[float] | None:
+        """The frame's thrust fractions (plain floats; the list is the checks' own: not to be changed)."""
         return self._frac
 
     @frac.setter
-    def frac(self, value: np.ndarray | None) -> None:
-        self._frac = value
+    def frac(self, value) -> None:  # a sequence or an array of floats, or None
+        self._frac = None if value is None else float_list(value)
         self._bottom = self._top = self._bottom_array = None
 
     def off(self) -> None:
@@ -40,7 +42,7 @@ class OutputChecks:
             self.anomalies.reset()
         self.frac = None
 
-    def take(self, frac: np.ndarray, floor_us: float) -> None:
+    def take(self, frac, floor_us: float) -> None:
         """An airborne output frame's thrust fractions (``floor_us``: the output's floor, for the
         detector made at the first one)."""
         if self.anomalies is None:
@@ -51,8 +53,7 @@ class OutputChecks:
         """Works out (and keeps) the frame's ``(bottom, top)`` flags; only while checking (a frame taken)."""
         frac, anomalies = self._frac, self.anomalies
         assert frac is not None and anomalies is not None  # take() makes the detector before its frame
-        f = frac.tolist() if isinstance(frac, np.ndarray) else [float(x) for x in frac]
-        flags = anomalies.ends(f)
+        flags = anomalies.ends(frac)
         self._bottom, self._top = flags
         return flags
 

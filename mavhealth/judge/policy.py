@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from ..plain import values_list
+
 # a critical on the steady basis is confirmed by the output at its top within this long (TopMemory)
 TOP_MEMORY_S = 0.5
 
@@ -45,12 +47,6 @@ class TopMemory:
         return [t_s - s <= limit for s in seen]
 
 
-def floats(values) -> list:
-    """Four to eight values (an array, a sequence) as a plain list (numpy's per-call cost is most of the
-    work on so few): an array's ``tolist()``, so Python floats and bools."""
-    return values.tolist() if isinstance(values, np.ndarray) else list(values)
-
-
 def explained_low(fast_loe, critical_levels, floor, top, warning: float, critical: float) -> list[bool]:
     """Motors whose output at the floor is the controller's answer to another motor's loss, as the
     model sees it: another motor, itself not at its floor, whose loss the filter estimates at the
@@ -59,8 +55,8 @@ def explained_low(fast_loe, critical_levels, floor, top, warning: float, critica
     another one: its own LOE is unobservable there (the filter often reads 1.0 on it), and a motor
     switched off drives its opposite to the floor too."""
     # plain floats, typed: every output frame, four to eight motors
-    g_l: list[float] = floats(fast_loe)
-    c_l, f_l, t_l = floats(critical_levels), floats(floor), floats(top)
+    g_l: list[float] = values_list(fast_loe)
+    c_l, f_l, t_l = values_list(critical_levels), values_list(floor), values_list(top)
     n: int = len(g_l)
     if not len(c_l) == len(f_l) == len(t_l) == n:
         raise ValueError(f"explained_low: {n} LOE, {len(c_l)} levels, {len(f_l)} floor, {len(t_l)} top flags")
@@ -113,8 +109,8 @@ class LostQuad:
                     return loe
                 # in plain floats (NaN compares False: not over): numpy's per-call cost on four values
                 # was most of the work
-                g_l: list[float] = floats(loe)
-                s_l: list[float] = floats(std)
+                g_l: list[float] = values_list(loe)
+                s_l: list[float] = values_list(std)
                 if len(g_l) != len(s_l):
                     raise ValueError(f"LostQuad.judged: {len(g_l)} LOE, {len(s_l)} σ")
                 over = [i for i in range(len(g_l)) if g_l[i] - sigma_k * s_l[i] >= critical]
