@@ -78,6 +78,8 @@ class HealthTracker:
         self._warning: float = cfg.warning
         self._persistence: float = cfg.persistence_s - 1e-9
         self._interval: float = cfg.min_interval_s - 1e-9
+        self._thresholds: list[float] = [cfg.threshold(level) for level in range(3)]
+        self._hysteresis: float = cfg.hysteresis
 
     def levels(self) -> list[str]:
         return [LEVELS[m.level] for m in self.motors]
@@ -116,13 +118,13 @@ class HealthTracker:
     def _target(self, level: int, loe: float, std: float, rise_to: int = 2) -> int:
         if not (math.isfinite(loe) and math.isfinite(std)):
             return level  # no evidence this step: hold
-        cfg = self.cfg
-        low = loe - cfg.sigma_k * std
+        thresholds = self._thresholds  # cfg.threshold(level), read once
+        low = loe - self._k * std
         target = level
-        while target < min(2, rise_to) and low >= cfg.threshold(target + 1):  # rise, confidently
+        while target < min(2, rise_to) and low >= thresholds[target + 1]:  # rise, confidently
             target += 1
         if target == level:
-            while target > 0 and loe < cfg.threshold(target) - cfg.hysteresis:  # fall, with hysteresis
+            while target > 0 and loe < thresholds[target] - self._hysteresis:  # fall, with hysteresis
                 target -= 1
         return target
 

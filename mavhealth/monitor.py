@@ -14,7 +14,7 @@ import logging
 import math
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 from mypy_extensions import mypyc_attr
@@ -42,8 +42,8 @@ log = logging.getLogger(__name__)
 # model does not describe the vehicle: a consistent filter gives 1, the identified real flights 1.1-2.4
 # over the flight and up to ~17 in those first seconds (R still adapting); the ArduPilot SITL logs gave
 # 120-600 when, in development, fits were taken after 8 s of their calm hover
-NIS_LIMIT = 50.0
-VALIDATE_S = 5.0  # of flight after the identification the model is checked on
+NIS_LIMIT: Final = 50.0
+VALIDATE_S: Final = 5.0  # of flight after the identification the model is checked on
 
 
 def mean_of(values: list[float]) -> float:
@@ -51,7 +51,12 @@ def mean_of(values: list[float]) -> float:
     values, where numpy adds them one by one too (the same value, without its per-call cost); numpy's
     own sum from 8 on (it adds pairwise there)."""
     n = len(values)
-    return sum(values) / n if n < 8 else float(np.array(values).sum()) / n
+    if n >= 8:
+        return float(np.array(values).sum()) / n
+    total = 0.0  # sum() from its start value 0: the same additions in the same order
+    for v in values:
+        total += v
+    return total / n
 
 
 def landed_state(y: list[float], mask: list[bool]) -> tuple[float, ...]:

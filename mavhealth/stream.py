@@ -12,21 +12,23 @@ from __future__ import annotations
 import logging
 from collections import deque
 from statistics import median
+from typing import Final
 
 from mavhealth.events import Notice
 
 log = logging.getLogger(__name__)
 
-WINDOW_S = 2.0  # the rate is the number of samples in the last WINDOW_S of vehicle time
+WINDOW_S: Final = 2.0  # the rate is the number of samples in the last WINDOW_S of vehicle time
 # health resumes when the last RESUME_N samples came at RESUME_FACTOR × min_hz or more on average
 # (above the pausing rate, so a stream near it does not flap)
-RESUME_N = 5
-SLOW_N = 4  # ... and pauses it when also the median of the last SLOW_N intervals is longer than 1/min_hz
-RESUME_FACTOR = 1.25
+RESUME_N: Final = 5
+# ... and pauses it when also the median of the last SLOW_N intervals is longer than 1/min_hz
+SLOW_N: Final = 4
+RESUME_FACTOR: Final = 1.25
 # a stream that pauses again and again (a flooded link) is said as it happens at most every QUIET_S,
 # and in the summary in full for the first SAID pauses, then as a count
-QUIET_S = 30.0
-SAID = 2
+QUIET_S: Final = 30.0
+SAID: Final = 2
 
 
 class StreamWatch:

@@ -45,6 +45,7 @@ class VehicleSetup:
 
     def __init__(self, profile: VehicleProfile | None, cfg, notes: list[str], on_channels):
         self.cfg = cfg
+        self._own_compid: int = cfg.own_compid  # read at every record (the configuration is frozen)
         self.notes = notes
         self._on_channels = on_channels
         self.profile = profile
@@ -75,7 +76,7 @@ class VehicleSetup:
     # -- whose records ------------------------------------------------------------------------------
     def _is_autopilot(self, rec) -> bool:
         return isinstance(rec, Heartbeat) and rec.autopilot != MAV_AUTOPILOT_INVALID \
-            and rec.mav_type not in NON_VEHICLE_TYPES and rec.compid != self.cfg.own_compid \
+            and rec.mav_type not in NON_VEHICLE_TYPES and rec.compid != self._own_compid \
             and (self.cfg.compid is None or rec.compid == self.cfg.compid)
 
     def accepts(self, rec) -> bool:
@@ -84,7 +85,7 @@ class VehicleSetup:
         vehicles, and a companion computer's heartbeat, a gimbal's attitude or a stray parameter from
         another component of the same system — is counted (:meth:`link_notes`) and not used."""
         if rec.compid == self.compid and rec.sysid == self.sysid and not isinstance(rec, Heartbeat) \
-                and rec.compid != self.cfg.own_compid:  # the vehicle's streams: the common record
+                and rec.compid != self._own_compid:  # the vehicle's streams: the common record
             kind = type(rec)
             self._seen[kind] = self._seen.get(kind, 0) + 1
             return True
@@ -94,7 +95,7 @@ class VehicleSetup:
             if not self._is_autopilot(rec):
                 return False
             self.sysid = rec.sysid
-        if rec.sysid != self.sysid or rec.compid == self.cfg.own_compid:
+        if rec.sysid != self.sysid or rec.compid == self._own_compid:
             return False
         if self.compid is None:
             if not self._is_autopilot(rec):

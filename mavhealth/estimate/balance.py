@@ -30,20 +30,22 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Final
 
 import numpy as np
 
 from ..plain import float_list
 from ..vehicle import VehicleProfile
 
-BLOCKS = 8  # batch means for the standard error
-MIN_SAMPLES = 24  # airborne samples, 3 per block
-MIN_SPAN_S = 30.0  # airborne seconds spanned
-EDGE = 0.02  # a sample with a motor's fraction within this of 0 or 1 is saturated: the balance is not held
-SETTLE_S = 2.0  # after the gate turns airborne (lift-off transients)
-RECENT_MIN_SAMPLES = 10  # a recent balance needs this many usable frames in its window
-RECENT_MIN_SHARE = 0.5  # and this share of the window's airborne frames usable (not at an end of range)
+BLOCKS: Final = 8  # batch means for the standard error
+MIN_SAMPLES: Final = 24  # airborne samples, 3 per block
+MIN_SPAN_S: Final = 30.0  # airborne seconds spanned
+# a sample with a motor's fraction within this of 0 or 1 is saturated: the balance is not held
+EDGE: Final = 0.02
+SETTLE_S: Final = 2.0  # after the gate turns airborne (lift-off transients)
+RECENT_MIN_SAMPLES: Final = 10  # a recent balance needs this many usable frames in its window
+# and this share of the window's airborne frames usable (not at an end of range)
+RECENT_MIN_SHARE: Final = 0.5
 
 
 def null_distribution(profile: VehicleProfile) -> tuple[np.ndarray | None, str | None]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import cast
+from typing import Final, cast
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from ..vehicle import VehicleProfile
 from .running import WindowMedian
 
 log = logging.getLogger(__name__)
-NIS_WINDOW_S = 5.0
+NIS_WINDOW_S: Final = 5.0
 
 
 def _y0(y, mask, y0):

@@ -10,9 +10,10 @@ above the altitude it stood at before take-off (ground contact and ground effect
 from __future__ import annotations
 
 import math
+from typing import Final
 
-MAV_LANDED_STATE_IN_AIR = 2
-MAV_LANDED_STATE_LANDING = 4
+MAV_LANDED_STATE_IN_AIR: Final = 2
+MAV_LANDED_STATE_LANDING: Final = 4
 
 
 class FlightGate:

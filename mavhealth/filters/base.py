@@ -179,4 +179,9 @@ class LoeFilter:
         """:attr:`loe_std` as a list. Plain floats (every step, four to eight values): the same as
         ``np.sqrt(np.clip(np.diag(P_loe), 0, None))``."""
         p_loe = cast(RunningFilter, self).P_loe  # a subclass's (attribute or property: see RunningFilter)
-        return [math.sqrt(v) if v > 0.0 else (v if v != v else 0.0) for v in p_loe.diagonal().tolist()]
+        diag: list[float] = p_loe.diagonal().tolist()
+        out: list[float] = []
+        v: float
+        for v in diag:  # typed (compiled: unboxed floats)
+            out.append(math.sqrt(v) if v > 0.0 else (v if v != v else 0.0))
+        return out

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Final
 
 from .records import ServoOutput
 
@@ -18,13 +18,13 @@ if TYPE_CHECKING:  # typed for the compiled build's direct calls; imported by th
     from .align import Aligner
 
 log = logging.getLogger(__name__)
-UINT32_US = 1 << 32  # SERVO_OUTPUT_RAW.time_usec is a uint32: it wraps after 4,294.97 s of uptime
+UINT32_US: Final = 1 << 32  # SERVO_OUTPUT_RAW.time_usec is a uint32: it wraps after 4,294.97 s of uptime
 # one output jumping alone (see OutputConditioner.deglitched): by more than this, and this many times
 # any other output's change in the same frame, held for at most this long
-GLITCH_US = 200.0
-GLITCH_RATIO = 3.0
-GLITCH_HOLD_S = 0.5
-PWM_MARGIN_US = 150.0  # a PWM further than this outside the output's range is not one the vehicle sent
+GLITCH_US: Final = 200.0
+GLITCH_RATIO: Final = 3.0
+GLITCH_HOLD_S: Final = 0.5
+PWM_MARGIN_US: Final = 150.0  # a PWM further than this outside the output's range is not one the vehicle sent
 
 
 class OutputConditioner:
@@ -110,16 +110,21 @@ class OutputConditioner:
         if frame is None:
             return s
         t_s = s.t_boot_us / 1e6
-        pwm = list(frame)  # plain floats (numpy's per-call cost on a frame of four was most of the work)
+        # plain floats, typed (numpy's per-call cost on a frame of four was most of the work)
+        pwm: list[float] = list(frame)
         g = self._glitch
         if g is None or len(g["pwm"]) != len(pwm):
             self._glitch = {"pwm": pwm, "since": None}
             return s
-        held = g["pwm"]
-        jump = [abs(a - b) for a, b in zip(pwm, held, strict=True)]  # the change against the last accepted
-        if max(jump) <= GLITCH_US:  # none jumped alone (that needs more than GLITCH_US): the common frame
+        held: list[float] = g["pwm"]
+        i: int
+        for i in range(len(pwm)):  # the change against the last accepted (PWMs: integers, never NaN)
+            if abs(pwm[i] - held[i]) > GLITCH_US:
+                break
+        else:  # none jumped alone (that needs more than GLITCH_US): the common frame
             g["pwm"], g["since"] = pwm, None
             return s
+        jump = [abs(a - b) for a, b in zip(pwm, held, strict=True)]
         out = list(pwm)
         # the largest change of the others: the largest of all, or the second largest for the largest
         order = sorted(range(len(jump)), key=jump.__getitem__, reverse=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Final
 
 from ..events import (
     NOT_JUDGED_BALANCE,
@@ -28,6 +29,7 @@ from .basis import HealthBasis
 from .outputs import OutputChecks
 from .policy import LostQuad, TopMemory, explained_low, observable
 
+_NAN: Final = math.nan
 
 class HealthJudge:
     """Made when the vehicle's profile is known. ``loe`` / ``loe_std``: what is reported now;
@@ -89,42 +91,46 @@ class HealthJudge:
         would read as healthy). Returns the reasons ("" where judged; empty when all are).
         (Plain floats, typed: on four to eight motors numpy's per-call cost was most of the work.)"""
         n: int = self.n
-        reasons: list[str] = [""] * n
         low: list[bool] = self.outputs.bottom_flags()
         held_l: list[bool] = values_list(held)
         vetoed_l: list[bool] = values_list(vetoed)
         judged_l: list[float] = values_list(judged)
         std_l: list[float] = values_list(judged_std)
-        fast_loe = self.fast_loe
-        assert fast_loe is not None  # airborne() set it before asking this
-        fast_l: list[float] = fast_loe
+        fast_l = self.fast_loe
         fast_std_l = self.fast_std
-        assert fast_std_l is not None  # set with fast_loe
+        assert fast_l is not None and fast_std_l is not None  # airborne() set them before asking this
         lost, steady = self.lost.motor, self.basis.basis == "steady"
-        loe: list[float] = [math.nan] * n
-        std: list[float] = [math.nan] * n
+        reasons: list[str] = []
+        loe: list[float] = []
+        std: list[float] = []
+        nan: float = _NAN
+        any_reason = False
         i: int
         for i in range(n):
+            r = ""
+            g, sd = nan, nan
             if lost is not None and i != lost:
-                reasons[i] = NOT_JUDGED_LOST if n == 4 else NOT_JUDGED_LOST_SHARE
+                r = NOT_JUDGED_LOST if n == 4 else NOT_JUDGED_LOST_SHARE
             elif low[i]:
-                reasons[i] = NOT_JUDGED_FLOOR
+                r = NOT_JUDGED_FLOOR
             elif not settled:
-                reasons[i] = NOT_JUDGED_SETTLING
+                r = NOT_JUDGED_SETTLING
             elif vetoed_l[i]:
-                reasons[i] = NOT_JUDGED_BALANCE
+                r = NOT_JUDGED_BALANCE
             elif not held_l[i] and not math.isfinite(judged_l[i]):
-                reasons[i] = NOT_JUDGED_WINDOW if steady else NOT_JUDGED_SETTLING
+                r = NOT_JUDGED_WINDOW if steady else NOT_JUDGED_SETTLING
             elif held_l[i]:
-                loe[i], std[i] = fast_l[i], fast_std_l[i]
+                g, sd = fast_l[i], fast_std_l[i]
             else:
-                loe[i], std[i] = judged_l[i], std_l[i]
+                g, sd = judged_l[i], std_l[i]
+            reasons.append(r)
+            loe.append(g)
+            std.append(sd)
+            if r:
+                any_reason = True
         self.loe = tuple(loe)
         self.loe_std = tuple(std)
-        for r in reasons:
-            if r:
-                return tuple(reasons)
-        return ()
+        return tuple(reasons) if any_reason else ()
 
     def estimate(self, t_s: float, gate: str, state: tuple, filt, degraded: bool,
                  not_judged: tuple[str, ...]) -> Estimate:

@@ -12,13 +12,14 @@
 from __future__ import annotations
 
 import math
+from typing import Final
 
 import numpy as np
 
 from ..plain import values_list
 
 # a critical on the steady basis is confirmed by the output at its top within this long (TopMemory)
-TOP_MEMORY_S = 0.5
+TOP_MEMORY_S: Final = 0.5
 
 
 class TopMemory:
