@@ -13,8 +13,7 @@ from typing import TYPE_CHECKING, Final
 
 from .records import ServoOutput
 
-if TYPE_CHECKING:  # typed for the compiled build's direct calls; imported by the monitor, which has both
-    from ..vehicle_setup import VehicleSetup
+if TYPE_CHECKING:  # typed for the compiled build's direct calls (the vehicle is the monitor's layer)
     from .align import Aligner
 
 log = logging.getLogger(__name__)
@@ -31,7 +30,7 @@ class OutputConditioner:
     """``unwrapped``, ``plausible``, ``deglitched`` in that order on each output frame of the vehicle.
     ``motor_pwm(s)`` / ``motor_channels`` come from the aligner (each motor's PWM in a frame)."""
 
-    def __init__(self, aligner: Aligner, vehicle: VehicleSetup, gap_s: float):
+    def __init__(self, aligner: Aligner, vehicle, gap_s: float):
         self._aligner = aligner
         self._vehicle = vehicle
         self.gap_s = gap_s
