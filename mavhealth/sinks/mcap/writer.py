@@ -195,7 +195,8 @@ class McapSink(ClosedOnExit):
             self._raise_closed("estimate")
         step = self._encoder.estimate(e)
         if step is not None:
-            self._add_step(*step)
+            ns, loe, state = step  # unpacked: a call with *args is a generic Python call, compiled
+            self._add_step(ns, loe, state)
 
     def alert(self, a: Alert) -> None:
         """Writes one foxglove.Log message on /mavhealth/alert."""
