@@ -104,3 +104,47 @@ def test_estimate_messages_are_the_printf_template():
             assert loe_msg.decode() == _printf_message(keys, sec, nsec, (*loe, *std, *step, e.adapt, e.nis),
                                                        tail)
         assert state_msg.decode() == _printf_message(STATE_FIELDS, sec, nsec, state)
+
+
+def test_steps_with_motors_not_judged_are_the_json_paths_values_in_its_order():
+    """A step with motors not judged (every step on the ground) takes a fixed layout of its own: the
+    members the json path writes, in its order, with the same values once parsed — the numbers a motor
+    not judged has are left out, its loeN_judged false and loeN_not_judged why; a non-finite value it
+    keeps sends the step to the json path, which leaves that value out and counts it."""
+    from mavhealth.events import NOT_JUDGED_FLOOR, NOT_JUDGED_LOST, NOT_JUDGED_SETTLING
+    from mavhealth.sinks.summary.builder import NOT_JUDGED_NOT_YET
+
+    rnd = random.Random(11)
+    counts = Counts()
+    enc = EventEncoder(4, McapLimits(), counts, "test")
+    choices = ("", "", NOT_JUDGED_FLOOR, NOT_JUDGED_LOST, NOT_JUDGED_SETTLING, "a reason of its own é")
+    omitted = 0
+    flown = [False] * 4  # judged in flight once: before, a motor is "not judged in flight yet"
+    for k in range(1_500):
+        reasons = tuple(rnd.choice(choices) for _ in range(4))
+        if not any(reasons):
+            reasons = (NOT_JUDGED_SETTLING, "", "", "")
+        loe = tuple(math.nan if r and rnd.random() < 0.5 else rnd.random() for r in reasons)
+        std = tuple(rnd.random() * 0.1 for _ in range(4))
+        step = tuple(math.nan if rnd.random() < 0.02 else rnd.uniform(-0.2, 1.0) for _ in range(4))
+        gate = rnd.choice(("airborne", "ground", "disarmed"))
+        e = Estimate(5.0 + k * 0.02, loe, std, rnd.random() * 3, gate, (0.0,) * len(STATE_FIELDS),
+                     rnd.random() * 40, rnd.random() < 0.2, rnd.choice(("fast", "steady")), step, reasons)
+        _, loe_msg, _ = enc.estimate(e)
+        got = json.loads(loe_msg)
+        for i, r in enumerate(reasons):
+            flown[i] = flown[i] or (gate == "airborne" and not r)
+        reasons = tuple(r or ("" if flown[i] else NOT_JUDGED_NOT_YET) for i, r in enumerate(reasons))
+        sec, nsec = divmod(round(e.t_s * 1e9), 10**9)
+        values = {f"loe{i + 1}": v for i, v in enumerate(loe) if not reasons[i]}
+        values |= {f"loe{i + 1}_std": v for i, v in enumerate(std) if not reasons[i]}
+        values |= {f"loe{i + 1}_step": v for i, v in enumerate(step)}
+        values |= {"adapt": e.adapt, "nis": e.nis}
+        kept = {key: round(v, 6) for key, v in values.items() if math.isfinite(v)}
+        omitted += len(values) - len(kept)
+        want = {"timestamp": {"sec": sec, "nsec": nsec}, **kept, "gate": gate,
+                "gate_code": {"disarmed": 0, "ground": 1, "airborne": 2}[gate], "degraded": e.degraded,
+                "basis": e.basis, **{f"loe{i + 1}_judged": not r for i, r in enumerate(reasons)},
+                **{f"loe{i + 1}_not_judged": r for i, r in enumerate(reasons) if r}}
+        assert got == want and list(got) == list(want)
+    assert counts.values["non_finite_omitted"] == omitted > 0

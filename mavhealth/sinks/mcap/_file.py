@@ -23,7 +23,7 @@ import sys
 import zlib
 from array import array
 from collections.abc import Callable, Sequence
-from typing import BinaryIO
+from typing import BinaryIO, Final
 
 import zstandard
 from mcap.data_stream import RecordBuilder
@@ -49,9 +49,10 @@ COMPRESSIONS = ("zstd", "lz4", "")  # "" is none, as MCAP spells it
 ZSTD_LEVEL = 1  # on a 10-minute flight's chunks: 3.20 MB at 1.6 µs a step; level 3 3.27 MB at 2.0 µs,
 # level -1 4.1 MB at 1.4 µs, lz4 6.7 MB at 1.0 µs (measured for issue 13)
 
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ").pack  # opcode, record length, channel, sequence, log, publish
-_MESSAGE_FIXED = 2 + 4 + 8 + 8  # the record body before the data
-_OP_MESSAGE = int(Opcode.MESSAGE)  # a plain int: the enum's attribute lookup costs on the hot path
+_MESSAGE_HEAD: Final = struct.Struct("<BQHIQQ").pack  # opcode, record length, channel, sequence, log, publish
+_MESSAGE_HEAD_LEN: Final = struct.calcsize("<BQHIQQ")
+_MESSAGE_FIXED: Final = 2 + 4 + 8 + 8  # the record body before the data
+_OP_MESSAGE: Final = int(Opcode.MESSAGE)  # a plain int: the enum's attribute lookup costs on the hot path
 _CHUNK_HEAD = struct.Struct("<BQQQQI").pack  # opcode, length, start, end, uncompressed size, crc
 _INDEX_HEAD = struct.Struct("<BQHI").pack  # opcode, length, channel, length of its entries
 _U32 = struct.Struct("<I").pack
@@ -96,8 +97,11 @@ class McapFile:
             self._compress = zstandard.ZstdCompressor(level=zstd_level).compress
         else:
             self._compress = None
-        self._chunk = bytearray()  # the records of the chunk in progress
-        self._index: dict[int, array] = {}  # channel → [log time, offset in the chunk, …] of that chunk
+        # the records of the chunk in progress, in pieces joined when it is finished (appending to a list
+        # is a C call compiled; a bytearray's += a generic one), and their length
+        self._chunk: list[bytes] = []
+        self._chunk_len = 0
+        self._index: dict[int, list[int]] = {}  # channel → [log time, offset in the chunk, …] of that chunk
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
@@ -120,7 +124,7 @@ class McapFile:
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
         self._schemas.append(schema)
-        self._chunk += _record(schema)
+        self._add_record(_record(schema))
         return schema.id
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int,
@@ -128,21 +132,29 @@ class McapFile:
         channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
                           schema_id=schema_id, metadata=dict(metadata or {}))
         self._channels.append(channel)
-        self._chunk += _record(channel)
+        self._add_record(_record(channel))
         return channel.id
+
+    def _add_record(self, record: bytes) -> None:
+        self._chunk.append(record)
+        self._chunk_len += len(record)
 
     def add_message(self, channel_id: int, log_time: int, data: bytes) -> None:
         """One message into the chunk in progress; the chunk is finished once it holds ``chunk_size``
         bytes."""
-        chunk = self._chunk
         index = self._index.get(channel_id)
         if index is None:
-            index = self._index[channel_id] = array("Q")
+            index = self._index[channel_id] = []
+        at = self._chunk_len
         index.append(log_time)
-        index.append(len(chunk))
-        chunk += _MESSAGE_HEAD(_OP_MESSAGE, _MESSAGE_FIXED + len(data), channel_id, 0, log_time, log_time)
-        chunk += data
-        if len(chunk) >= self._chunk_size:
+        index.append(at)
+        n = len(data)
+        chunk = self._chunk
+        chunk.append(_MESSAGE_HEAD(_OP_MESSAGE, _MESSAGE_FIXED + n, channel_id, 0, log_time, log_time))
+        chunk.append(data)
+        at += _MESSAGE_HEAD_LEN + n
+        self._chunk_len = at
+        if at >= self._chunk_size:
             self._finish_chunk()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -173,7 +185,7 @@ class McapFile:
         messages waits (its schemas and channels go into the next one, as ``Writer`` does)."""
         if not self._index:
             return
-        raw = bytes(self._chunk)
+        raw = b"".join(self._chunk)
         data = raw if self._compress is None else self._compress(raw)
         start: int | None = None
         end: int | None = None
@@ -193,10 +205,11 @@ class McapFile:
         parts = [chunk_record]
         offsets = {}
         at = chunk_offset + len(chunk_record)
-        for channel_id, index in self._index.items():
+        for channel_id, index_list in self._index.items():
+            packed = array("Q", index_list)
             if not _LITTLE:
-                index.byteswap()
-            entries = index.tobytes()
+                packed.byteswap()
+            entries = packed.tobytes()
             offsets[channel_id] = at
             n = len(entries)
             record = _INDEX_HEAD(Opcode.MESSAGE_INDEX, 2 + 4 + n, channel_id, n) + entries
@@ -210,7 +223,8 @@ class McapFile:
             compressed_size=len(data), uncompressed_size=len(raw)))
         self._start_ns = start if self._start_ns is None else min(self._start_ns, start)
         self._end_ns = max(self._end_ns, end)
-        self._chunk = bytearray()
+        self._chunk = []
+        self._chunk_len = 0
         self._index = {}
 
     # -- the summary section -----------------------------------------------------------------------

@@ -101,6 +101,9 @@ def append_fixed(parts: list[str], v: float, head: str = "", head_zero: str = "0
     parts.append(_DIGITS3[decimals - high * 1000])
 
 
+MAX_PARTIAL_LAYOUTS: Final = 64  # fixed layouts of steps with motors not judged, per run (then: json)
+
+
 class FixedLayout:
     """A message of fixed layout: ``{"timestamp":{"sec":S,"nsec":N},"<key>":<number>,…<tail>}``, each
     number :func:`fixed` (so the JSON number of ``round(value, 6)`` for a finite one: non-finite
@@ -158,6 +161,9 @@ class EventEncoder:
         self._state_layout = FixedLayout(STATE_FIELDS)
         self._all_judged = ",".join(f'"{k}":true' for k in keys.judged)
         self._loe_tails: dict[tuple[str, bool, str], str] = {}  # (gate, degraded, basis) → the tail
+        # (reasons, gate, degraded, basis) → (layout, the indices of the values it keeps, tail): a step
+        # with motors not judged (on the ground, every step) in a fixed layout too
+        self._partial: dict[tuple, tuple[FixedLayout, tuple[int, ...], str]] = {}
 
     def loe_schema(self) -> dict:
         return loe_schema(self.keys, self._limits.max_string_chars)
@@ -199,8 +205,10 @@ class EventEncoder:
         ns = self.ns(e.t_s)
         if ns is None:
             return None
-        sec, nsec = divmod(ns, 1_000_000_000)
+        sec: int = ns // 1_000_000_000  # divmod() is a generic call compiled; ns >= 0 (ns() says)
+        nsec: int = ns - sec * 1_000_000_000
         degraded = bool(e.degraded)
+        loe: str | None
         if reasons is None or (finite and not any(reasons)):
             try:
                 tail = self._loe_tail(e.gate, degraded, e.basis)
@@ -208,7 +216,10 @@ class EventEncoder:
             except (TypeError, ValueError, OverflowError) as exc:  # a complex number, an int too large
                 raise self._not_numbers(exc) from None
         else:
+            loe = self._partial_message(sec, nsec, loe_values, reasons, e.gate, gate_code, degraded, e.basis)
+        if loe is None:
             loe_values = self._floats(loe_values)
+            assert reasons is not None  # the fixed path above takes every step without reasons
             # a motor not judged: its loeN and loeN_std are left out (null), loeN_judged is false and
             # loeN_not_judged says why; its loeN_step (the filter's own estimate) stays
             keep = [not reasons[i % n] if i < 2 * n else True for i in range(len(loe_values))]
@@ -231,6 +242,37 @@ class EventEncoder:
             state = encode_strict({"timestamp": {"sec": sec, "nsec": nsec},
                                    **self._finite_only(STATE_FIELDS, self._floats(state_values))})
         return ns, loe.encode(), state.encode()
+
+    def _partial_message(self, sec: int, nsec: int, values: tuple, reasons: tuple[str, ...], gate: str,
+                         gate_code: int, degraded: bool, basis: str) -> str | None:
+        """The /mavhealth/loe message of a step with motors not judged, in a fixed layout of the members
+        the json path writes, in its order (the same JSON values; the numbers as '%.6f' writes them,
+        which parse to the json path's round(value, 6)); None when a value it keeps is not finite (the
+        json path leaves it out and counts it) or the step's reasons are not among the few a run has."""
+        key = (reasons, gate, degraded, basis)
+        fixed = self._partial.get(key)
+        if fixed is None:
+            if len(self._partial) >= MAX_PARTIAL_LAYOUTS:
+                return None
+            n = self.n_motors
+            kept = tuple(i for i in range(len(values)) if i >= 2 * n or not reasons[i % n])
+            tail = encode_strict({
+                "gate": gate, "gate_code": gate_code, "degraded": degraded, "basis": basis,
+                **{k: not r for k, r in zip(self.keys.judged, reasons, strict=True)},
+                **{k: utf8_safe(r[: self._limits.max_string_chars])
+                   for k, r in zip(self.keys.reason, reasons, strict=True) if r},
+            })[1:-1]
+            layout = FixedLayout(tuple(self._loe_value_keys[i] for i in kept))
+            fixed = self._partial[key] = (layout, kept, tail)
+        layout, kept, tail = fixed
+        kept_values = tuple([values[i] for i in kept])
+        try:
+            total = sum(kept_values)
+            if total - total != 0.0:  # one is not finite
+                return None
+            return layout.message(sec, nsec, kept_values, tail)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise self._not_numbers(exc) from None
 
     def _loe_tail(self, gate: str, degraded: bool, basis: str) -> str:
         """The members of /mavhealth/loe after its numbers when every motor is judged (checked values:
