@@ -47,6 +47,7 @@ class FoxgloveClient:
         self.server_info = json.loads(self.ws.recv(timeout=WAIT_S))
         self.channels: dict[str, dict] = {}
         self.subscriptions: dict[int, str] = {}
+        self._sent: dict[int, dict] = {}  # subscription id → the subscription sent (to send again)
 
     def wait_for_channel(self, topic: str) -> dict:
         deadline = time.monotonic() + WAIT_S
@@ -57,9 +58,11 @@ class FoxgloveClient:
     def subscribe(self, topic: str) -> int:
         sub_id = len(self.subscriptions) + 1
         channel = self.wait_for_channel(topic)
+        time.sleep(0.05)  # the advertisement recorded by the server too (see _handle's status)
         subscription = {"id": sub_id, "channelId": channel["id"]}
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [subscription]}))
         self.subscriptions[sub_id] = topic
+        self._sent[sub_id] = subscription
         return sub_id
 
     def messages(self, until_closed: bool = True, count: int | None = None) -> list[tuple[str, int, bytes]]:
@@ -86,6 +89,13 @@ class FoxgloveClient:
             elif msg["op"] == "unadvertise":  # a channel gone (an earlier run's, in this process)
                 gone = set(msg["channelIds"])
                 self.channels = {t: ch for t, ch in self.channels.items() if ch["id"] not in gone}
+            elif msg["op"] == "status" and "unknown channel" in str(msg.get("message", "")).lower():
+                # the SDK's server can refuse a subscription sent just after the advertisement, before
+                # it has recorded the channel as advertised to this client: sent again, as a client
+                # that retries does (the refused subscription holds no id on the server)
+                time.sleep(0.05)
+                for subscription in self._sent.values():
+                    self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [subscription]}))
             return None
         opcode, sub_id, log_ns = struct.unpack_from("<BIQ", frame)
         assert opcode == 1  # message data
