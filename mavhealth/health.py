@@ -19,7 +19,7 @@ from mypy_extensions import mypyc_attr
 
 from .errors import ConfigError, UsageError
 from .events import LEVELS, Alert
-from .plain import float_list
+from .plain import float_list, read_floats
 
 STATUSTEXT_MAX = 50
 
@@ -88,8 +88,8 @@ class HealthTracker:
         """``rise_to``: per motor, the highest level this step's evidence may raise it to (None: any);
         a motor already above it is not lowered by that, only by its LOE falling."""
         out: list[Alert] = []
-        g_l = float_list(loe)
-        s_l = float_list(loe_std)
+        g_l = read_floats(loe)  # read only: lists of floats as they are
+        s_l = read_floats(loe_std)
         k, warning, persistence, interval = self._k, self._warning, self._persistence, self._interval
         motors = self.motors
         if not len(motors) == len(g_l) == len(s_l):
@@ -202,8 +202,8 @@ class OutputAnomalies:
         # plain floats, typed (compiled, mavhealth/_native.py: unboxed): a frame is 4-8 motors, where
         # numpy's per-call cost was most of the work
         n: int = self.n
-        pwm = float_list(pwm_us)
-        frac = float_list(fraction)
+        pwm = float_list(pwm_us)  # a copy: the window keeps it
+        frac = read_floats(fraction)  # read only
         expl: list[bool] = [False] * n if explained is None else [bool(e) for e in explained]
         win, changes = self._window, self._changes
         i: int

@@ -26,3 +26,21 @@ def values_list(values) -> list:
     if isinstance(values, _NDARRAY):
         return values.tolist()
     return list(values)
+
+
+def read_floats(values) -> list[float]:
+    """:func:`float_list`, but a list whose elements are all floats is returned as it is (no copy): for
+    a caller that only reads it, every step."""
+    if isinstance(values, list):
+        for v in values:
+            if type(v) is not float:
+                return float_list(values)
+        return values
+    return float_list(values)
+
+
+def read_list(values) -> list:
+    """:func:`values_list`, but a list is returned as it is (no copy): for a caller that only reads it."""
+    if isinstance(values, list):
+        return values
+    return values_list(values)

@@ -26,7 +26,7 @@ class HealthBasis:
         n = profile.n_motors
         self.rise_to: np.ndarray | None = None  # the highest level each motor may rise to this step
         self.vetoed = np.zeros(n, dtype=bool)  # not judged this step: the balance disagrees
-        self._none = (False,) * n  # no motor (handed out every step: a tuple, so read-only)
+        self._none: list[bool] = [False] * n  # no motor (handed out every step: not to be changed)
         self.steady = SteadyWindow(cfg.steady_window_s)
         self.steady_raw: np.ndarray | None = None  # the steady window's median raw LOE (None: not yet)
         basis = cfg.health_basis
@@ -138,13 +138,13 @@ class HealthBasis:
             return none  # the balance cannot speak (a motor near an end of its range, too few frames)
         return warn & (recent < h.warning)
 
-    def held(self, t_s: float, judged) -> tuple[bool, ...] | np.ndarray:
+    def held(self, t_s: float, judged) -> list[bool] | np.ndarray:
         """Motors whose level the steady basis holds after a confirmed critical (judged: critical)."""
         if self.basis != "steady":
-            return self._none if len(judged) == len(self._none) else (False,) * len(judged)
+            return self._none if len(judged) == len(self._none) else [False] * len(judged)
         return (t_s < self.hold_until) & ~np.isfinite(judged) & ~self.vetoed
 
-    def step_rules(self) -> tuple[np.ndarray | None, tuple[bool, ...] | np.ndarray]:
+    def step_rules(self) -> tuple[np.ndarray | None, list[bool] | np.ndarray]:
         """``(rise_to, vetoed)`` of the last :meth:`judge_on`: the highest level each motor may rise to
         (None: any) and the motors not judged because the balance disagrees."""
         if self.basis != "steady":

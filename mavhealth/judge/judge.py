@@ -23,7 +23,7 @@ from ..events import (
     Estimate,
 )
 from ..health import HealthTracker
-from ..plain import values_list
+from ..plain import read_floats, read_list
 from ..vehicle import VehicleProfile
 from .basis import HealthBasis
 from .outputs import OutputChecks
@@ -39,6 +39,11 @@ class HealthJudge:
         n = profile.n_motors
         self.cfg = cfg
         self.n = n
+        # what every step reads of the (frozen) configuration, read once
+        self._sigma_k: float = cfg.health.sigma_k
+        self._warning: float = cfg.health.warning
+        self._critical_loe: float = cfg.health.critical
+        self._rollback_s: float = cfg.rollback_s
         self.tracker = HealthTracker(n, cfg.health)
         self.basis = HealthBasis(cfg, profile, notes, identity, balance)
         self.outputs = OutputChecks(n)
@@ -68,16 +73,17 @@ class HealthJudge:
         self.fast_loe = self.basis.relative_list(loe_raw)
         self.fast_std = fast_std
         # what the basis would report is replaced by what the levels judge (_report)
-        _, _, self.loe_is_steady, judged, judged_std = self.basis.judge_on(
-            t_s, loe_raw, self.fast_loe, self.fast_std, lambda: self.top_recently(t_s))
-        held = self.basis.held(t_s, judged)
-        h = self.cfg.health
+        basis = self.basis
+        top_recently = (lambda: self.top_recently(t_s)) if basis.basis == "steady" else None
+        _, _, self.loe_is_steady, judged, judged_std = basis.judge_on(
+            t_s, loe_raw, self.fast_loe, self.fast_std, top_recently)
+        held = basis.held(t_s, judged)
         judged = self.lost.judged(t_s, observable(judged, self.outputs.bottom_flags()), self._critical(),
-                                  judged_std, h.sigma_k, h.critical)
+                                  judged_std, self._sigma_k, self._critical_loe)
         rise_to, vetoed = self.basis.step_rules()
         not_judged = self._report(t_s, judged, judged_std, held, settled, vetoed)
         self._history.append((t_s, self.loe, self.loe_std, self.fast_loe, self.loe_is_steady))
-        while self._history and self._history[0][0] < t_s - self.cfg.rollback_s:
+        while self._history and self._history[0][0] < t_s - self._rollback_s:
             self._history.popleft()
         alerts = []
         if settled:
@@ -92,10 +98,10 @@ class HealthJudge:
         (Plain floats, typed: on four to eight motors numpy's per-call cost was most of the work.)"""
         n: int = self.n
         low: list[bool] = self.outputs.bottom_flags()
-        held_l: list[bool] = values_list(held)
-        vetoed_l: list[bool] = values_list(vetoed)
-        judged_l: list[float] = values_list(judged)
-        std_l: list[float] = values_list(judged_std)
+        held_l: list[bool] = read_list(held)  # read only: lists as they are
+        vetoed_l: list[bool] = read_list(vetoed)
+        judged_l: list[float] = read_floats(judged)
+        std_l: list[float] = read_floats(judged_std)
         fast_l = self.fast_loe
         fast_std_l = self.fast_std
         assert fast_l is not None and fast_std_l is not None  # airborne() set them before asking this
@@ -168,5 +174,4 @@ class HealthJudge:
             return None
         floor = self.outputs.bottom_flags()
         top = self.top_recently(last_step_s) if last_step_s is not None else [False] * self.n
-        h = self.cfg.health
-        return explained_low(self.fast_loe, self._critical(), floor, top, h.warning, h.critical)
+        return explained_low(self.fast_loe, self._critical(), floor, top, self._warning, self._critical_loe)

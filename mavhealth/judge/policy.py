@@ -16,7 +16,7 @@ from typing import Final
 
 import numpy as np
 
-from ..plain import values_list
+from ..plain import read_floats, read_list
 
 # a critical on the steady basis is confirmed by the output at its top within this long (TopMemory)
 TOP_MEMORY_S: Final = 0.5
@@ -56,8 +56,8 @@ def explained_low(fast_loe, critical_levels, floor, top, warning: float, critica
     another one: its own LOE is unobservable there (the filter often reads 1.0 on it), and a motor
     switched off drives its opposite to the floor too."""
     # plain floats, typed: every output frame, four to eight motors
-    g_l: list[float] = values_list(fast_loe)
-    c_l, f_l, t_l = values_list(critical_levels), values_list(floor), values_list(top)
+    g_l: list[float] = read_floats(fast_loe)  # read only: lists as they are
+    c_l, f_l, t_l = read_list(critical_levels), read_list(floor), read_list(top)
     n: int = len(g_l)
     if not len(c_l) == len(f_l) == len(t_l) == n:
         raise ValueError(f"explained_low: {n} LOE, {len(c_l)} levels, {len(f_l)} floor, {len(t_l)} top flags")
@@ -110,8 +110,8 @@ class LostQuad:
                     return loe
                 # in plain floats (NaN compares False: not over): numpy's per-call cost on four values
                 # was most of the work
-                g_l: list[float] = values_list(loe)
-                s_l: list[float] = values_list(std)
+                g_l: list[float] = read_floats(loe)  # read only: lists as they are
+                s_l: list[float] = read_floats(std)
                 if len(g_l) != len(s_l):
                     raise ValueError(f"LostQuad.judged: {len(g_l)} LOE, {len(s_l)} σ")
                 over = [i for i in range(len(g_l)) if g_l[i] - sigma_k * s_l[i] >= critical]
