@@ -8,7 +8,10 @@ Rows per flight:
 - ``pymavlink decode``: mavutil reading every message of the file, nothing else (the reference);
 - ``mavhealth replay``: the command as a user runs it (a new process: imports, the default outputs —
   MCAP and summary), wall time;
-- ``in-process replay``: the same pipeline in this process (no imports), MCAP and summary.
+- ``in-process replay``: the same pipeline in this process (no imports), MCAP and summary;
+- ``recording alone`` (the last flight): its estimates written again by an MCAP sink of their own, by the
+  wall clock (the compiled build's stages run in C, where a timer cannot split them; the instruction
+  counts of bench/replay_instructions.py rate zstd's compression at the average speed, which it beats).
 Each of the three is the best of ``RUNS`` runs, taken in turn; ``ratio`` is each run's wall time over
 pymavlink's decode measured just before it, the median over the runs. The stage table splits the
 in-process replay of the Python source (``MAVHEALTH_NATIVE=python``: between the compiled modules of
@@ -133,6 +136,44 @@ def in_process(path: Path, out_dir: Path, stages: Stages | None = None) -> tuple
     return time.perf_counter() - t0, steps, t_end, summary
 
 
+def recording_alone(path: Path, out_dir: Path, passes: int = 3) -> dict:
+    """The recording stage by the wall clock, in the build that runs (compiled or not): the estimates of
+    one replay (made with the summary only) written again by an :class:`McapSink` of their own, every
+    pass into a new file; µs per estimate of each pass (MCAP's per-step messages, its chunks compressed
+    and flushed as in a replay) and of the sink's close."""
+    from mavhealth.events import Estimate
+    from mavhealth.ingest.sources import open_log
+    from mavhealth.monitor import HealthMonitor
+    from mavhealth.runner import run
+    from mavhealth.sinks.mcap import McapSink
+    from mavhealth.sinks.summary import SummarySink
+
+    monitor = HealthMonitor()
+    estimates: list = []
+
+    def summary_only(m):
+        return [SummarySink(out_dir / "alone.json", str(path), m.profile.name, m.filter_name,
+                            m.profile.n_motors, own_builder=False)]
+
+    run(open_log(str(path)), monitor, summary_only, str(path),
+        on_event=lambda ev, m: estimates.append(ev) if isinstance(ev, Estimate) else None)
+    profile = monitor.profile
+    assert profile is not None and estimates  # a simulator flight: modelled and estimated
+    per_pass, close_ms = [], []
+    for k in range(passes):
+        sink = McapSink(out_dir / f"alone{k}.mcap", profile.n_motors, source=str(path), vehicle=profile.name,
+                        filter_name=monitor.filter_name)
+        t0 = time.perf_counter()
+        for e in estimates:
+            sink.estimate(e)
+        t1 = time.perf_counter()
+        sink.close({})
+        per_pass.append(round((t1 - t0) / len(estimates) * 1e6, 1))
+        close_ms.append(round((time.perf_counter() - t1) * 1e3, 1))
+    return {"estimates": len(estimates), "us_per_estimate": per_pass, "best_us": min(per_pass),
+            "close_ms": close_ms}
+
+
 def stage_table(path: Path, out_dir: Path) -> tuple[dict, float, int]:
     """µs per filter step of each stage, from one timed in-process replay."""
     from mavhealth.estimate.estimator import Estimator
@@ -232,6 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     minutes_list = (2,) if args.quick else (1, 5, 10)
     rows, stages = [], {}
+    alone: dict = {}
     same = same_py = None
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -268,6 +310,8 @@ def main(argv: list[str] | None = None) -> int:
             if minutes == minutes_list[-1]:
                 stages = {k: round(v, 1) for k, v in stage_table_of_source(tlog, tmp).items()}
                 print("stages µs/step (Python source):", stages, flush=True)
+                alone = recording_alone(tlog, tmp)
+                print("recording alone:", alone, flush=True)
                 np_s, np_summary = cli_replay(tlog, tmp / "numpy", {"MAVHEALTH_CORE": "numpy"})
                 same = comparable_summary(np_summary) == comparable_summary(cli_summary)
                 rows[-1]["numpy_reference_replay_s"] = round(np_s, 3)
@@ -281,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"imports {imp:.3f} s ({imp_uncached:.3f} s without the bytecode cache); numpy reference gives the "
           f"same summary: {same}; the Python source: {same_py}; compiled modules: {native}")
     result = {"rows": rows, "stages_us_per_step": stages, "stages_of": "python source",
+              "recording_alone": alone,
               "imports_s": round(imp, 3), "imports_uncached_s": round(imp_uncached, 3),
               "numpy_reference_same_summary": same, "python_source_same_summary": same_py,
               "compiled_modules": native, "machine": platform.machine(), "cores": os.cpu_count(),
@@ -311,6 +356,12 @@ def main(argv: list[str] | None = None) -> int:
               "step (timers around each stage's entry points, which add their own):", "",
               "| " + " | ".join(stages) + " |", "|" + "---|" * len(stages),
               "| " + " | ".join(str(v) for v in stages.values()) + " |", "",
+              f"Recording alone, by the wall clock in the modules that ran ({native['mode']}): the "
+              f"{alone['estimates']:,} estimates of the {minutes_list[-1]}-minute flight written again by an "
+              f"MCAP sink of their own, {len(alone['us_per_estimate'])} passes: "
+              + ", ".join(f"{v}" for v in alone["us_per_estimate"])
+              + f" µs per estimate (best **{alone['best_us']}**; the sink's close "
+              + ", ".join(f"{v}" for v in alone["close_ms"]) + " ms).", "",
               f"Imports (`{IMPORTS}` minus a bare interpreter, best of 15): **{imp:.3f} s** with Python's "
               f"bytecode cache (as an installed package has it), {imp_uncached:.3f} s compiling every module "
               "at each start (PYTHONDONTWRITEBYTECODE=1).", "",
