@@ -19,12 +19,18 @@ def test_the_window_median_is_numpys_median_of_the_window(steps, window_s):
     t, kept = 0.0, []
     for dt, v in steps:
         t += dt
-        m.push(t, v)
-        kept = [(s, x) for s, x in kept + [(t, v)] if s >= t - window_s]
-        want = float(np.median([x for _, x in kept]))
-        got = m.median()
-        assert (math.isnan(want) and math.isnan(got)) or got == want
+        kept = _push_and_check(m, kept, t, v, window_s)
+
+
+def _push_and_check(m, kept: list, t: float, v: float, window_s: float) -> list:
+    """Pushes (t, v) and checks the window against np.median of what it should hold; returns that."""
+    m.push(t, v)
+    kept = [(s, x) for s, x in kept + [(t, v)] if s >= t - window_s]
+    want = float(np.median([x for _, x in kept]))
+    got = m.median()
+    assert (math.isnan(want) and math.isnan(got)) or got == want
     assert len(m) == len(kept)
+    return kept
 
 
 def test_an_empty_window_has_no_median():
@@ -70,13 +76,7 @@ def test_a_long_window_drops_old_values_in_bulk_and_keeps_the_median_and_the_val
     m = WindowMedian(window_s)
     kept: list[tuple[float, float]] = []
     for k, v in enumerate(values):
-        t = k * 0.02
-        m.push(t, v)
-        kept = [(s, x) for s, x in kept + [(t, v)] if s >= t - window_s]
-        want = float(np.median([x for _, x in kept]))
-        got = m.median()
-        assert (math.isnan(want) and math.isnan(got)) or got == want
-        assert len(m) == len(kept)
+        kept = _push_and_check(m, kept, k * 0.02, v, window_s)
     since = kept[len(kept) // 2][0]
     assert str(m.values_since(since)) == str([x for s, x in kept if s >= since])
 
