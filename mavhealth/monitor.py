@@ -387,11 +387,11 @@ class HealthMonitor:
         profile = self._ready(t_s)  # v.profile
         if profile is None:
             return []
-        pwm = self.aligner.motor_pwm(s)
+        pwm = self.aligner.motor_pwm_list(s)
         if pwm is None or len(pwm) != profile.n_motors:
             return []
-        frac = v.thrust_curve().fraction(pwm, v.battery_v)
-        gate = self.gate.update(t_s, v.armed, v.landed_state, float(np.mean(frac)), self._d_m)
+        frac = v.fractions().of(pwm, v.battery_v)  # as a step's (_step): the same values as the array's
+        gate = self.gate.update(t_s, v.armed, v.landed_state, mean_of(frac), self._d_m)
         self.t_s = t_s
         balance = self.balance
         assert balance is not None  # made with the judge, by _ready

@@ -28,15 +28,21 @@ def values_list(values) -> list:
     return list(values)
 
 
+def floats_as_they_are(values) -> list[float] | None:
+    """``values`` itself when it is a list of floats (every element checked), else None."""
+    if not isinstance(values, list):
+        return None
+    for v in values:
+        if type(v) is not float:
+            return None
+    return values
+
+
 def read_floats(values) -> list[float]:
     """:func:`float_list`, but a list whose elements are all floats is returned as it is (no copy): for
     a caller that only reads it, every step."""
-    if isinstance(values, list):
-        for v in values:
-            if type(v) is not float:
-                return float_list(values)
-        return values
-    return float_list(values)
+    same = floats_as_they_are(values)
+    return float_list(values) if same is None else same
 
 
 def read_list(values) -> list:

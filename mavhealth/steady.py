@@ -82,6 +82,15 @@ def relative_floats(loe_raw: list[float]) -> list[float]:
     return out
 
 
+def relative_loe_list(loe_raw: list[float], base_loe=None, to_strongest: bool = True) -> list[float]:
+    """:func:`relative_loe` of one step's LOE as plain floats: the fast basis on a known vehicle (no
+    baseline, not to the strongest), every step, in plain floats (:func:`relative_floats`, the same two
+    operations); the others through the array formula."""
+    if base_loe is None and not to_strongest:
+        return relative_floats(loe_raw)
+    return relative_loe(np.array(loe_raw), base_loe, to_strongest).tolist()
+
+
 def relative_loe(loe_raw, base_loe=None, to_strongest: bool = True) -> np.ndarray:
     """The LOE to report from the filter's raw LOE (last axis = motors).
 
@@ -90,9 +99,6 @@ def relative_loe(loe_raw, base_loe=None, to_strongest: bool = True) -> np.ndarra
     from an error in mass, K or battery (the collective is not identifiable), so this reports the
     differential health only, under the assumption that at least one motor is healthy.
     """
-    if base_loe is None and not to_strongest and isinstance(loe_raw, np.ndarray) and loe_raw.ndim == 1:
-        # the fast basis on a known vehicle, every step: the same two operations in plain floats
-        return np.array(relative_floats(loe_raw.tolist()))
     eff = 1.0 - np.asarray(loe_raw, dtype=float)
     if base_loe is not None:
         eff = eff / (1.0 - np.asarray(base_loe, dtype=float))

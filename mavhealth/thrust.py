@@ -26,7 +26,7 @@ import numpy as np
 from mypy_extensions import mypyc_attr
 
 from .errors import ConfigError
-from .plain import float_list
+from .plain import floats_as_they_are
 
 KINDS = ("linear", "ardupilot", "px4")
 
@@ -98,10 +98,6 @@ class ThrustCurve:
             return np.array(Fractions(self).of(pwm_us.tolist(), batt_volts))
         y = self.command(pwm_us)
         return ((1.0 - self.expo) * y + self.expo * y * y) * self.lift_max(batt_volts)
-
-    def fraction_list(self, pwm_us, batt_volts: float | None = None) -> list[float]:
-        """:meth:`fraction` of one output frame (a 1-D array or a sequence of PWM) as a list of floats."""
-        return Fractions(self).of(float_list(pwm_us), batt_volts)
 
     def thrust_n(self, pwm_us, max_thrust_n: float, batt_volts: float | None = None):
         return max_thrust_n * self.fraction(pwm_us, batt_volts)
@@ -194,17 +190,11 @@ class MotorLag:
 
     def advance(self, command, dt_s: float) -> np.ndarray:
         """``command``: an array, or one frame as a list of floats (the monitor's)."""
-        c: list[float] | None = None
-        if isinstance(command, list):
-            c = command  # one frame, already plain floats (every element checked): no array made of it
-            for v in command:
-                if type(v) is not float:
-                    c = None
-                    break
+        c = floats_as_they_are(command)  # one frame in plain floats: no array made of it
         if c is None:
             command = np.asarray(command, dtype=float)
         if self.tau_s <= 0.0:
-            command = np.array(command, dtype=float)
+            command = np.asarray(command, dtype=float)  # a frame's list too
             self.state = command.copy()
             return command
         decay: float = math.exp(-dt_s / self.tau_s)
@@ -228,7 +218,7 @@ class MotorLag:
             self._state_list = after
             self._state = None
             return np.array(mean_l)
-        command = np.asarray(command, dtype=float)
+        command = np.asarray(command, dtype=float)  # a frame's list of another length than the state
         mean = self.state + (command - self.state) * mean_gain
         self.state = command + (self.state - command) * decay
         return mean

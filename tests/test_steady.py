@@ -103,3 +103,19 @@ def test_without_a_baseline_a_healthy_airframes_spread_is_not_a_warning():
 
     assert levels([0.42, 0.0, 0.1, 0.2]) == ["ok"] * 4
     assert levels([0.55, 0.0, 0.1, 0.2])[0] == "warning"
+
+
+def test_one_steps_relative_loe_in_plain_floats_is_the_array_formula_exactly():
+    """The judge's every-step form (relative_loe_list): plain floats for the fast basis on a known vehicle,
+    the array formula otherwise; either way the values of relative_loe bit for bit, NaN included."""
+    from mavhealth.steady import relative_loe_list
+
+    rng = np.random.default_rng(4)
+    for k in range(300):
+        loe = rng.uniform(-0.6, 1.2, 4)
+        loe[rng.random(4) < 0.05] = np.nan
+        base = None if k % 3 else rng.uniform(-0.2, 0.3, 4)
+        for to_strongest in (False, True):
+            got = relative_loe_list(loe.tolist(), base, to_strongest)
+            assert all(type(v) is float for v in got)
+            np.testing.assert_array_equal(np.array(got), relative_loe(loe, base, to_strongest))

@@ -89,4 +89,3 @@ def test_one_frame_in_plain_floats_is_the_array_formula_exactly(expo, spin_min, 
     np.testing.assert_array_equal(fast, reference)
     assert fast.shape == frame.shape
     np.testing.assert_array_equal(np.array(Fractions(curve).of(list(pwm), batt)), reference)
-    np.testing.assert_array_equal(np.array(curve.fraction_list(pwm, batt)), reference)

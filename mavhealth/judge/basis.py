@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import MismatchError
 from ..identity import check_baseline
-from ..steady import AIRFRAME_SIGMA, SteadyWindow, relative_floats, relative_loe, steady_judgement
+from ..steady import AIRFRAME_SIGMA, SteadyWindow, relative_loe, relative_loe_list, steady_judgement
 from ..vehicle import VehicleProfile
 
 
@@ -90,10 +90,7 @@ class HealthBasis:
     def relative_list(self, loe: list[float]) -> list[float]:
         """:meth:`relative` of one step's LOE as plain floats (every step: four to eight values)."""
         base = self.cfg.baseline
-        to_strongest = self._to_strongest()
-        if base is None and not to_strongest:
-            return relative_floats(loe)
-        return relative_loe(np.array(loe), None if base is None else base.loe, to_strongest).tolist()
+        return relative_loe_list(loe, None if base is None else base.loe, self._to_strongest())
 
     def judge_on(self, t_s: float, loe_raw, fast_loe, fast_std, top_recently):
         """``(reported LOE, its σ, reported is steady, LOE judged on, its σ)`` at an airborne step

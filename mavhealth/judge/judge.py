@@ -31,6 +31,7 @@ from .policy import LostQuad, TopMemory, explained_low, observable
 
 _NAN: Final = math.nan
 
+
 class HealthJudge:
     """Made when the vehicle's profile is known. ``loe`` / ``loe_std``: what is reported now;
     ``fast_loe``: the filter's LOE relative to the reference (None before the first airborne step)."""
