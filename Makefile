@@ -15,7 +15,7 @@ NATIVE_SOURCES := $(shell $(PY) -c "import ast; t = ast.parse(open('mavhealth/_n
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 
-$(STAMP): $(BIN)/python pyproject.toml setup.py mavhealth/filters/_core.c mavhealth/_native.py $(NATIVE_SOURCES)
+$(STAMP): $(BIN)/python pyproject.toml setup.py mavhealth/filters/_core.c mavhealth/sinks/mcap/_fixed.c mavhealth/_native.py $(NATIVE_SOURCES)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	touch $(STAMP)

@@ -1,5 +1,7 @@
-"""Build of mavhealth's compiled code: the filter core ``mavhealth.filters._core`` (mavhealth/filters/_core.c)
-and the per-step Python modules compiled with mypyc (the list: ``MODULES`` in mavhealth/_native.py).
+"""Build of mavhealth's compiled code: the filter core ``mavhealth.filters._core``
+(mavhealth/filters/_core.c), the recording's number printer ``mavhealth.sinks.mcap._fixed``
+(mavhealth/sinks/mcap/_fixed.c) and the per-step Python modules compiled with mypyc (the list:
+``MODULES`` in mavhealth/_native.py).
 
 The project's metadata is in pyproject.toml; this file only adds the C extensions, which setuptools builds
 at ``pip install .`` and ``pip install -e .`` (into the source tree) with a C compiler and the Python
@@ -10,7 +12,8 @@ Flags: -O3 for speed, -fno-math-errno (sqrt inlined; no result changes), -ffp-co
 compiler or target fuses a multiply and an add — the core must round like the numpy reference it is tested
 against, and the compiled modules like the Python source they are compiled from (each float operation
 rounded on its own) — and no -march: the wheel has to run on any x86_64 CPU. If the filter core is not
-built the filters still work (mavhealth.filters falls back to the numpy reference); a module that fails
+built the filters still work (mavhealth.filters falls back to the numpy reference), and without
+``_fixed`` the MCAP sink prints its numbers in Python (the same bytes); a module that fails
 to compile fails the build. ``MAVHEALTH_BUILD_NATIVE=0`` builds without the compiled modules (the Python
 source runs: the same results, ~15 % slower).
 
@@ -86,7 +89,13 @@ ext_modules = [
         sources=["mavhealth/filters/_core.c"],
         extra_compile_args=[] if sys.platform == "win32" else UNIX_FLAGS,
         libraries=[] if sys.platform == "win32" else ["m"],
-    )
+    ),
+    Extension(
+        "mavhealth.sinks.mcap._fixed",
+        sources=["mavhealth/sinks/mcap/_fixed.c"],
+        extra_compile_args=[] if sys.platform == "win32" else UNIX_FLAGS,
+        libraries=[] if sys.platform == "win32" else ["m"],
+    ),
 ]
 if os.environ.get("MAVHEALTH_BUILD_NATIVE", "1") != "0" and BUILDS.intersection(sys.argv[1:]):
     ext_modules += _compiled_modules()

@@ -1,6 +1,6 @@
-"""The display numbers of /mavhealth/loe and /mavhealth/state: mavhealth.sinks.mcap.encode.fixed must give
-exactly the string ``'%.6f'`` gives (the conversion it replaced for speed), and the encoder's messages
-the bytes the printf template made."""
+"""The display numbers of /mavhealth/loe and /mavhealth/state: mavhealth.sinks.mcap.encode.fixed and the C
+printer (mavhealth/sinks/mcap/_fixed.c) must give exactly the string ``'%.6f'`` gives (the conversion they
+replaced for speed), and the encoder's messages the bytes the printf template made."""
 
 from __future__ import annotations
 
@@ -9,31 +9,59 @@ import math
 import random
 import struct
 
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from mavhealth.events import Estimate
+from mavhealth.filters import compiled
 from mavhealth.sinks import McapLimits
 from mavhealth.sinks.mcap import STATE_FIELDS
-from mavhealth.sinks.mcap.encode import FIXED_FAST_LIMIT, EventEncoder, FixedLayout, fixed
+from mavhealth.sinks.mcap.encode import C_PRINTER, FIXED_FAST_LIMIT, EventEncoder, FixedLayout, fixed
 from mavhealth.sinks.mcap.sanitise import Counts
+
+_HEAD = b',"v":'
+_OPEN = b'{"timestamp":{"sec":0,"nsec":0}' + _HEAD
 
 
 def _printf(v) -> str:
     return "%.6f" % v  # noqa: UP031 - the reference
 
 
+def _c_fixed(v) -> str:
+    """One number printed by the C printer (its message of one value, unwrapped)."""
+    assert C_PRINTER is not None
+    out = C_PRINTER((_HEAD,), 0, 0, (v,), b"")
+    assert out.startswith(_OPEN) and out.endswith(b"}")
+    return out[len(_OPEN):-1].decode()
+
+
+def _printers():
+    """Python's fixed(), and the C printer where it is built (test_the_c_printer_is_built says when)."""
+    return [fixed] + ([_c_fixed] if C_PRINTER is not None else [])
+
+
+def test_the_c_printer_is_built_with_the_filter_core():
+    """The same build makes both C extensions: where the filter core is there, the printer must be too
+    (else the recording silently runs its slower Python)."""
+    if compiled.available():
+        assert C_PRINTER is not None, "mavhealth.sinks.mcap._fixed is not built: `pip install -e .` (make)"
+
+
 @given(st.floats(allow_nan=True, allow_infinity=True))
 def test_any_float_as_printf(v):
-    assert fixed(v) == _printf(v)
+    for printer in _printers():
+        assert printer(v) == _printf(v)
 
 
 @given(st.floats(-FIXED_FAST_LIMIT * 1.01, FIXED_FAST_LIMIT * 1.01))
 def test_floats_of_the_fast_range_as_printf(v):
-    assert fixed(v) == _printf(v)
+    for printer in _printers():
+        assert printer(v) == _printf(v)
 
 
-def test_ties_near_ties_signs_and_ends():
+@pytest.mark.parametrize("printer", _printers(), ids=lambda p: p.__name__)
+def test_ties_near_ties_signs_and_ends(printer):
     """Halves of the last digit, the doubles either side of them, dyadic values that are exact ties
     (1/128 = 0.0078125), negative zero and tiny negatives (printed -0.000000), the fast range's ends."""
     rnd = random.Random(7)
@@ -45,7 +73,7 @@ def test_ties_near_ties_signs_and_ends():
         values += [tie, math.nextafter(tie, math.inf), math.nextafter(tie, -math.inf),
                    rnd.randint(-2**20, 2**20) / 2 ** rnd.randint(0, 30),
                    struct.unpack("<d", struct.pack("<Q", rnd.getrandbits(64)))[0]]
-    mismatched = [v for v in values if fixed(v) != _printf(v)]
+    mismatched = [v for v in values if printer(v) != _printf(v)]
     assert mismatched == []
 
 
@@ -53,10 +81,11 @@ def test_numbers_that_are_not_floats():
     """What '%.6f' takes the encoder takes: ints, bools, numpy scalars; and what it refuses it refuses."""
     import numpy as np
 
-    for v in (0, 7, -3, True, np.float64(0.1234565), np.float32(0.25), np.int64(-4)):
-        assert fixed(v) == _printf(v)
-    for bad in (1j, 10**400):
-        for f in (fixed, _printf):
+    for v in (0, 7, -3, True, np.float64(0.1234565), np.float32(0.25), np.int64(-4), 2**53 + 1):
+        for printer in _printers():
+            assert printer(v) == _printf(v)
+    for bad in (1j, 10**400, "0.5", None):
+        for f in (*_printers(), _printf):
             try:
                 f(bad)
             except (TypeError, OverflowError):
@@ -73,12 +102,53 @@ def _printf_message(keys, sec, nsec, values, tail=""):
 
 def test_layout_is_the_printf_template():
     rnd = random.Random(3)
-    layout = FixedLayout(STATE_FIELDS)
+    layout, python = FixedLayout(STATE_FIELDS), FixedLayout(STATE_FIELDS, use_c=False)
     for _ in range(2_000):
         values = tuple(rnd.uniform(-300.0, 300.0) for _ in STATE_FIELDS)
         sec, nsec = rnd.randint(0, 10**6), rnd.randint(0, 999_999_999)
-        assert layout.message(sec, nsec, values) == _printf_message(STATE_FIELDS, sec, nsec, values)
-    assert layout.message(1, 2, values, '"a":true') == _printf_message(STATE_FIELDS, 1, 2, values, '"a":true')
+        want = _printf_message(STATE_FIELDS, sec, nsec, values)
+        assert layout.message(sec, nsec, values) == want
+        assert layout.encoded(sec, nsec, values) == python.encoded(sec, nsec, values) == want.encode()
+    want = _printf_message(STATE_FIELDS, 1, 2, values, '"a":true')
+    assert layout.message(1, 2, values, '"a":true') == want
+    tail = b'"a":true'
+    assert layout.encoded(1, 2, values, tail) == python.encoded(1, 2, values, tail) == want.encode()
+
+
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True) | st.floats(-10.0, 10.0), max_size=40),
+       st.integers(0, 2**63 - 1), st.integers(0, 999_999_999), st.sampled_from(["", '"a":true', '"é":"x"']),
+       st.sampled_from(["", "k", "ünï", "a\"b"]))
+def test_c_messages_are_the_python_messages(values, sec, nsec, tail, key):
+    """Any count of values, any doubles (NaN, inf, the slow path's long numbers — past the C printer's
+    first buffer — and the fast range's), any time, non-ASCII keys and tails: the same bytes."""
+    keys = tuple(f"{key}{i}" for i in range(len(values)))
+    fast, python = FixedLayout(keys), FixedLayout(keys, use_c=False)
+    want = python.message(sec, nsec, tuple(values), tail).encode()
+    assert fast.encoded(sec, nsec, tuple(values), tail.encode()) == want
+    assert python.encoded(sec, nsec, tuple(values), tail.encode()) == want
+    if C_PRINTER is not None:  # a list as a tuple (FixedLayout is typed for tuples: the compiled one checks)
+        heads = tuple(("," + json.dumps(k) + ":").encode() for k in keys)
+        assert C_PRINTER(heads, sec, nsec, values, tail.encode()) == want
+
+
+def test_c_printer_refuses_what_it_cannot_print():
+    """Wrong counts and types are errors naming what was wrong, never a short or garbled message."""
+    if C_PRINTER is None:
+        pytest.skip("the C printer is not built")
+    with pytest.raises(ValueError, match="2 values expected, got 1"):
+        C_PRINTER((_HEAD, _HEAD), 0, 0, (1.0,), b"")
+    with pytest.raises(TypeError, match="heads"):
+        C_PRINTER(("str",), 0, 0, (1.0,), b"")
+    with pytest.raises(TypeError, match="tail"):
+        C_PRINTER((_HEAD,), 0, 0, (1.0,), "")
+    with pytest.raises(TypeError, match="values"):
+        C_PRINTER((_HEAD,), 0, 0, iter([1.0]), b"")
+    with pytest.raises(TypeError, match="sec"):
+        C_PRINTER((_HEAD,), 0.5, 0, (1.0,), b"")
+    with pytest.raises(OverflowError):
+        C_PRINTER((_HEAD,), 2**64, 0, (1.0,), b"")
+    with pytest.raises(TypeError):
+        C_PRINTER((_HEAD,), 0, 0, (1.0,))
 
 
 def test_estimate_messages_are_the_printf_template():

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Callable
 from typing import Final
 
 from mavhealth.errors import ConfigError, UsageError
@@ -50,6 +51,20 @@ _SCALE: Final = 1_000_000  # 10**DISPLAY_DECIMALS (Final: a C constant in the co
 # Below this magnitude v·10⁶ < 2³³, so the double nearest it is within 2⁻²¹ (< 5e-7) of the exact value
 FIXED_FAST_LIMIT: Final = 8192.0
 
+
+def _c_printer() -> Callable[[tuple[bytes, ...], int, int, tuple, bytes], bytes] | None:
+    """``mavhealth.sinks.mcap._fixed.message`` (_fixed.c: a message's bytes in one C call, about a tenth
+    of the cost of :meth:`FixedLayout.message`'s pieces), or None where it is not built: the Python
+    below gives the same bytes (tests/test_mcap_fixed.py)."""
+    try:
+        from mavhealth.sinks.mcap import _fixed
+    except ImportError as exc:
+        log.debug("mavhealth.sinks.mcap._fixed is not built (%s): numbers printed in Python", exc)
+        return None
+    return _fixed.message
+
+
+C_PRINTER: Final = _c_printer()
 
 _DIGITS3: Final = tuple(f"{i:03d}" for i in range(1000))  # three decimals, zero-padded
 _WHOLE: Final = tuple(str(i) for i in range(1000))  # the whole part of the common values
@@ -107,13 +122,25 @@ MAX_PARTIAL_LAYOUTS: Final = 64  # fixed layouts of steps with motors not judged
 class FixedLayout:
     """A message of fixed layout: ``{"timestamp":{"sec":S,"nsec":N},"<key>":<number>,…<tail>}``, each
     number :func:`fixed` (so the JSON number of ``round(value, 6)`` for a finite one: non-finite
-    values take the json path, where they are left out)."""
+    values take the json path, where they are left out).
 
-    __slots__ = ("_heads", "_heads_zero")
+    :meth:`encoded` is the message's bytes, printed by the C printer (:data:`C_PRINTER`) when it is
+    built and ``use_c``; :meth:`message`, the Python reference, is its text."""
 
-    def __init__(self, float_keys: tuple[str, ...]):
+    __slots__ = ("_heads", "_heads_zero", "_heads_bytes", "_c")
+
+    def __init__(self, float_keys: tuple[str, ...], use_c: bool = True):
         self._heads = tuple("," + json.dumps(key) + ":" for key in float_keys)
         self._heads_zero = tuple(head + "0." for head in self._heads)
+        self._heads_bytes = tuple(head.encode() for head in self._heads)
+        self._c = C_PRINTER if use_c else None
+
+    def encoded(self, sec: int, nsec: int, values: tuple, tail: bytes = b"") -> bytes:
+        """The UTF-8 bytes of :meth:`message` (``tail`` in bytes)."""
+        c = self._c
+        if c is not None:
+            return c(self._heads_bytes, sec, nsec, values, tail)
+        return self.message(sec, nsec, values, tail.decode()).encode()
 
     def message(self, sec: int, nsec: int, values: tuple, tail: str = "") -> str:
         """The message of ``values`` (one per key; real numbers) with ``tail`` (a JSON fragment of
@@ -160,10 +187,10 @@ class EventEncoder:
         self._loe_layout = FixedLayout(self._loe_value_keys)
         self._state_layout = FixedLayout(STATE_FIELDS)
         self._all_judged = ",".join(f'"{k}":true' for k in keys.judged)
-        self._loe_tails: dict[tuple[str, bool, str], str] = {}  # (gate, degraded, basis) → the tail
+        self._loe_tails: dict[tuple[str, bool, str], bytes] = {}  # (gate, degraded, basis) → the tail
         # (reasons, gate, degraded, basis) → (layout, the indices of the values it keeps, tail): a step
         # with motors not judged (on the ground, every step) in a fixed layout too
-        self._partial: dict[tuple, tuple[FixedLayout, tuple[int, ...], str]] = {}
+        self._partial: dict[tuple, tuple[FixedLayout, tuple[int, ...], bytes]] = {}
 
     def loe_schema(self) -> dict:
         return loe_schema(self.keys, self._limits.max_string_chars)
@@ -208,11 +235,11 @@ class EventEncoder:
         sec: int = ns // 1_000_000_000  # divmod() is a generic call compiled; ns >= 0 (ns() says)
         nsec: int = ns - sec * 1_000_000_000
         degraded = bool(e.degraded)
-        loe: str | None
+        loe: bytes | None
         if reasons is None or (finite and not any(reasons)):
             try:
                 tail = self._loe_tail(e.gate, degraded, e.basis)
-                loe = self._loe_layout.message(sec, nsec, loe_values, tail)
+                loe = self._loe_layout.encoded(sec, nsec, loe_values, tail)
             except (TypeError, ValueError, OverflowError) as exc:  # a complex number, an int too large
                 raise self._not_numbers(exc) from None
         else:
@@ -232,19 +259,19 @@ class EventEncoder:
                 **{k: not r for k, r in zip(self.keys.judged, reasons, strict=True)},
                 **{k: utf8_safe(r[: self._limits.max_string_chars])
                    for k, r in zip(self.keys.reason, reasons, strict=True) if r},
-            })
+            }).encode()
         if state_finite:
             try:
-                state = self._state_layout.message(sec, nsec, tuple(state_values))
+                state = self._state_layout.encoded(sec, nsec, tuple(state_values))
             except (TypeError, ValueError, OverflowError) as exc:
                 raise self._not_numbers(exc) from None
         else:
             state = encode_strict({"timestamp": {"sec": sec, "nsec": nsec},
-                                   **self._finite_only(STATE_FIELDS, self._floats(state_values))})
-        return ns, loe.encode(), state.encode()
+                                   **self._finite_only(STATE_FIELDS, self._floats(state_values))}).encode()
+        return ns, loe, state
 
     def _partial_message(self, sec: int, nsec: int, values: tuple, reasons: tuple[str, ...], gate: str,
-                         gate_code: int, degraded: bool, basis: str) -> str | None:
+                         gate_code: int, degraded: bool, basis: str) -> bytes | None:
         """The /mavhealth/loe message of a step with motors not judged, in a fixed layout of the members
         the json path writes, in its order (the same JSON values; the numbers as '%.6f' writes them,
         which parse to the json path's round(value, 6)); None when a value it keeps is not finite (the
@@ -261,7 +288,7 @@ class EventEncoder:
                 **{k: not r for k, r in zip(self.keys.judged, reasons, strict=True)},
                 **{k: utf8_safe(r[: self._limits.max_string_chars])
                    for k, r in zip(self.keys.reason, reasons, strict=True) if r},
-            })[1:-1]
+            })[1:-1].encode()
             layout = FixedLayout(tuple(self._loe_value_keys[i] for i in kept))
             fixed = self._partial[key] = (layout, kept, tail)
         layout, kept, tail = fixed
@@ -270,11 +297,11 @@ class EventEncoder:
             total = sum(kept_values)
             if total - total != 0.0:  # one is not finite
                 return None
-            return layout.message(sec, nsec, kept_values, tail)
+            return layout.encoded(sec, nsec, kept_values, tail)
         except (TypeError, ValueError, OverflowError) as exc:
             raise self._not_numbers(exc) from None
 
-    def _loe_tail(self, gate: str, degraded: bool, basis: str) -> str:
+    def _loe_tail(self, gate: str, degraded: bool, basis: str) -> bytes:
         """The members of /mavhealth/loe after its numbers when every motor is judged (checked values:
         a few combinations a run, each made once)."""
         key = (gate, degraded, basis)
@@ -283,7 +310,7 @@ class EventEncoder:
             tail = self._loe_tails[key] = (
                 f'"gate":{json.dumps(gate)},"gate_code":{GATE_CODES[gate]},'
                 f'"degraded":{"true" if degraded else "false"},"basis":{json.dumps(basis)},'
-                + self._all_judged)
+                + self._all_judged).encode()
         return tail
 
     def alert(self, a: Alert) -> tuple[int, bytes] | None:
