@@ -88,7 +88,8 @@ def append_fixed(parts: list[str], v: float, head: str = "", head_zero: str = "0
     within 10⁻⁴ of a half (a tie, or a near one, where that error could cross it): those, the larger
     values and NaN/inf take ``'%.6f'`` itself. The sign is kept as ``'%.6f'`` keeps it (``-0.000000``).
     Typed for the compiled module (mavhealth/_native.py): float and int operations in C, and the digits
-    from tables instead of new strings."""
+    from tables instead of new strings. The reference of the C printer (_fixed.c: the same rule), which
+    the encoder uses where it is built."""
     if not -FIXED_FAST_LIMIT < v < FIXED_FAST_LIMIT:  # NaN too
         parts.append(head)
         parts.append("%.6f" % v)  # noqa: UP031 - the conversion this matches

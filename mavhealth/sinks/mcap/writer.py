@@ -11,11 +11,13 @@ a summary section.
 
 Which input messages are recorded is the ``record`` setting (``none``, the default, ``used`` or
 ``all``: see :mod:`~mavhealth.sinks.mcap.schemas`). Why a step is cheap (issue 13; a 10-minute
-simulator flight, 29,951 steps, went from 81 µs and 14 MB to about 15 µs and 4.3 MB): the ``/mavhealth``
-numbers are printf'd rounded to 6 decimals (``%.6f`` is a quarter of the time of ``%r``'s shortest
-round-trip repr, and on that flight a quarter fewer bytes raw and 60 % fewer compressed), the messages
-are packed by ``McapFile`` (``mcap.writer.Writer`` took about 9 µs a message), and zstd level 1 is as
-small as level 3 and faster (lz4: twice the size; none: seven times).
+simulator flight, 29,951 steps, went from 81 µs a step and 14 MB to a few µs a step and 4.3 MB: the
+"recording alone" row of bench/results/replay_speed.md): the ``/mavhealth`` numbers are rounded to 6
+decimals as ``%.6f`` prints them (a quarter of the time of ``%r``'s shortest round-trip repr, and on
+that flight a quarter fewer bytes raw and 60 % fewer compressed), each message printed by one C call
+(:mod:`~mavhealth.sinks.mcap.encode`'s ``C_PRINTER``), the messages are packed by ``McapFile``
+(``mcap.writer.Writer`` took about 9 µs a message), and zstd level 1 is as small as level 3 and faster
+(lz4: twice the size; none: seven times).
 
 The counts of what was sanitised (:attr:`McapSink.counts`) are logged at close and written as metadata
 ``mavhealth.counts``. On close the run's summary goes in as metadata ``mavhealth.summary`` (values
