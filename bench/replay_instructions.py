@@ -8,7 +8,10 @@ copes); the number of instructions a run executes does not (±0.5 % here), so th
 the per-step code is measured. A 40 s simulator box flight (2,000 filter steps, a 0.3 step fault on
 motor 1 at 20 s) is replayed in process, the CLI's outputs (MCAP and summary) included, under
 ``valgrind --tool=cachegrind --cache-sim=no``: once, and three times, in fresh interpreters; the
-difference over two is one replay without the imports and first-call costs. Needs valgrind on the
+difference over two is one replay without the imports and first-call costs (the replays read a clock
+of fixed ticks, :data:`CLOCK_TICK_S`, so what a run does on wall time comes at the same steps in every
+run and every tree: two runs of this tree's pair of replays came 0.2 % apart per step, where the
+checkpoints valgrind's slowdown brought had moved it 1–2 %). Needs valgrind on the
 PATH; another ``--tree`` needs its compiled filter core built (``pip install -e`` there, or the .so
 copied into its ``mavhealth/filters``), and must have ``bench.replay_speed.in_process``.
 
@@ -33,8 +36,16 @@ from pathlib import Path
 from bench._common import REPO, add_out, parser, start, write_results
 
 FLIGHT = ["--fast", "--mission", "box", "--duration", "40", "--seed", "3", "--fault", "1:step:0.3@20"]
+# The driver replaces time.monotonic (before mavhealth is imported) by a clock that advances CLOCK_TICK_S
+# at each reading: what a run does on wall time (the summary's checkpoints every 2 s, the MCAP's chunk
+# flushes) then comes at the same steps in every run and every tree, as it does outside valgrind (none of
+# either in a replay of this flight, which takes well under 2 s), instead of 7–9 times a replay under
+# valgrind's slowdown, by its luck (±1–2 % of a step's instructions between runs).
+CLOCK_TICK_S = 1e-4
 DRIVER = """
 import os, sys, tempfile
+import functools, itertools, time
+time.monotonic = functools.partial(next, itertools.count(0.0, float(sys.argv[3])))  # C calls: cheap
 sys.path.insert(0, os.getcwd())
 os.environ.setdefault("MAVLINK20", "1")
 from pathlib import Path
@@ -57,7 +68,7 @@ def instructions(tree: Path, tlog: Path, replays: int, native: str = "auto") -> 
     """(instructions, steps, which modules ran: compiled / python / none) of a fresh interpreter in
     ``tree`` running ``replays`` replays of ``tlog`` (``native``: its ``MAVHEALTH_NATIVE``)."""
     cmd = ["valgrind", "--tool=cachegrind", "--cache-sim=no", "--cachegrind-out-file=/dev/null",
-           sys.executable, "-c", DRIVER, str(tlog), str(replays)]
+           sys.executable, "-c", DRIVER, str(tlog), str(replays), str(CLOCK_TICK_S)]
     out = subprocess.run(cmd, cwd=tree, capture_output=True, text=True,
                          env={**os.environ, "PYTHONPATH": str(tree), "MAVHEALTH_NATIVE": native})
     refs = re.search(r"I\s+refs:\s+([\d,]+)", out.stderr)
@@ -92,7 +103,7 @@ def callgrind_stages(tlog: Path, replays: int) -> tuple[dict[str, int], dict[str
     with tempfile.TemporaryDirectory() as tmp:
         out_file = Path(tmp) / "callgrind.out"
         cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out_file}", sys.executable, "-c",
-               DRIVER, str(tlog), str(replays)]
+               DRIVER, str(tlog), str(replays), str(CLOCK_TICK_S)]
         run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
                              env={**os.environ, "PYTHONPATH": str(REPO), "MAVHEALTH_NATIVE": "compiled"})
         if run.returncode != 0:
@@ -197,10 +208,12 @@ def main(argv: list[str] | None = None) -> int:
                   "STAGES; health: the monitor less the aligner and the filter it calls), and µs at the "
                   f"replay's mean speed outside valgrind ({stages['instructions_per_us']} instructions/µs, "
                   f"the best of {len(stages['wall_s'])} in-process replays): an estimate, stages differ in "
-                  "instructions per cycle. Checkpoints: the summary so far, rewritten every 1,000 "
-                  "estimates or 2 s of wall time — under valgrind's slowdown "
-                  f"{stages['checkpoints_per_replay']:g} a replay, against ~2 outside it, so this column "
-                  "overstates them; close: finishing both files, once per replay.", "",
+                  "instructions per cycle (the wall clock's \"recording alone\" in replay_speed.md is "
+                  "the measured one). Checkpoints: the summary so far, rewritten every 1,000 estimates "
+                  f"or 2 s of wall time: {stages['checkpoints_per_replay']:g} a replay (the driver's clock "
+                  f"advances {CLOCK_TICK_S * 1e3:g} ms at each reading, so that what depends on wall time "
+                  "comes at the same steps in every run and tree); close: finishing both files, once per "
+                  "replay.", "",
                   "| | " + " | ".join(order) + " | all | close (per replay) |",
                   "|---" * (len(order) + 3) + "|",
                   "| instructions | " + " | ".join(f"{ins[k]:,}" for k in order)
