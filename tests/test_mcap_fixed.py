@@ -147,8 +147,28 @@ def test_c_printer_refuses_what_it_cannot_print():
         C_PRINTER((_HEAD,), 0.5, 0, (1.0,), b"")
     with pytest.raises(OverflowError):
         C_PRINTER((_HEAD,), 2**64, 0, (1.0,), b"")
+    with pytest.raises(TypeError, match="sec"):
+        C_PRINTER((_HEAD,), True, 0, (1.0,), b"")  # str(True) is not a number
     with pytest.raises(TypeError):
         C_PRINTER((_HEAD,), 0, 0, (1.0,))
+
+
+def test_c_printer_reads_a_list_as_it_was_handed_over():
+    """A value's __float__ that empties the list it is in: the C printer prints the list as it was when
+    called (it takes a copy), and does not read freed memory."""
+    if C_PRINTER is None:
+        pytest.skip("the C printer is not built")
+    values: list = []
+
+    class Emptying:
+        def __float__(self):
+            values.clear()
+            return 0.5
+
+    values += [Emptying(), 0.25, 0.125]
+    assert C_PRINTER((_HEAD,) * 3, 0, 0, values, b"") == \
+        b'{"timestamp":{"sec":0,"nsec":0},"v":0.500000,"v":0.250000,"v":0.125000}'
+    assert values == []
 
 
 def test_estimate_messages_are_the_printf_template():

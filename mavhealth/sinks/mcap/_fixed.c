@@ -76,10 +76,11 @@ static void put_u64(Buffer *b, unsigned long long m)
     put(b, digits + k, 20 - k);
 }
 
-/* str() of a Python int (sec, nsec); 0, or -1 with an exception set */
+/* str() of a Python int (sec, nsec; exactly an int: a bool or an int subclass prints otherwise); 0, or -1
+ * with an exception set */
 static int put_int(Buffer *b, PyObject *obj, const char *what)
 {
-    if (!PyLong_Check(obj)) {
+    if (!PyLong_CheckExact(obj)) {
         PyErr_Format(PyExc_TypeError, "%s: expected an int, got %.100s", what, Py_TYPE(obj)->tp_name);
         return -1;
     }
@@ -153,20 +154,21 @@ static PyObject *fixed_message(PyObject *self, PyObject *const *args, Py_ssize_t
         PyErr_Format(PyExc_TypeError, "tail: expected bytes, got %.100s", Py_TYPE(tail)->tp_name);
         return NULL;
     }
-    PyObject **items;
-    Py_ssize_t n;
-    if (PyTuple_Check(values)) {
-        items = &PyTuple_GET_ITEM(values, 0);
-        n = PyTuple_GET_SIZE(values);
-    } else if (PyList_Check(values)) {
-        items = PySequence_Fast_ITEMS(values);
-        n = PyList_GET_SIZE(values);
+    /* a list is copied to a tuple first: a value's __float__ (a numpy scalar's, anyone's) could change it */
+    if (PyList_Check(values)) {
+        values = PyList_AsTuple(values);
+        if (values == NULL)
+            return NULL;
+    } else if (PyTuple_Check(values)) {
+        Py_INCREF(values);
     } else {
         PyErr_Format(PyExc_TypeError, "values: expected a tuple or list, got %.100s", Py_TYPE(values)->tp_name);
         return NULL;
     }
+    Py_ssize_t n = PyTuple_GET_SIZE(values);
     if (n != PyTuple_GET_SIZE(heads)) {
         PyErr_Format(PyExc_ValueError, "%zd values expected, got %zd", PyTuple_GET_SIZE(heads), n);
+        Py_DECREF(values);
         return NULL;
     }
     Buffer b;
@@ -190,7 +192,7 @@ static PyObject *fixed_message(PyObject *self, PyObject *const *args, Py_ssize_t
             PyErr_Format(PyExc_TypeError, "heads[%zd]: expected bytes, got %.100s", i, Py_TYPE(head)->tp_name);
             goto done;
         }
-        PyObject *item = items[i];
+        PyObject *item = PyTuple_GET_ITEM(values, i);
         double v;
         if (PyFloat_CheckExact(item)) {
             v = PyFloat_AS_DOUBLE(item);
@@ -214,6 +216,7 @@ static PyObject *fixed_message(PyObject *self, PyObject *const *args, Py_ssize_t
 done:
     if (b.data != b.stack)
         PyMem_Free(b.data);
+    Py_DECREF(values);
     return result;
 }
 
