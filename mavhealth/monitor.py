@@ -20,6 +20,7 @@ import numpy as np
 from mypy_extensions import mypyc_attr
 
 from .config import MonitorConfig
+from .errors import ConfigError, UsageError
 from .estimate.balance import BalanceTracker, judge_balance
 from .estimate.estimator import Estimator
 from .estimate.gate import FlightGate
@@ -81,6 +82,11 @@ class HealthMonitor:
     (parameter SIM_STUB), else one built from the vehicle's parameters at the first airborne step."""
 
     def __init__(self, profile: VehicleProfile | None = None, config: MonitorConfig | None = None):
+        if profile is not None and not isinstance(profile, VehicleProfile):  # a name, say: the profile
+            raise ConfigError("profile", "a VehicleProfile (mavhealth.vehicle.load_profile(name)) or None",
+                              profile)
+        if config is not None and not isinstance(config, MonitorConfig):
+            raise ConfigError("config", "a MonitorConfig or None", config)
         cfg = self.cfg = config or MonitorConfig()
         self.notes: list[str] = []  # what the user must know about this run (also in the summary)
         self.aligner = Aligner(list(range(8)), gap_s=cfg.gap_s)
@@ -164,7 +170,12 @@ class HealthMonitor:
     def feed(self, rec) -> list[Estimate | Alert | Notice]:
         """One record → its events (Estimates, Alerts, Notices); ``last_accepted``: was it the vehicle's."""
         v = self.vehicle
-        self.last_accepted = v.accepts(rec)
+        try:
+            self.last_accepted = v.accepts(rec)
+        except AttributeError:  # not a record: it has no sysid/compid (the first thing accepts reads)
+            raise UsageError(f"HealthMonitor.feed: expected a record of mavhealth.ingest.records "
+                             f"(Attitude, ServoOutput, LocalPosition, Heartbeat, ...), got "
+                             f"{type(rec).__name__}") from None
         if not self.last_accepted:
             return []
         if isinstance(rec, Attitude):  # the streams first, by how often they come

@@ -239,11 +239,12 @@ class Session:
 
     def _open_sinks(self) -> None:
         monitor = self.monitor
-        self.sinks = list(self.make_sinks(monitor))
         profile = monitor.profile
         assert profile is not None  # the sinks are made once the vehicle is modelled (push)
+        # the builder first: if it refuses the run's settings, no output has been opened to be left open
         self.builder = SummaryBuilder(self.source_name, profile.name, monitor.filter_name,
                                       profile.n_motors)
+        self.sinks = list(self.make_sinks(monitor))
         for s in [s for s in self.sinks if isinstance(s, FailedOutput)]:
             self._drop(s, s.error)
         # a sink says it has no use for input messages with wants_messages = False (the MCAP with

@@ -31,6 +31,14 @@ def check_periods(**periods: object) -> None:
             raise ConfigError(field_name, "a number of seconds > 0, or None", value)
 
 
+def seconds(period: object) -> float | None:
+    """A period check_periods accepted, as a float (None stays None)."""
+    if period is None:
+        return None
+    assert isinstance(period, (int, float))  # check_periods said so
+    return float(period)
+
+
 class FlushClock:
     """Says when the chunk in progress is due to be flushed and fsyncs after a flush when that is due
     (see the module doc); ``None`` for a period turns that trigger off."""

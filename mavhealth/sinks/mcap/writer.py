@@ -44,6 +44,7 @@ from mavhealth.sinks.mcap._chunks import (
     FSYNC_EVERY_S,
     FlushClock,
     check_periods,
+    seconds,
 )
 from mavhealth.sinks.mcap._file import COMPRESSIONS, McapFile
 from mavhealth.sinks.mcap.channels import MavlinkChannels
@@ -93,19 +94,21 @@ class McapSink(ClosedOnExit):
     def __init__(
         self,
         output: str | os.PathLike | BinaryIO,
-        n_motors: int,
+        n_motors: object,
         *,
-        source: str = "",
-        vehicle: str = "",
-        filter_name: str = "",
+        source: object = "",
+        vehicle: object = "",
+        filter_name: object = "",
         limits: McapLimits | None = None,
-        flush_every_s: float | None = FLUSH_EVERY_S,
-        flush_every_log_s: float | None = FLUSH_EVERY_LOG_S,
-        fsync_every_s: float | None = FSYNC_EVERY_S,
-        record: str = "none",
-        compression: str = "zstd",
-        input_kind: str = "mavlink",
+        flush_every_s: object = FLUSH_EVERY_S,
+        flush_every_log_s: object = FLUSH_EVERY_LOG_S,
+        fsync_every_s: object = FSYNC_EVERY_S,
+        record: object = "none",
+        compression: object = "zstd",
+        input_kind: object = "mavlink",
     ):
+        # The settings are typed object and checked here: compiled (mypyc), a parameter typed int or str
+        # would refuse a wrong value before this with a TypeError that names neither it nor the setting.
         limits = McapLimits() if limits is None else limits
         if record not in RECORD_MODES:
             raise ConfigError("record", " / ".join(RECORD_MODES), record)
@@ -121,9 +124,12 @@ class McapSink(ClosedOnExit):
                 raise ConfigError(field_name, "a string", value)
         if not isinstance(limits, McapLimits):
             raise ConfigError("limits", "McapLimits", limits)
-        self.n_motors = n_motors
-        self.record = record
-        self.input_kind = input_kind
+        # checked above: the types they have
+        n_motors, record, input_kind = cast(int, n_motors), cast(str, record), cast(str, input_kind)
+        source, vehicle, filter_name = cast(str, source), cast(str, vehicle), cast(str, filter_name)
+        self.n_motors: int = n_motors
+        self.record: str = record
+        self.input_kind: str = input_kind
         self.wants_messages = record != "none"  # the session makes no input message for this sink then
         # the message types recorded: None all of them, else this set (empty: none)
         self._recorded = None if record == "all" else (USED_INPUTS if record == "used" else frozenset())
@@ -132,7 +138,8 @@ class McapSink(ClosedOnExit):
         self._inputs = MavlinkChannels(self, limits, self._counts, self._register, input_kind)
         self._last_ns = 0
         self._closed = False
-        self._clock = FlushClock(flush_every_s, flush_every_log_s, fsync_every_s)  # see _chunks
+        self._clock = FlushClock(seconds(flush_every_s), seconds(flush_every_log_s),
+                                 seconds(fsync_every_s))  # see _chunks
         self._encoder = EventEncoder(n_motors, limits, self._counts, self)  # the /mavhealth messages
         self._ns = self._encoder.ns
 
@@ -154,7 +161,8 @@ class McapSink(ClosedOnExit):
                 raise OutputError(path, f"cannot create file: {exc}") from exc
             self._owns_stream = True
         try:
-            self._writer = McapFile(self._stream, chunk_size=limits.chunk_size_bytes, compression=compression)
+            self._writer = McapFile(self._stream, chunk_size=limits.chunk_size_bytes,
+                                    compression=cast(str, compression))
             self._writer.start(profile="", library=f"mavhealth {__version__}")
             self._writer.add_metadata("mavhealth", {
                 "source": utf8_safe(source), "vehicle": utf8_safe(vehicle),

@@ -69,6 +69,7 @@ from __future__ import annotations
 import logging
 import math
 from array import array
+from typing import cast
 
 import numpy as np
 
@@ -198,16 +199,18 @@ class _Samples:
 class SummaryBuilder:
     """Accumulates estimates and alerts into the summary dict of the module doc (bounded memory)."""
 
-    def __init__(self, source: str, vehicle: str, filter_name: str, n_motors: int):
+    def __init__(self, source: object, vehicle: object, filter_name: object, n_motors: object):
+        # typed object and checked here: compiled (mypyc), a parameter typed str or int would refuse a
+        # wrong value first with a TypeError that names neither it nor the setting
         if type(n_motors) is not int or not 1 <= n_motors <= MAX_MOTORS:
             raise ConfigError("n_motors", f"an integer in 1..{MAX_MOTORS}", n_motors)
         for field_name, value in (("source", source), ("vehicle", vehicle), ("filter_name", filter_name)):
             if not isinstance(value, str):
                 raise ConfigError(field_name, "a string", value)
-        self.source = source
-        self.vehicle = vehicle
-        self.filter_name = filter_name
-        self.n_motors = n_motors
+        self.source: str = cast(str, source)
+        self.vehicle: str = cast(str, vehicle)
+        self.filter_name: str = cast(str, filter_name)
+        self.n_motors: int = n_motors
         self._estimates = 0
         self._t_start_s: float | None = None
         self._t_end_s: float | None = None

@@ -10,7 +10,7 @@ import threading
 from pathlib import Path
 from typing import ClassVar
 
-from mavhealth.errors import OutputError, UsageError
+from mavhealth.errors import ConfigError, OutputError, UsageError
 from mavhealth.events import Alert, Estimate, InputMessage, InputStats
 from mavhealth.sinks.atomic import write_atomic
 from mavhealth.sinks.closing import ClosedOnExit
@@ -64,15 +64,23 @@ class SummarySink(ClosedOnExit):
     it) and writes the final summary itself.
     """
 
-    def __init__(self, path: str | os.PathLike, source: str, vehicle: str, filter_name: str, n_motors: int,
-                 own_builder: bool = True, background: bool = False):
-        self.path = Path(os.fspath(path))
+    def __init__(self, path: str | os.PathLike, source: object, vehicle: object, filter_name: object,
+                 n_motors: object, own_builder: object = True, background: object = False):
+        # typed object: the builder checks them and names the wrong one (compiled, a parameter typed str
+        # or int would refuse it first with a TypeError that names neither it nor the setting)
+        try:
+            self.path = Path(os.fspath(path))
+        except TypeError:
+            raise ConfigError("path", "a path (str or os.PathLike)", path) from None
+        for field_name, value in (("own_builder", own_builder), ("background", background)):
+            if type(value) is not bool:
+                raise ConfigError(field_name, "True or False", value)
         self.builder = SummaryBuilder(source, vehicle, filter_name, n_motors) if own_builder else None
-        self.wants_messages = own_builder  # counted for its own summary only
+        self.wants_messages = bool(own_builder)  # counted for its own summary only
         self._messages = 0
         self._closed = False
         self._checkpoint_failed = False
-        self._background = background
+        self._background = bool(background)
         self._pending: bytes | None = None  # a checkpoint's bytes the writer has not taken yet
         self._wake = threading.Condition()
         self._writer: threading.Thread | None = None
