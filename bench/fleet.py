@@ -591,7 +591,8 @@ def criteria(res: dict) -> list[dict]:
     faulty = [a for a in res.get("flight_alerts", []) if a["expected"]]
     row("per flight (not a drift criterion): verdicts other than healthy outside the one-fault flights", None,
         f"{len(unexpected)} such flights" + (": " + "; ".join(
-            f"{a['run']} (fault {a['fault'] or 'none'}): {a['verdict']}, {' / '.join(a['alerts'])}"
+            f"{a['run']} (fault {a['fault'] or 'none'}): {a['verdict']}, "
+            f"{' / '.join(a['alerts']) or a['reason'] or 'no reason given'}"
             + ("" if a["identified"] else f" (not identified: {a['identification_why']})")
             for a in unexpected) if unexpected else "") + "; the one-fault flights: "
         + ("; ".join(f"{a['run']} {a['verdict']} ({' / '.join(a['alerts'])})" for a in faulty) or "none"))
