@@ -1,10 +1,12 @@
-"""`mavhealth --version` says the version, which filter core runs and whether the modules are compiled."""
+"""`mavhealth --version` says the version, which filter core runs, which MCAP printer and whether the modules
+are compiled."""
 
 import subprocess
 import sys
 
 from mavhealth import __version__, _native
 from mavhealth.filters.compiled import available
+from mavhealth.sinks.mcap.encode import C_PRINTER
 
 
 def test_version_names_the_release_and_the_filter_core():
@@ -13,6 +15,7 @@ def test_version_names_the_release_and_the_filter_core():
     assert out.returncode == 0
     assert out.stdout.startswith(f"mavhealth {__version__} (")
     assert ("compiled filter core" in out.stdout) == available()
+    assert ("; C MCAP printer;" in out.stdout) == (C_PRINTER is not None)
     assert ("; compiled modules)" in out.stdout) == (_native.mode == "compiled")
     if _native.mode != "compiled":
         assert _native.reason in out.stdout

@@ -173,8 +173,14 @@ def _version() -> str:
     from ..filters.compiled import available
 
     core = "compiled filter core" if available() else "numpy filter core (the extension is not built)"
+    try:
+        from ..sinks.mcap import _fixed  # noqa: F401 - the C printer of the MCAP's numbers (encode.py)
+
+        printer = "C MCAP printer"
+    except ImportError:
+        printer = "Python MCAP printer (the extension is not built)"
     modules = "compiled modules" if _native.mode == "compiled" else f"Python modules: {_native.reason}"
-    return f"mavhealth {__version__} ({core}; {modules})"
+    return f"mavhealth {__version__} ({core}; {printer}; {modules})"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -182,8 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
                                  epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     _say_options(ap, top=True)
     ap.add_argument("--version", action="version", version=_version(),
-                    help="the version, which filter core runs (compiled, or the numpy reference) and whether "
-                    "the per-step modules run compiled")
+                    help="the version, which filter core runs (compiled, or the numpy reference), whether "
+                    "the MCAP's numbers are printed in C, and whether the per-step modules run compiled")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND",
                             help="one of these; 'mavhealth COMMAND -h' for its options")
     listen = sub.add_parser("listen", help="a live MAVLink link",
