@@ -173,12 +173,10 @@ def _version() -> str:
     from ..filters.compiled import available
 
     core = "compiled filter core" if available() else "numpy filter core (the extension is not built)"
-    try:
-        from ..sinks.mcap import _fixed  # noqa: F401 - the C printer of the MCAP's numbers (encode.py)
+    from ..sinks.mcap.encode import C_PRINTER  # imported by the CLI already (its display)
 
-        printer = "C MCAP printer"
-    except ImportError:
-        printer = "Python MCAP printer (the extension is not built)"
+    printer = ("C MCAP printer" if C_PRINTER is not None
+               else "Python MCAP printer (the extension is not built)")
     modules = "compiled modules" if _native.mode == "compiled" else f"Python modules: {_native.reason}"
     return f"mavhealth {__version__} ({core}; {printer}; {modules})"
 

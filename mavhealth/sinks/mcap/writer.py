@@ -127,6 +127,7 @@ class McapSink(ClosedOnExit):
         # checked above: the types they have
         n_motors, record, input_kind = cast(int, n_motors), cast(str, record), cast(str, input_kind)
         source, vehicle, filter_name = cast(str, source), cast(str, vehicle), cast(str, filter_name)
+        compression = cast(str, compression)
         self.n_motors: int = n_motors
         self.record: str = record
         self.input_kind: str = input_kind
@@ -161,8 +162,7 @@ class McapSink(ClosedOnExit):
                 raise OutputError(path, f"cannot create file: {exc}") from exc
             self._owns_stream = True
         try:
-            self._writer = McapFile(self._stream, chunk_size=limits.chunk_size_bytes,
-                                    compression=cast(str, compression))
+            self._writer = McapFile(self._stream, chunk_size=limits.chunk_size_bytes, compression=compression)
             self._writer.start(profile="", library=f"mavhealth {__version__}")
             self._writer.add_metadata("mavhealth", {
                 "source": utf8_safe(source), "vehicle": utf8_safe(vehicle),
